@@ -1,0 +1,43 @@
+"""rift_env: AV-centric closed-loop traffic with learned, controllable background vehicles.
+
+One AV drives its route on a highway-env road network among rule-based background vehicles; critical
+background vehicles (CBVs), selected by route-level interaction analysis, are handed to a learned
+policy. Two views of the same simulation:
+
+* ``rift_env.parallel_env(scenario="intersection", **overrides)``: a PettingZoo ``ParallelEnv`` whose
+  agents are the CBVs;
+* ``gymnasium.make("RIFT-Intersection-v0", **overrides)``: one CBV's life as a Gymnasium episode.
+
+This package never imports torch.
+"""
+
+from __future__ import annotations
+
+from rift_env.config import ACTION_TYPES, SCENARIOS, EnvConfig, IntersectionConfig, make_config
+from rift_env.envs.core import NoCBVSelectedError
+from rift_env.envs.parallel import RiftParallelEnv, parallel_env
+from rift_env.envs.registration import register_envs
+from rift_env.envs.single import RiftGymEnv
+from rift_env.policies import ReferenceLineFollower
+from rift_env.rewards import STYLES, RewardModel, RewardWeights, StepFeatures
+
+__version__ = "0.1.0"
+
+register_envs()
+
+__all__ = [
+    "ACTION_TYPES",
+    "SCENARIOS",
+    "STYLES",
+    "EnvConfig",
+    "IntersectionConfig",
+    "NoCBVSelectedError",
+    "ReferenceLineFollower",
+    "RewardModel",
+    "RewardWeights",
+    "RiftGymEnv",
+    "RiftParallelEnv",
+    "StepFeatures",
+    "make_config",
+    "parallel_env",
+]

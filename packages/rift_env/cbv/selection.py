@@ -1,0 +1,151 @@
+"""CBV selection by route-level interaction analysis (SPEC section 4).
+
+Pure functions over plain data: the AV's route, candidate BVs and the lane graph go in, ranked
+:class:`CBVSelection` records come out. The world decides when to call them and which BVs are
+candidates (distance to the AV, never a CBV before).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from highway_env.road.road import LaneIndex
+
+from rift_env.road.lane_graph import LaneGraph
+
+
+@dataclass(frozen=True)
+class InteractionPoint:
+    """A point of the AV's remaining route.
+
+    Attributes:
+        lane, s: where it lies on the lane graph.
+        position: ``(2,)`` world position [m].
+        av_distance: the AV's route distance to it, ``D_av`` [m].
+    """
+
+    lane: LaneIndex
+    s: float
+    position: np.ndarray
+    av_distance: float
+
+
+@dataclass(frozen=True)
+class CBVCandidate:
+    """A BV that may be selected: its lane coordinates and pose."""
+
+    vehicle_id: int
+    lane: LaneIndex
+    s: float
+    position: np.ndarray
+    heading: float
+
+
+@dataclass(frozen=True)
+class CBVSelection:
+    """Why a BV became critical.
+
+    Attributes:
+        vehicle_id: the selected vehicle.
+        interaction_point: ``(2,)`` world position of the best interaction point [m].
+        interaction_lane, interaction_s: where that point lies on the lane graph.
+        av_distance: ``D_av``, the AV's route distance to the point [m].
+        bv_distance: ``D_bv``, the BV's A* distance to the point [m].
+        distance_difference: ``|D_bv - D_av|`` [m].
+        distance_to_av: Euclidean distance between the BV and the AV at selection [m].
+        route: the CBV's lanes: the A* path to the point, extended along successors.
+    """
+
+    vehicle_id: int
+    interaction_point: np.ndarray
+    interaction_lane: LaneIndex
+    interaction_s: float
+    av_distance: float
+    bv_distance: float
+    distance_difference: float
+    distance_to_av: float
+    route: tuple[LaneIndex, ...]
+
+    def as_info(self) -> dict:
+        """The selection as plain Python values, for ``info`` dicts."""
+        return {
+            "vehicle_id": self.vehicle_id,
+            "interaction_point": [float(v) for v in self.interaction_point],
+            "interaction_lane": list(self.interaction_lane),
+            "interaction_s": float(self.interaction_s),
+            "av_distance": float(self.av_distance),
+            "bv_distance": float(self.bv_distance),
+            "distance_difference": float(self.distance_difference),
+            "distance_to_av": float(self.distance_to_av),
+            "route": [list(lane) for lane in self.route],
+        }
+
+
+def interaction_points(graph: LaneGraph, av_route: list[LaneIndex], av_s: float, horizon: float,
+                       spacing: float) -> list[InteractionPoint]:
+    """The AV's remaining route sampled every ``spacing`` metres over the next ``horizon`` metres.
+
+    Points start one ``spacing`` ahead of the AV and stop at the end of its route.
+    """
+    path = graph.path(av_route)
+    remaining = path.length - av_s
+    distances = np.arange(spacing, min(horizon, remaining) + 1e-9, spacing)
+    if distances.size == 0:
+        return []
+    d = av_s + distances
+    positions = path.positions(d)
+    lane_no = np.clip(np.searchsorted(path.offsets, d, side="right") - 1, 0, len(av_route) - 1)
+    return [InteractionPoint(av_route[k], float(dk - path.offsets[k]), positions[n], float(distances[n]))
+            for n, (k, dk) in enumerate(zip(lane_no, d, strict=True))]
+
+
+def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[InteractionPoint],
+                candidates: list[CBVCandidate], *, delta: float, max_distance: float, cone_deg: float,
+                route_length: float, rng: np.random.Generator,
+                limit: int | None = None) -> list[CBVSelection]:
+    """Rank the critical candidates.
+
+    For each candidate, the interaction points within ``max_distance`` and inside the ``+-cone_deg``
+    cone around its heading are scored by ``|D_bv - D_av|`` (``D_bv``: A* distance from the candidate,
+    which may start on a side lane); the best point is kept. Candidates whose best difference is below
+    ``delta`` are returned, ranked by that difference and then by distance to the AV.
+
+    Args:
+        rng: seeds the random choice at forks when a selected CBV's route is extended.
+        limit: return at most this many selections.
+
+    Returns:
+        The selections, best first (the caller takes as many as it has room for).
+    """
+    cos_cone = np.cos(np.radians(cone_deg))
+    scored = []
+    for cand in candidates:
+        best: tuple[float, InteractionPoint, float, LaneIndex] | None = None
+        direction = np.array([np.cos(cand.heading), np.sin(cand.heading)])
+        for point in points:
+            rel = point.position - cand.position
+            dist = float(np.linalg.norm(rel))
+            if dist > max_distance or dist < 1e-9 or float(rel @ direction) < cos_cone * dist:
+                continue
+            for start in [cand.lane] + graph.side_lanes(cand.lane):
+                route = graph.shortest_route(start, point.lane, cand.s, point.s)
+                if route is None:
+                    continue
+                diff = abs(route.length - point.av_distance)
+                if best is None or diff < best[0]:
+                    best = (diff, point, route.length, start)
+        if best is not None and best[0] < delta:
+            scored.append((best, cand))
+    scored.sort(key=lambda item: (item[0][0], float(np.linalg.norm(item[1].position - av_position)),
+                                  item[1].vehicle_id))
+    selections = []
+    for (diff, point, d_bv, start), cand in scored[:limit]:
+        to_point = graph.shortest_route(start, point.lane, cand.s, point.s)
+        assert to_point is not None
+        lanes = graph.extend_route(list(to_point.lanes), cand.s, route_length, rng)
+        selections.append(CBVSelection(
+            vehicle_id=cand.vehicle_id, interaction_point=point.position.copy(), interaction_lane=point.lane,
+            interaction_s=point.s, av_distance=point.av_distance, bv_distance=d_bv, distance_difference=diff,
+            distance_to_av=float(np.linalg.norm(cand.position - av_position)), route=tuple(lanes)))
+    return selections

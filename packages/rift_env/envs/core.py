@@ -1,0 +1,208 @@
+"""The simulation behind both APIs: a :class:`World` plus observations, actions, rewards and infos.
+
+:class:`RiftSimulation` is what the PettingZoo and Gymnasium classes share; it knows nothing of
+agents' names or of either API's conventions.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from rift_env.config import EnvConfig, IntersectionConfig
+from rift_env.envs.actions import trajectory_to_world, validate_continuous, validate_trajectory
+from rift_env.features.observation import MapPolylines, observe
+from rift_env.rewards import RewardModel, StepFeatures
+from rift_env.road.reference_lines import ReferenceLines, reference_lines
+from rift_env.scenario.intersection import IntersectionScenario
+from rift_env.sim.tracking import TrackingGains, TrackingState, track
+from rift_env.sim.world import AV_ID, StepEvents, World
+
+MAX_RESET_ATTEMPTS = 20
+AGENT_PREFIX = "cbv_"
+
+
+class NoCBVSelectedError(RuntimeError):
+    """No scenario built from a seed produced a CBV within ``MAX_RESET_ATTEMPTS`` attempts."""
+
+
+def agent_name(vehicle_id: int) -> str:
+    return f"{AGENT_PREFIX}{vehicle_id}"
+
+
+def vehicle_of(agent: str) -> int:
+    if not (isinstance(agent, str) and agent.startswith(AGENT_PREFIX) and agent[len(AGENT_PREFIX):].isdigit()):
+        raise ValueError(f"{agent!r} is not an agent name (expected '{AGENT_PREFIX}<vehicle id>')")
+    return int(agent[len(AGENT_PREFIX):])
+
+
+@lru_cache(maxsize=8)
+def _scenario(config: IntersectionConfig) -> IntersectionScenario:
+    return IntersectionScenario.build(config)
+
+
+@lru_cache(maxsize=8)
+def _polylines(config: IntersectionConfig, segment_length: float, n_points: int) -> MapPolylines:
+    return MapPolylines.build(_scenario(config).graph, segment_length, n_points)
+
+
+def wrap_angle(x: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
+
+
+class RiftSimulation:
+    """World + observation, action conversion, reward and info of the CBVs."""
+
+    def __init__(self, config: EnvConfig) -> None:
+        self.config = config
+        self.scenario = _scenario(config.scenario_config)
+        self.graph = self.scenario.graph
+        self.polylines = _polylines(config.scenario_config, config.polyline_length, config.polyline_points)
+        self.world = World(config, self.scenario)
+        self.reward_model = RewardModel(config.reward_style)
+        self.gains = TrackingGains(max_acceleration=config.max_acceleration, max_steering=config.max_steering)
+        self.av_tracking = TrackingState.zeros(1)
+        self._lines: dict[int, tuple[int, ReferenceLines]] = {}
+        self._yaw_rate: dict[int, float] = {}
+        self.reset_attempts = 0
+
+    # --- episode -------------------------------------------------------------------------------
+    def reset(self, seed: int) -> list[int]:
+        """Build a scenario from ``seed`` and advance it until the first CBV is selected.
+
+        A scenario that ends before any selection is rebuilt from the next derived seed (at most
+        ``MAX_RESET_ATTEMPTS`` times); :attr:`reset_attempts` says how many were needed.
+
+        Returns:
+            The ids of the first CBVs.
+
+        Raises:
+            NoCBVSelectedError: when no attempt selected a CBV.
+        """
+        for attempt in range(MAX_RESET_ATTEMPTS):
+            scenario_seed = int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
+            self.world.reset(scenario_seed if attempt else seed)
+            self.av_tracking = TrackingState.zeros(1)
+            self._lines, self._yaw_rate = {}, {}
+            while not self.world.cbvs and not self.world.scenario_over:
+                self.advance({})
+            if self.world.cbvs:
+                self.reset_attempts = attempt + 1
+                return sorted(self.world.cbvs)
+        raise NoCBVSelectedError(f"no CBV was selected in {MAX_RESET_ATTEMPTS} scenarios from seed {seed}; "
+                                 "check delta, cbv_distance_range and num_vehicles")
+
+    def advance(self, controls: dict[int, tuple[float, float]]) -> StepEvents:
+        """One world step with the AV driven by ``av_policy`` when configured."""
+        return self.world.advance(controls, av_control=self.av_control())
+
+    # --- reference lines and observations ------------------------------------------------------
+    def reference_lines(self, vehicle_id: int) -> ReferenceLines:
+        """Reference lines of a vehicle at the current step (cached per step)."""
+        cached = self._lines.get(vehicle_id)
+        if cached is not None and cached[0] == self.world.step_count:
+            return cached[1]
+        cfg, v = self.config, self.world.vehicle(vehicle_id)
+        lines = reference_lines(self.graph, v.lane_index, v.position, v.route, max_lines=cfg.max_reference_lines,
+                                n_points=cfg.reference_line_points, spacing=cfg.reference_line_spacing,
+                                merge_distance=cfg.reference_line_merge_distance)
+        self._lines[vehicle_id] = (self.world.step_count, lines)
+        return lines
+
+    def observe(self, vehicle_id: int) -> dict[str, np.ndarray]:
+        return observe(self.world, vehicle_id, self.reference_lines(vehicle_id), self.polylines)
+
+    # --- actions -------------------------------------------------------------------------------
+    def control(self, vehicle_id: int, action, action_type: str, agent: str) -> tuple[float, float]:
+        """Validate an action of a CBV and turn it into (acceleration, steering)."""
+        cfg, v = self.config, self.world.vehicle(vehicle_id)
+        state = self.world.cbvs[vehicle_id]
+        if action_type == "continuous":
+            u = validate_continuous(agent, action)
+            state.trajectory = None
+            return float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering)
+        traj = trajectory_to_world(validate_trajectory(agent, action, cfg.trajectory_length), v.position, v.heading)
+        state.trajectory = traj
+        acc, steer, state.tracking = track(np.array([v.position[0]]), np.array([v.position[1]]),
+                                           np.array([v.heading]), np.array([v.speed]), traj[None], state.tracking,
+                                           cfg.dt, self.gains)
+        return float(acc[0]), float(steer[0])
+
+    def av_control(self) -> tuple[float, float] | None:
+        """The AV's controls from ``av_policy``, or None for the rule-based planner."""
+        cfg = self.config
+        if cfg.av_policy is None or self.world.scenario_over:
+            return None
+        action = cfg.av_policy(self.observe(AV_ID))
+        av = self.world.av
+        if cfg.av_action_type == "continuous":
+            u = validate_continuous("the AV (av_policy)", action)
+            return float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering)
+        traj = trajectory_to_world(validate_trajectory("the AV (av_policy)", action, cfg.trajectory_length),
+                                   av.position, av.heading)
+        acc, steer, self.av_tracking = track(np.array([av.position[0]]), np.array([av.position[1]]),
+                                             np.array([av.heading]), np.array([av.speed]), traj[None],
+                                             self.av_tracking, cfg.dt, self.gains)
+        return float(acc[0]), float(steer[0])
+
+    # --- features, rewards, infos --------------------------------------------------------------
+    def yaw_rate(self, vehicle_id: int, lag: int = 0) -> float:
+        """Yaw rate [rad/s] over the last step (``lag`` steps earlier), from the recorded history."""
+        frames = self.world.history.get(vehicle_id)
+        if not frames or len(frames) < lag + 2:
+            return 0.0
+        return float(wrap_angle(frames[-1 - lag][3] - frames[-2 - lag][3]) / self.config.dt)
+
+    def is_offroad(self, vehicle_id: int) -> bool:
+        """Whether the vehicle's centre lies outside every lane near it (exact lane geometry)."""
+        v = self.world.vehicle(vehicle_id)
+        lanes = [v.lane_index] + self.graph.side_lanes(v.lane_index) + self.graph.successors(v.lane_index) \
+            + self.graph.predecessors(v.lane_index)
+        for idx in lanes:
+            lane = self.graph.lanes[idx]
+            s, r = lane.local_coordinates(v.position)
+            if 0.0 <= s <= lane.length and abs(r) <= lane.width_at(s) / 2.0:
+                return False
+        return True
+
+    def step_features(self, vehicle_id: int, collided: bool) -> StepFeatures:
+        """Features of the real step of a CBV against its nearest reference line."""
+        v = self.world.vehicle(vehicle_id)
+        lines = self.reference_lines(vehicle_id)
+        offsets, errors = [], []
+        for r in np.flatnonzero(lines.mask):
+            x0, y0, c, s = lines.points[r, 0]
+            d = v.position - np.array([x0, y0])
+            offsets.append(float(-s * d[0] + c * d[1]))
+            errors.append(float(wrap_angle(v.heading - np.arctan2(s, c))))
+        best = int(np.argmin(np.abs(offsets))) if offsets else None
+        yaw_rate = self.yaw_rate(vehicle_id)
+        yaw_prev = self.yaw_rate(vehicle_id, lag=1)
+        a_long = float(v.action["acceleration"])
+        a_lat = float(v.speed * yaw_rate)
+        return StepFeatures(
+            collision=np.array(collided), offroad=np.array(self.is_offroad(vehicle_id)),
+            speed=np.array(v.speed), acceleration=np.array(np.hypot(a_long, a_lat)),
+            yaw_acceleration=np.array((yaw_rate - yaw_prev) / self.config.dt),
+            heading_error=np.array(errors[best] if best is not None else 0.0),
+            lateral_offset=np.array(offsets[best] if best is not None else 0.0))
+
+    def step_info(self, vehicle_id: int, features: StepFeatures) -> dict:
+        v = self.world.vehicle(vehicle_id)
+        state = self.world.cbvs.get(vehicle_id)
+        info = {
+            "vehicle_id": vehicle_id,
+            "time_s": self.world.time_s,
+            "speed": float(v.speed),
+            "acceleration": float(v.action["acceleration"]),
+            "steering": float(v.action["steering"]),
+            "collision": bool(features.collision),
+            "offroad": bool(features.offroad),
+            "lateral_offset": float(features.lateral_offset),
+            "heading_error": float(features.heading_error),
+            "reward_terms": {k: float(x) for k, x in self.reward_model.terms(features).items()},
+        }
+        if state is not None:
+            info["selection"] = state.selection.as_info()
+        return info

@@ -1,0 +1,177 @@
+"""The PettingZoo view: agents are the CBVs (SPEC section 9.2)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from rift_env.config import EnvConfig, make_config
+from rift_env.envs.actions import action_space
+from rift_env.envs.core import RiftSimulation, agent_name, vehicle_of
+from rift_env.features.observation import observation_space
+from rift_env.render.renderer import Renderer
+
+RENDER_MODES = ("human", "rgb_array")
+
+
+class RiftParallelEnv(ParallelEnv):
+    """AV-centric closed-loop traffic whose critical background vehicles are the agents.
+
+    ## Description
+    One AV drives its route through the scenario among rule-based BVs. Every 0.2 s the simulator
+    selects critical BVs by route-level interaction analysis and hands each to an agent named
+    ``"cbv_<vehicle id>"``, which then controls it until it collides (terminated, removed), reaches the
+    end of its route (terminated, handed back to the rule-based driver) or the scenario ends
+    (truncated). Names are never reused within an episode.
+
+    ``reset()`` advances the rule-based traffic until the first CBV is selected; when the last CBV
+    leaves while the scenario runs on, ``step()`` advances until the next selection, whose agents
+    appear in that step's dicts. An empty :attr:`agents` list means the episode is over, so
+    ``while env.agents:`` runs a whole scenario.
+
+    ## Observation space
+    A ``Dict`` of ``Box`` arrays in the CBV's frame, see :mod:`rift_env.features.observation`.
+
+    ## Action space
+    ``"trajectory"`` (default): ``Box((80, 2))`` points in the CBV frame, 0.1 s apart (``(80, 6)``
+    with headings and velocities is accepted too); ``"continuous"``: ``Box(-1, 1, (2,))`` normalised
+    acceleration and steering. See :mod:`rift_env.envs.actions`.
+
+    ## Rewards
+    The state-wise reward model of SPEC section 8 on the real step (``reward_style``).
+
+    ## Arguments
+    ``config`` (an :class:`~rift_env.config.EnvConfig`) and/or keyword overrides of its fields;
+    ``render_mode`` "human" or "rgb_array".
+
+    ## Version History
+    * v0: Intersection scenario.
+    """
+
+    metadata = {"name": "rift_intersection_v0", "render_modes": list(RENDER_MODES), "render_fps": 10,
+                "is_parallelizable": True}
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides: Any) -> None:
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be one of {list(RENDER_MODES)} or None, got {render_mode!r}")
+        self.config = make_config(config, **overrides)
+        self.render_mode = render_mode
+        self.sim = RiftSimulation(self.config)
+        self.possible_agents = [agent_name(i) for i in range(1, self.config.max_vehicle_ids)]
+        self.agents: list[str] = []
+        self._observation_space = observation_space(self.config)
+        self._obs_spaces: dict[str, spaces.Space] = {}
+        self._act_spaces: dict[str, spaces.Space] = {}
+        self._seed_rng = np.random.default_rng()
+        self._renderer: Renderer | None = None
+        self.episode_seed: int | None = None
+
+    # --- spaces (one cached object per agent) ----------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Space:
+        if agent not in self._obs_spaces:
+            vehicle_of(agent)
+            self._obs_spaces[agent] = self._observation_space
+        return self._obs_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Space:
+        if agent not in self._act_spaces:
+            vehicle_of(agent)
+            self._act_spaces[agent] = action_space(self.config)
+        return self._act_spaces[agent]
+
+    # --- episode ---------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        if seed is not None:
+            self._seed_rng = np.random.default_rng(seed)
+            self.episode_seed = int(seed)
+        else:
+            self.episode_seed = int(self._seed_rng.integers(2**31 - 1))
+        ids = self.sim.reset(self.episode_seed)
+        self.agents = [agent_name(i) for i in ids]
+        observations = {agent_name(i): self.sim.observe(i) for i in ids}
+        infos = {agent_name(i): self._new_agent_info(i) for i in ids}
+        if self.render_mode == "human":
+            self.render()
+        return observations, infos
+
+    def _new_agent_info(self, vehicle_id: int) -> dict:
+        return {"vehicle_id": vehicle_id, "time_s": self.sim.world.time_s,
+                "selection": self.sim.world.cbvs[vehicle_id].selection.as_info()}
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        if not self.agents:
+            raise RuntimeError("the episode is over (no agents); call reset()")
+        unknown = sorted(set(actions) - set(self.agents))
+        if unknown:
+            raise ValueError(f"actions given for agents that are not acting: {unknown}; acting agents: {self.agents}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"no action given for agent(s) {missing}")
+        sim, world = self.sim, self.sim.world
+        controls = {vehicle_of(a): sim.control(vehicle_of(a), actions[a], self.config.action_type, a)
+                    for a in self.agents}
+        events = sim.advance(controls)
+        crashed = {i for pair in events.collisions for i in pair}
+        obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
+        for agent in self.agents:
+            vid = vehicle_of(agent)
+            features = sim.step_features(vid, vid in crashed)
+            obs[agent] = sim.observe(vid)
+            rewards[agent] = float(sim.reward_model(features))
+            infos[agent] = sim.step_info(vid, features)
+            released = events.released.get(vid)
+            terms[agent] = released is not None
+            truncs[agent] = released is None and world.scenario_over
+            if released is not None:
+                infos[agent]["release_reason"] = released
+        for vid in events.new_cbvs:
+            self._add_new_agent(vid, obs, rewards, terms, truncs, infos)
+        remaining = [a for a in self.agents if not (terms[a] or truncs[a])] + [agent_name(i) for i in events.new_cbvs]
+        if not remaining and not world.scenario_over:
+            world.flush_removals()
+            while not world.cbvs and not world.scenario_over:
+                idle = sim.advance({})
+                for vid in idle.new_cbvs:
+                    self._add_new_agent(vid, obs, rewards, terms, truncs, infos)
+                    remaining.append(agent_name(vid))
+        if world.scenario_over:
+            for agent in remaining:  # selected at the very last step
+                truncs[agent] = True
+            remaining = []
+            for agent in infos:
+                infos[agent]["scenario_end_reason"] = world.end_reason
+        self.agents = remaining
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terms, truncs, infos
+
+    def _add_new_agent(self, vid: int, obs: dict, rewards: dict, terms: dict, truncs: dict, infos: dict) -> None:
+        agent = agent_name(vid)
+        obs[agent] = self.sim.observe(vid)
+        rewards[agent], terms[agent], truncs[agent] = 0.0, False, False
+        infos[agent] = self._new_agent_info(vid)
+
+    # --- forward simulation, rendering --------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            self._renderer = Renderer(self.sim, mode=self.render_mode)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    @property
+    def unwrapped(self) -> RiftParallelEnv:
+        return self
+
+
+def parallel_env(scenario: str = "intersection", render_mode: str | None = None, **overrides: Any) -> RiftParallelEnv:
+    """The PettingZoo ``ParallelEnv`` of a scenario (keyword overrides of :class:`EnvConfig` fields)."""
+    return RiftParallelEnv(render_mode=render_mode, scenario=scenario, **overrides)

@@ -1,0 +1,212 @@
+"""Vehicle-centric observations (SPEC section 5): fixed-size arrays with masks, Pluto-style.
+
+All quantities are in the observed vehicle's frame (origin at its centre, x along its heading):
+metres, m/s, radians. Masks are ``float32`` 0/1 arrays so that the whole observation is a
+:class:`gymnasium.spaces.Dict` of finite :class:`~gymnasium.spaces.Box` spaces usable by
+Stable-Baselines3's ``MultiInputPolicy``.
+
+========================== ====================== ==================================================
+key                        shape                  content
+========================== ====================== ==================================================
+``agent_history``          ``(A, T, 8)``          x, y, cos, sin, vx, vy, length, width per frame;
+                                                  row 0 is the observed vehicle, then neighbours
+                                                  within ``neighbour_radius`` by distance
+``agent_history_mask``     ``(A, T)``             1 where a frame exists
+``agent_mask``             ``(A,)``               1 for a real agent row
+``agent_category``         ``(A,)``               0 AV, 1 BV, 2 CBV (0 where padded)
+``current_state``          ``(4,)``               speed, longitudinal acceleration, steering angle,
+                                                  yaw rate of the observed vehicle
+``map``                    ``(P, K, 7)``          lane centre-line segments: x, y, cos, sin of the
+                                                  direction, lane width, on-route flag, speed limit
+``map_mask``               ``(P,)``               1 for a real segment
+``reference_lines``        ``(R, N, 4)``          x, y, cos, sin (section 3)
+``reference_lines_mask``   ``(R,)``               1 for a real line
+``reference_line_points_mask`` ``(R, N)``         1 for a real point
+========================== ====================== ==================================================
+
+``A = max_agents``, ``T = history_frames``, ``P = max_polylines``, ``K = polyline_points``,
+``R = max_reference_lines``, ``N = reference_line_points``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+from highway_env.road.road import LaneIndex
+
+from rift_env.config import EnvConfig
+from rift_env.road.geometry import lane_headings, lane_positions
+from rift_env.road.lane_graph import LaneGraph
+from rift_env.road.reference_lines import ReferenceLines
+
+AGENT_CHANNELS = 8
+MAP_CHANNELS = 7
+CATEGORY = {"av": 0, "bv": 1, "cbv": 2}
+POSITION_BOUND = 1000.0  # [m] bound of every frame-relative coordinate
+SPEED_BOUND = 100.0  # [m/s]
+
+
+def observation_space(cfg: EnvConfig) -> spaces.Dict:
+    """The observation space for a config (the same object layout for every agent)."""
+    a, t, p, k = cfg.max_agents, cfg.history_frames, cfg.max_polylines, cfg.polyline_points
+    r, n = cfg.max_reference_lines, cfg.reference_line_points
+    f32 = np.float32
+
+    def box(low, high, shape):
+        return spaces.Box(np.full(shape, low, f32), np.full(shape, high, f32), dtype=f32)
+
+    agent_low = np.array([-POSITION_BOUND, -POSITION_BOUND, -1, -1, -SPEED_BOUND, -SPEED_BOUND, 0, 0], f32)
+    agent_high = np.array([POSITION_BOUND, POSITION_BOUND, 1, 1, SPEED_BOUND, SPEED_BOUND, 50, 50], f32)
+    map_low = np.array([-POSITION_BOUND, -POSITION_BOUND, -1, -1, 0, 0, 0], f32)
+    map_high = np.array([POSITION_BOUND, POSITION_BOUND, 1, 1, 50, 1, SPEED_BOUND], f32)
+    ref_low = np.array([-POSITION_BOUND, -POSITION_BOUND, -1, -1], f32)
+    ref_high = np.array([POSITION_BOUND, POSITION_BOUND, 1, 1], f32)
+    return spaces.Dict({
+        "agent_history": spaces.Box(np.broadcast_to(agent_low, (a, t, AGENT_CHANNELS)).copy(),
+                                    np.broadcast_to(agent_high, (a, t, AGENT_CHANNELS)).copy(), dtype=f32),
+        "agent_history_mask": box(0, 1, (a, t)),
+        "agent_mask": box(0, 1, (a,)),
+        "agent_category": box(0, 2, (a,)),
+        "current_state": spaces.Box(np.array([-SPEED_BOUND, -50, -np.pi / 2, -20], f32),
+                                    np.array([SPEED_BOUND, 50, np.pi / 2, 20], f32), dtype=f32),
+        "map": spaces.Box(np.broadcast_to(map_low, (p, k, MAP_CHANNELS)).copy(),
+                          np.broadcast_to(map_high, (p, k, MAP_CHANNELS)).copy(), dtype=f32),
+        "map_mask": box(0, 1, (p,)),
+        "reference_lines": spaces.Box(np.broadcast_to(ref_low, (r, n, 4)).copy(),
+                                      np.broadcast_to(ref_high, (r, n, 4)).copy(), dtype=f32),
+        "reference_lines_mask": box(0, 1, (r,)),
+        "reference_line_points_mask": box(0, 1, (r, n)),
+    })
+
+
+@dataclass(frozen=True)
+class MapPolylines:
+    """Every lane cut into segments of at most ``polyline_length`` m with ``K`` points each (world frame).
+
+    Attributes:
+        points: ``(P, K, 2)``; headings: ``(P, K)``; widths, speed_limits: ``(P,)``;
+        lanes: the lane of each segment.
+    """
+
+    points: np.ndarray
+    headings: np.ndarray
+    widths: np.ndarray
+    speed_limits: np.ndarray
+    lanes: tuple[LaneIndex, ...]
+
+    @classmethod
+    def build(cls, graph: LaneGraph, segment_length: float, n_points: int) -> MapPolylines:
+        points, headings, widths, limits, lanes = [], [], [], [], []
+        for idx in graph.lane_indices:
+            lane = graph.lanes[idx]
+            n_seg = max(1, int(np.ceil(lane.length / segment_length - 1e-9)))
+            edges = np.linspace(0.0, lane.length, n_seg + 1)
+            for a, b in zip(edges[:-1], edges[1:], strict=True):
+                s = np.linspace(a, b, n_points)
+                points.append(lane_positions(lane, s))
+                headings.append(lane_headings(lane, s))
+                widths.append(lane.width_at(a))
+                limits.append(lane.speed_limit)
+                lanes.append(idx)
+        return cls(np.stack(points), np.stack(headings), np.array(widths), np.array(limits), tuple(lanes))
+
+
+def to_frame(xy: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
+    """World points ``(..., 2)`` into the frame at ``origin`` rotated by ``heading``."""
+    c, s = np.cos(heading), np.sin(heading)
+    d = xy - origin
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylines) -> dict[str, np.ndarray]:
+    """The observation of one vehicle (a CBV, or the AV for ``av_policy``).
+
+    Args:
+        world: the :class:`~rift_env.sim.world.World`.
+        vehicle_id: the observed vehicle.
+        lines: its reference lines (world frame).
+        polylines: the scenario's map segments.
+
+    Returns:
+        A dict matching :func:`observation_space`.
+    """
+    cfg: EnvConfig = world.config
+    ego = world.vehicle(vehicle_id)
+    origin, h0 = ego.position.copy(), float(ego.heading)
+    a_max, t_max = cfg.max_agents, cfg.history_frames
+
+    # --- agents -------------------------------------------------------------------------------
+    others = [v for v in world.road.vehicles if v is not ego]
+    dists = np.array([np.linalg.norm(v.position - origin) for v in others]) if others else np.zeros(0)
+    order = np.argsort(dists, kind="stable")
+    agents = [ego] + [others[i] for i in order if dists[i] <= cfg.neighbour_radius][: a_max - 1]
+    history = np.zeros((a_max, t_max, AGENT_CHANNELS), np.float32)
+    history_mask = np.zeros((a_max, t_max), np.float32)
+    agent_mask = np.zeros(a_max, np.float32)
+    category = np.zeros(a_max, np.float32)
+    now = world.step_count
+    for row, v in enumerate(agents):
+        frames = np.array(world.history[v.vehicle_id], dtype=np.float64)  # [F, 7]: step, x, y, h, v, a, steer
+        cols = t_max - 1 - (now - frames[:, 0]).astype(int)
+        keep = (cols >= 0) & (cols < t_max)
+        frames, cols = frames[keep], cols[keep]
+        rel_h = frames[:, 3] - h0
+        history[row, cols, 0:2] = to_frame(frames[:, 1:3], origin, h0)
+        history[row, cols, 2] = np.cos(rel_h)
+        history[row, cols, 3] = np.sin(rel_h)
+        history[row, cols, 4] = frames[:, 4] * np.cos(rel_h)
+        history[row, cols, 5] = frames[:, 4] * np.sin(rel_h)
+        history[row, cols, 6] = v.LENGTH
+        history[row, cols, 7] = v.WIDTH
+        history_mask[row, cols] = 1.0
+        agent_mask[row] = 1.0
+        category[row] = CATEGORY[v.role]
+
+    # --- current state ------------------------------------------------------------------------
+    frames = world.history[vehicle_id]
+    yaw_rate = (frames[-1][3] - frames[-2][3]) / cfg.dt if len(frames) > 1 else 0.0
+    current = np.array([ego.speed, ego.action["acceleration"], ego.action["steering"], yaw_rate], np.float32)
+
+    # --- map ----------------------------------------------------------------------------------
+    p_max, k = cfg.max_polylines, cfg.polyline_points
+    d_poly = np.linalg.norm(polylines.points - origin, axis=-1).min(axis=1)  # [P_all]
+    near = np.flatnonzero(d_poly <= cfg.map_radius)
+    near = near[np.argsort(d_poly[near], kind="stable")][:p_max]
+    route = set(ego.route)
+    map_arr = np.zeros((p_max, k, MAP_CHANNELS), np.float32)
+    map_mask = np.zeros(p_max, np.float32)
+    if near.size:
+        rel_h = polylines.headings[near] - h0
+        map_arr[: near.size, :, 0:2] = to_frame(polylines.points[near], origin, h0)
+        map_arr[: near.size, :, 2] = np.cos(rel_h)
+        map_arr[: near.size, :, 3] = np.sin(rel_h)
+        map_arr[: near.size, :, 4] = polylines.widths[near, None]
+        map_arr[: near.size, :, 5] = np.array([polylines.lanes[i] in route for i in near], np.float32)[:, None]
+        map_arr[: near.size, :, 6] = polylines.speed_limits[near, None]
+        map_mask[: near.size] = 1.0
+
+    # --- reference lines ----------------------------------------------------------------------
+    ref = np.zeros(lines.points.shape, np.float32)
+    valid = lines.point_mask
+    ref_xy = to_frame(lines.points[..., :2], origin, h0)
+    ref_h = np.arctan2(lines.points[..., 3], lines.points[..., 2]) - h0
+    ref[..., 0:2] = ref_xy
+    ref[..., 2] = np.cos(ref_h)
+    ref[..., 3] = np.sin(ref_h)
+    ref[~valid] = 0.0
+    clip = np.float32(POSITION_BOUND)
+    return {
+        "agent_history": np.clip(history, -clip, clip),
+        "agent_history_mask": history_mask,
+        "agent_mask": agent_mask,
+        "agent_category": category,
+        "current_state": np.clip(current, [-SPEED_BOUND, -50, -np.pi / 2, -20],
+                                 [SPEED_BOUND, 50, np.pi / 2, 20]).astype(np.float32),
+        "map": map_arr,
+        "map_mask": map_mask,
+        "reference_lines": ref,
+        "reference_lines_mask": lines.mask.astype(np.float32),
+        "reference_line_points_mask": valid.astype(np.float32),
+    }

@@ -1,0 +1,81 @@
+"""Top-down rendering with highway-env's road and vehicle graphics.
+
+The AV is red, CBVs purple, BVs blue. Each CBV's reference lines are drawn as thin lines, its last
+planned trajectory as dots and its executed path as a trail. ``rgb_array`` frames are ``uint8
+(H, W, 3)``; ``human`` opens a pygame window. Headless ``rgb_array`` rendering works as long as
+``SDL_VIDEODRIVER`` is unset (with ``dummy`` pygame draws black frames).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+import pygame  # noqa: E402
+from highway_env.road.graphics import RoadGraphics, WorldSurface  # noqa: E402
+from highway_env.vehicle.graphics import VehicleGraphics  # noqa: E402
+
+REFERENCE_LINE_COLOR = (200, 170, 255)
+TRAJECTORY_COLOR = (255, 220, 0)
+TRAIL_COLOR = (150, 50, 200)
+SCREEN_SIZE = (720, 720)  # [px]
+SCALING = 4.0  # [px/m]
+
+
+class Renderer:
+    """Draws a :class:`~rift_env.envs.core.RiftSimulation`.
+
+    Args:
+        sim: the simulation to draw.
+        mode: "rgb_array" or "human".
+        size: frame size in pixels.
+        scaling: pixels per metre.
+    """
+
+    def __init__(self, sim, mode: str = "rgb_array", size: tuple[int, int] = SCREEN_SIZE,
+                 scaling: float = SCALING) -> None:
+        self.sim = sim
+        self.mode = mode
+        pygame.init()
+        self.screen = pygame.display.set_mode(size) if mode == "human" else None
+        if self.screen is not None:
+            pygame.display.set_caption("RIFT-sim")
+        self.surface = WorldSurface(size, 0, pygame.Surface(size))
+        self.surface.scaling = scaling
+        self.surface.centering_position = [0.5, 0.5]
+        self.clock = pygame.time.Clock()
+
+    def render(self) -> np.ndarray | None:
+        world, surface = self.sim.world, self.surface
+        surface.move_display_window_to(np.zeros(2))
+        RoadGraphics.display(world.road, surface)
+        for vid, state in world.cbvs.items():
+            if vid not in world.vehicles:
+                continue
+            lines = self.sim.reference_lines(vid)
+            for r in np.flatnonzero(lines.mask):
+                pts = [surface.vec2pix(p) for p in lines.points[r][lines.point_mask[r], :2]]
+                if len(pts) > 1:
+                    pygame.draw.lines(surface, REFERENCE_LINE_COLOR, False, pts, 1)
+            if state.trajectory is not None:
+                for p in state.trajectory[::4, :2]:
+                    pygame.draw.circle(surface, TRAJECTORY_COLOR, surface.vec2pix(p), 2)
+            if len(state.trail) > 1:
+                pygame.draw.lines(surface, TRAIL_COLOR, False, [surface.vec2pix(p) for p in state.trail], 2)
+        for v in world.road.vehicles:
+            VehicleGraphics.display(v, surface, offscreen=self.mode != "human")
+        if self.screen is not None:
+            self.screen.blit(surface, (0, 0))
+            pygame.display.flip()
+            pygame.event.pump()
+            self.clock.tick(10)
+            return None
+        frame = pygame.surfarray.array3d(surface)  # [W, H, 3]
+        return np.ascontiguousarray(np.moveaxis(frame, 0, 1), dtype=np.uint8)
+
+    def close(self) -> None:
+        if self.screen is not None:
+            pygame.display.quit()
+            self.screen = None

@@ -1,0 +1,367 @@
+"""The closed-loop world: one AV, rule-based BVs and externally driven CBVs on a scenario's road.
+
+:class:`World` owns the highway-env road and the episode's bookkeeping (time, vehicle ids, history,
+CBVs and their selection data, episode end). One :meth:`World.advance` is one ``dt`` step:
+
+1. junction reservations are updated and the rule-based vehicles decide (IDM/MOBIL, yielding);
+2. the AV and BVs integrate highway-env's ``Vehicle.step``; the CBVs integrate the same bicycle model,
+   vectorised, from the controls given by the caller;
+3. collisions are detected; crashed BVs are removed, crashed CBVs terminated (and removed at the
+   next step or :meth:`World.flush_removals`, so that their final state can still be observed);
+4. CBVs at the end of their route are handed back to the rule-based driver; BVs at the end of the road
+   leave it and new BVs enter at the entrances while fewer than ``num_vehicles`` are on the road;
+5. every ``cbv_selection_interval`` steps after the warm-up, new CBVs are selected (SPEC section 4);
+6. the scenario ends at the time limit, when the AV reaches its goal, collides or is blocked.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from highway_env.road.road import LaneIndex
+
+from rift_env.cbv.selection import CBVCandidate, CBVSelection, interaction_points, select_cbvs
+from rift_env.config import EnvConfig
+from rift_env.scenario.intersection import IntersectionScenario
+from rift_env.sim.junction import JunctionManager
+from rift_env.sim.kinematics import bicycle_step
+from rift_env.sim.tracking import TrackingState
+from rift_env.sim.traffic import TrafficRoad
+from rift_env.sim.vehicles import ROLE_COLORS, DriverParams, RouteVehicle
+
+AV_ID = 0
+AV_GOAL_TOLERANCE = 3.0  # [m] the AV is at its goal this close to its route's end
+CBV_ROUTE_END_TOLERANCE = 2.0  # [m] a CBV this close to its route's end is released
+CBV_LOST_DISTANCE = 10.0  # [m] a CBV this far from every lane near it is released as lost
+ROUTE_EXTENSION = 60.0  # [m] BV routes are extended when they have less than this left
+TRAIL_LENGTH = 30  # executed positions kept per CBV, for rendering
+
+
+@dataclass
+class CBVState:
+    """A CBV's controller memory, selection data and recent motion."""
+
+    vehicle_id: int
+    selection: CBVSelection
+    selected_step: int
+    tracking: TrackingState = field(default_factory=lambda: TrackingState.zeros(1))
+    trajectory: np.ndarray | None = None
+    """Last planned trajectory in the world frame ``(T, C)``, if the action was a trajectory."""
+    trail: deque = field(default_factory=lambda: deque(maxlen=TRAIL_LENGTH))
+    """Executed positions, newest last."""
+
+
+@dataclass
+class StepEvents:
+    """What happened in one :meth:`World.advance`.
+
+    Attributes:
+        collisions: vehicle-id pairs whose boxes overlapped this step.
+        new_cbvs: ids selected as CBVs this step.
+        released: CBV id -> reason ("collision", "route_end", "lost").
+        scenario_over: whether the scenario has ended.
+        end_reason: "time_limit", "av_goal", "av_collision", "av_blocked" or None.
+    """
+
+    collisions: list[tuple[int, int]] = field(default_factory=list)
+    new_cbvs: list[int] = field(default_factory=list)
+    released: dict[int, str] = field(default_factory=dict)
+    scenario_over: bool = False
+    end_reason: str | None = None
+
+
+class World:
+    """One scenario's closed-loop traffic."""
+
+    def __init__(self, config: EnvConfig, scenario: IntersectionScenario) -> None:
+        self.config = config
+        self.scenario = scenario
+        self.graph = scenario.graph
+        self.rng = np.random.default_rng(0)
+        self.road = TrafficRoad(scenario.network, self.graph)
+        self.junction = JunctionManager(self.graph)
+        self.av_external = False
+        """Whether the AV is driven from outside (``av_control`` given) rather than by its planner."""
+        self.vehicles: dict[int, RouteVehicle] = {}
+        self.history: dict[int, deque] = {}
+        self.cbvs: dict[int, CBVState] = {}
+        self.ever_cbv: set[int] = set()
+        self.step_count = 0
+        self.av_blocked_s = 0.0
+        self.scenario_over = False
+        self.end_reason: str | None = None
+        self._next_id = 0
+        self._to_remove: list[int] = []
+
+    # --- properties ------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self.step_count * self.config.dt
+
+    @property
+    def av(self) -> RouteVehicle:
+        return self.vehicles[AV_ID]
+
+    def vehicle(self, vehicle_id: int) -> RouteVehicle:
+        return self.vehicles[vehicle_id]
+
+    # --- reset -----------------------------------------------------------------------------------
+    def reset(self, seed: int) -> None:
+        """Build a new scenario: the AV on a random approach and route, BVs spread over the road."""
+        self.rng = np.random.default_rng(seed)
+        self.road = TrafficRoad(self.scenario.network, self.graph, np_random=np.random.RandomState(seed % 2**32))
+        self.junction.reset()
+        self.vehicles, self.history, self.cbvs, self.ever_cbv = {}, {}, {}, set()
+        self.step_count, self.av_blocked_s, self.scenario_over, self.end_reason = 0, 0.0, False, None
+        self._next_id = 0
+        self._to_remove = []
+        cfg = self.config
+        entrances = self.scenario.entrance_lanes
+        approach = entrances[int(self.rng.integers(len(entrances)))]
+        route = self.scenario.random_route(approach, self.rng)
+        s_av = float(self.rng.uniform(*cfg.av_spawn_range))
+        lane = self.graph.lanes[approach]
+        self._add_vehicle(route, s_av, 0.8 * lane.speed_limit, role="av", params=DriverParams())
+        self._spawn_initial_bvs()
+        self.road.refresh_index()
+
+    def _driver_params(self) -> DriverParams:
+        cfg = self.config
+        return DriverParams(speed_factor=float(self.rng.uniform(*cfg.bv_speed_factor)),
+                            time_headway=float(self.rng.uniform(*cfg.bv_time_headway)),
+                            politeness=float(self.rng.uniform(*cfg.bv_politeness)),
+                            delta=float(self.rng.uniform(3.5, 4.5)))
+
+    def _add_vehicle(self, route: list[LaneIndex], s: float, speed: float, role: str,
+                     params: DriverParams) -> RouteVehicle | None:
+        if self._next_id >= self.config.max_vehicle_ids:
+            return None
+        vehicle = RouteVehicle(self.road, route, s, speed, vehicle_id=self._next_id, role=role, params=params)
+        self._next_id += 1
+        self.road.vehicles.append(vehicle)
+        self.vehicles[vehicle.vehicle_id] = vehicle
+        self.history[vehicle.vehicle_id] = deque(maxlen=self.config.history_frames)
+        self._record(vehicle)
+        return vehicle
+
+    def _bv_route(self, lane: LaneIndex) -> list[LaneIndex]:
+        if lane in self.scenario.entrance_lanes:
+            return self.scenario.random_route(lane, self.rng)
+        return self.graph.extend_route([lane], 0.0, 1e9, self.rng)
+
+    def _spawn_initial_bvs(self) -> None:
+        """Spread ``num_vehicles`` BVs over approach and exit lanes, proportionally to lane length."""
+        cfg = self.config
+        lanes = self.scenario.entrance_lanes + self.scenario.exit_lanes
+        weights = np.array([self.graph.lengths[idx] for idx in lanes])
+        weights /= weights.sum()
+        min_gap = 0.6 * cfg.spawn_min_gap
+        for _ in range(cfg.num_vehicles):
+            for _attempt in range(30):
+                lane = lanes[int(self.rng.choice(len(lanes), p=weights))]
+                s = float(self.rng.uniform(0.0, self.graph.lengths[lane] - 10.0))
+                position = self.graph.lanes[lane].position(s, 0.0)
+                gaps = [np.linalg.norm(v.position - position) for v in self.vehicles.values()]
+                av_gap = np.linalg.norm(self.av.position - position)
+                if (not gaps or min(gaps) >= min_gap) and av_gap >= 15.0:
+                    params = self._driver_params()
+                    speed = params.speed_factor * self.graph.lanes[lane].speed_limit * float(self.rng.uniform(0.6, 1.0))
+                    self._add_vehicle(self._bv_route(lane), s, speed, role="bv", params=params)
+                    break
+
+    def _spawn_at_entrance(self) -> None:
+        """One new BV at a free entrance (seeded choice), if the road holds fewer than ``num_vehicles``."""
+        background = sum(1 for v in self.vehicles.values() if v.role != "av")
+        if background >= self.config.num_vehicles:
+            return
+        free = []
+        for lane in self.scenario.entrance_lanes:
+            occupants = [v for v in self.road.vehicles if v.lane_index == lane and v.s < self.config.spawn_min_gap]
+            if not occupants:
+                free.append(lane)
+        if not free:
+            return
+        lane = free[int(self.rng.integers(len(free)))]
+        params = self._driver_params()
+        speed = 0.8 * params.speed_factor * self.graph.lanes[lane].speed_limit
+        self._add_vehicle(self._bv_route(lane), 0.0, speed, role="bv", params=params)
+
+    # --- stepping --------------------------------------------------------------------------------
+    def _record(self, v: RouteVehicle) -> None:
+        self.history[v.vehicle_id].append((self.step_count, v.position[0], v.position[1], v.heading, v.speed,
+                                           float(v.action["acceleration"]), float(v.action["steering"])))
+
+    def advance(self, cbv_controls: dict[int, tuple[float, float]] | None = None,
+                av_control: tuple[float, float] | None = None) -> StepEvents:
+        """One simulation step.
+
+        Args:
+            cbv_controls: acceleration [m/s2] and steering [rad] for every current CBV.
+            av_control: acceleration and steering of the AV, or None for its rule-based planner.
+
+        Returns:
+            The step's :class:`StepEvents`.
+        """
+        if self.scenario_over:
+            raise RuntimeError("the scenario is over; call reset()")
+        self.flush_removals()
+        cbv_controls = cbv_controls or {}
+        missing = sorted(set(self.cbvs) - set(cbv_controls))
+        if missing:
+            raise ValueError(f"no control given for CBV(s) {missing}")
+        cfg, dt = self.config, self.config.dt
+        road = self.road
+        road.refresh_index()
+        self.av_external = av_control is not None
+        external = set(self.cbvs) | ({AV_ID} if self.av_external else set())
+        self.junction.update(road.vehicles, self.step_count, external)
+        for v in road.vehicles:
+            if v.role == "cbv":
+                continue
+            if v.role == "av" and av_control is not None:
+                v.action = {"acceleration": float(av_control[0]), "steering": float(av_control[1])}
+                continue
+            v.act()
+        for v in road.vehicles:
+            if v.role != "cbv":
+                v.step(dt)
+        if self.cbvs:
+            self._step_cbvs(cbv_controls, dt)
+        events = StepEvents()
+        for a, b in road.detect_collisions():
+            events.collisions.append((a.vehicle_id, b.vehicle_id))
+        self.step_count += 1
+        for v in road.vehicles:
+            self._record(v)
+        self._handle_collisions(events)
+        self._release_cbvs(events)
+        self._maintain_traffic()
+        road.refresh_index()
+        if (self.step_count % cfg.cbv_selection_interval == 0 and self.time_s >= cfg.cbv_warmup_s - 1e-9
+                and len(self.cbvs) < cfg.max_cbvs and not self.scenario_over):
+            events.new_cbvs = self.select_new_cbvs()
+        self._check_end(events)
+        events.scenario_over, events.end_reason = self.scenario_over, self.end_reason
+        return events
+
+    def _step_cbvs(self, controls: dict[int, tuple[float, float]], dt: float) -> None:
+        ids = list(self.cbvs)
+        vs = [self.vehicles[i] for i in ids]
+        acc = np.array([controls[i][0] for i in ids], dtype=np.float64)
+        steer = np.array([controls[i][1] for i in ids], dtype=np.float64)
+        x, y, h, s = (np.array([v.position[0] for v in vs]), np.array([v.position[1] for v in vs]),
+                      np.array([v.heading for v in vs]), np.array([v.speed for v in vs]))
+        x, y, h, s = bicycle_step(x, y, h, s, acc, steer, dt)
+        for k, v in enumerate(vs):
+            v.action = {"acceleration": float(acc[k]), "steering": float(steer[k])}
+            v.position = np.array([x[k], y[k]])
+            v.heading, v.speed = float(h[k]), float(s[k])
+            v.on_state_update()
+            self.cbvs[v.vehicle_id].trail.append(v.position.copy())
+
+    def _remove(self, vehicle_id: int, deferred: bool = False) -> None:
+        if deferred:  # keep it observable until the caller has read its final state
+            self._to_remove.append(vehicle_id)
+            return
+        v = self.vehicles.pop(vehicle_id)
+        self.road.vehicles.remove(v)
+        self.history.pop(vehicle_id, None)
+
+    def flush_removals(self) -> None:
+        """Remove the CBVs released this step as crashed or lost (kept until now for a last look)."""
+        for vid in self._to_remove:
+            if vid in self.vehicles:
+                self._remove(vid)
+        self._to_remove = []
+
+    def _handle_collisions(self, events: StepEvents) -> None:
+        crashed = {i for pair in events.collisions for i in pair}
+        if AV_ID in crashed:
+            self.scenario_over, self.end_reason = True, "av_collision"
+        for vid in sorted(crashed - {AV_ID}):
+            if vid in self.cbvs:
+                events.released[vid] = "collision"
+                del self.cbvs[vid]
+                self._remove(vid, deferred=True)
+            else:
+                self._remove(vid)
+
+    def _release_cbvs(self, events: StepEvents) -> None:
+        for vid in list(self.cbvs):
+            v = self.vehicles[vid]
+            if v.route_remaining() < CBV_ROUTE_END_TOLERANCE:
+                events.released[vid] = "route_end"
+                del self.cbvs[vid]
+                v.role, v.color = "bv", ROLE_COLORS["bv"]
+                v.enable_lane_change = True
+                v.target_lane_index = v.lane_index
+                v.route = self.graph.extend_route([v.lane_index], v.s, ROUTE_EXTENSION, self.rng)
+            elif abs(v.lateral) > CBV_LOST_DISTANCE:
+                events.released[vid] = "lost"
+                del self.cbvs[vid]
+                self._remove(vid, deferred=True)
+
+    def _maintain_traffic(self) -> None:
+        for v in list(self.road.vehicles):
+            if v.role != "bv" or v.vehicle_id in self._to_remove:
+                continue
+            if v.route_remaining() < ROUTE_EXTENSION and self.graph.successors(v.route[-1]):
+                v.route = self.graph.extend_route(v.route, v.s, ROUTE_EXTENSION * 2, self.rng)
+            if not self.graph.successors(v.lane_index) and v.s > self.graph.lengths[v.lane_index] - 1.0:
+                self._remove(v.vehicle_id)
+        self._spawn_at_entrance()
+
+    def _check_end(self, events: StepEvents) -> None:
+        if self.scenario_over:
+            return
+        cfg, av = self.config, self.av
+        self.av_blocked_s = self.av_blocked_s + cfg.dt if abs(av.speed) < cfg.blocked_speed else 0.0
+        if av.route_remaining() < AV_GOAL_TOLERANCE:
+            self.scenario_over, self.end_reason = True, "av_goal"
+        elif self.av_blocked_s > cfg.blocked_duration_s + 1e-9:
+            self.scenario_over, self.end_reason = True, "av_blocked"
+        elif self.step_count >= cfg.episode_steps:
+            self.scenario_over, self.end_reason = True, "time_limit"
+
+    # --- CBV selection ---------------------------------------------------------------------------
+    def cbv_candidates(self) -> list[CBVCandidate]:
+        """BVs at ``cbv_distance_range`` from the AV that are not and never were CBVs."""
+        low, high = self.config.cbv_distance_range
+        av = self.av
+        out = []
+        for v in self.road.vehicles:
+            if v.role != "bv" or v.vehicle_id in self.ever_cbv or v.crashed or v.vehicle_id in self._to_remove:
+                continue
+            d = float(np.linalg.norm(v.position - av.position))
+            if low <= d <= high:
+                out.append(CBVCandidate(v.vehicle_id, v.lane_index, float(np.clip(v.s, 0.0, v.lane.length)),
+                                        v.position.copy(), float(v.heading)))
+        return out
+
+    def select_new_cbvs(self) -> list[int]:
+        """Run the selection and turn the best candidates into CBVs, up to ``max_cbvs``."""
+        cfg, av = self.config, self.av
+        room = cfg.max_cbvs - len(self.cbvs)
+        candidates = self.cbv_candidates()
+        if room <= 0 or not candidates:
+            return []
+        points = interaction_points(self.graph, av.route, float(np.clip(av.s, 0.0, av.lane.length)),
+                                    cfg.interaction_horizon, cfg.interaction_spacing)
+        selections = select_cbvs(self.graph, av.position, points, candidates, delta=cfg.delta,
+                                 max_distance=cfg.interaction_max_distance, cone_deg=cfg.interaction_cone_deg,
+                                 route_length=cfg.cbv_route_length, rng=self.rng, limit=room)
+        new = []
+        for sel in selections:
+            v = self.vehicles[sel.vehicle_id]
+            v.role, v.color = "cbv", ROLE_COLORS["cbv"]
+            v.enable_lane_change = False
+            v.route = list(sel.route) if sel.route[0] == v.lane_index else [v.lane_index] + list(sel.route)
+            if sel.route[0] != v.lane_index and sel.route[0][:2] == v.lane_index[:2]:
+                v.route = list(sel.route)  # starts on the side lane the A* path chose
+            v.stop_distance = None
+            self.cbvs[v.vehicle_id] = CBVState(v.vehicle_id, sel, self.step_count)
+            self.ever_cbv.add(v.vehicle_id)
+            new.append(v.vehicle_id)
+        return new
