@@ -18,6 +18,7 @@ from typing import Any
 ACTION_TYPES = ("trajectory", "candidates", "continuous")
 AV_ACTION_TYPES = ("trajectory", "continuous")
 SCENARIOS = ("intersection",)
+OBSERVATION_LAYOUTS = ("nested", "flat")
 
 
 def _check_range(name: str, value: float, low: float | None = None, high: float | None = None,
@@ -157,6 +158,9 @@ class EnvConfig:
     """Euclidean spacing of reference-line points [m]."""
     reference_line_merge_distance: float = 0.5
     """Lines whose max point distance over the common prefix is below this are merged [m]."""
+    observation_layout: str = "nested"
+    """"nested": arrays as in SPEC section 5; "flat": every array flattened to one dimension (row-major,
+    e.g. ``agent_history`` ``(A * T * 8,)``), as Stable-Baselines3 expects of ``Dict`` entries."""
 
     # --- actions (SPEC section 6) -----------------------------------------------------------------
     action_type: str = "trajectory"
@@ -216,6 +220,7 @@ class EnvConfig:
         _check_int("reference_line_points", self.reference_line_points, 2, 1000)
         _check_range("reference_line_spacing", self.reference_line_spacing, 0.1, 10.0)
         _check_range("reference_line_merge_distance", self.reference_line_merge_distance, 0.0)
+        _check_choice("observation_layout", self.observation_layout, OBSERVATION_LAYOUTS)
         _check_choice("action_type", self.action_type, ACTION_TYPES)
         if self.action_type == "candidates":
             raise ValueError(

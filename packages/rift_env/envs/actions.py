@@ -2,8 +2,9 @@
 
 * ``"trajectory"``: ``(T, 2)`` (x, y) or ``(T, 6)`` (x, y, cos, sin, vx, vy) in the vehicle's frame,
   point ``t`` at time ``(t + 1) dt``. The tracking controller follows the path of the (x, y) points;
-  the velocity channels, when given, set its speed reference; the heading channels must be unit
-  vectors and are carried into the world frame (the path itself comes from the points).
+  the velocity channels, when given, set its speed reference; the heading channels are carried into
+  the world frame with the rest (for rendering and logging) but do not steer: the path comes from the
+  points.
 * ``"continuous"``: ``(2,)`` in ``[-1, 1]``: acceleration and steering as fractions of
   ``max_acceleration`` and ``max_steering``.
 
@@ -55,10 +56,8 @@ def validate_trajectory(agent: str, action, length: int) -> np.ndarray:
     if np.any(np.abs(arr[:, :2]) > TRAJECTORY_POSITION_BOUND):
         raise ValueError(f"action of {agent} has points beyond +-{TRAJECTORY_POSITION_BOUND} m")
     if arr.shape[1] == 6:
-        norm = np.hypot(arr[:, 2], arr[:, 3])
-        if np.any(np.abs(norm - 1.0) > 1e-2):
-            raise ValueError(f"action of {agent}: channels 2-3 must be (cos, sin) unit vectors, "
-                             f"got norms in [{norm.min():.3f}, {norm.max():.3f}]")
+        if np.any(np.abs(arr[:, 2:4]) > 1.0):
+            raise ValueError(f"action of {agent}: channels 2-3 (cos, sin of the heading) must lie in [-1, 1]")
         if np.any(np.abs(arr[:, 4:6]) > TRAJECTORY_SPEED_BOUND):
             raise ValueError(f"action of {agent} has velocities beyond +-{TRAJECTORY_SPEED_BOUND} m/s")
     return arr

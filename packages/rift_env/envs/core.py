@@ -12,7 +12,7 @@ import numpy as np
 
 from rift_env.config import EnvConfig, IntersectionConfig
 from rift_env.envs.actions import trajectory_to_world, validate_continuous, validate_trajectory
-from rift_env.features.observation import MapPolylines, observe
+from rift_env.features.observation import MapPolylines, flatten_layout, observe
 from rift_env.rewards import RewardModel, StepFeatures
 from rift_env.road.reference_lines import ReferenceLines, reference_lines
 from rift_env.scenario.intersection import IntersectionScenario
@@ -111,7 +111,13 @@ class RiftSimulation:
         return lines
 
     def observe(self, vehicle_id: int) -> dict[str, np.ndarray]:
+        """The nested observation of a vehicle (policies given to the env receive this layout)."""
         return observe(self.world, vehicle_id, self.reference_lines(vehicle_id), self.polylines)
+
+    def agent_observation(self, vehicle_id: int) -> dict[str, np.ndarray]:
+        """The observation in the configured ``observation_layout``, as the envs return it."""
+        obs = self.observe(vehicle_id)
+        return flatten_layout(obs) if self.config.observation_layout == "flat" else obs
 
     # --- actions -------------------------------------------------------------------------------
     def control(self, vehicle_id: int, action, action_type: str, agent: str) -> tuple[float, float]:

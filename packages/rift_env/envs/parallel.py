@@ -91,7 +91,7 @@ class RiftParallelEnv(ParallelEnv):
             self.episode_seed = int(self._seed_rng.integers(2**31 - 1))
         ids = self.sim.reset(self.episode_seed)
         self.agents = [agent_name(i) for i in ids]
-        observations = {agent_name(i): self.sim.observe(i) for i in ids}
+        observations = {agent_name(i): self.sim.agent_observation(i) for i in ids}
         infos = {agent_name(i): self._new_agent_info(i) for i in ids}
         if self.render_mode == "human":
             self.render()
@@ -119,7 +119,7 @@ class RiftParallelEnv(ParallelEnv):
         for agent in self.agents:
             vid = vehicle_of(agent)
             features = sim.step_features(vid, vid in crashed)
-            obs[agent] = sim.observe(vid)
+            obs[agent] = sim.agent_observation(vid)
             rewards[agent] = float(sim.reward_model(features))
             infos[agent] = sim.step_info(vid, features)
             released = events.released.get(vid)
@@ -150,7 +150,7 @@ class RiftParallelEnv(ParallelEnv):
 
     def _add_new_agent(self, vid: int, obs: dict, rewards: dict, terms: dict, truncs: dict, infos: dict) -> None:
         agent = agent_name(vid)
-        obs[agent] = self.sim.observe(vid)
+        obs[agent] = self.sim.agent_observation(vid)
         rewards[agent], terms[agent], truncs[agent] = 0.0, False, False
         infos[agent] = self._new_agent_info(vid)
 

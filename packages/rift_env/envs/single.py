@@ -74,7 +74,7 @@ class RiftGymEnv(gym.Env):
                 "selection": self.sim.world.cbvs[self.ego].selection.as_info()}
         if self.render_mode == "human":
             self.render()
-        return self.sim.observe(self.ego), info
+        return self.sim.agent_observation(self.ego), info
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
         if self._done or self.ego is None:
@@ -88,7 +88,7 @@ class RiftGymEnv(gym.Env):
         events = sim.advance(controls)
         crashed = {i for pair in events.collisions for i in pair}
         features = sim.step_features(self.ego, self.ego in crashed)
-        obs = sim.observe(self.ego)
+        obs = sim.agent_observation(self.ego)
         reward = float(sim.reward_model(features))
         info = sim.step_info(self.ego, features)
         release = events.released.get(self.ego)

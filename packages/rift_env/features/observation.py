@@ -48,8 +48,22 @@ POSITION_BOUND = 1000.0  # [m] bound of every frame-relative coordinate
 SPEED_BOUND = 100.0  # [m/s]
 
 
+def flatten_layout(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The "flat" layout: every array flattened to one dimension (row-major)."""
+    return {k: v.reshape(-1) for k, v in arrays.items()}
+
+
 def observation_space(cfg: EnvConfig) -> spaces.Dict:
     """The observation space for a config (the same object layout for every agent)."""
+    nested = nested_observation_space(cfg)
+    if cfg.observation_layout == "nested":
+        return nested
+    return spaces.Dict({k: spaces.Box(low, high, dtype=np.float32) for k, (low, high) in (
+        (k, (flatten_layout({"x": s.low})["x"], flatten_layout({"x": s.high})["x"])) for k, s in nested.items())})
+
+
+def nested_observation_space(cfg: EnvConfig) -> spaces.Dict:
+    """The observation space in the "nested" layout of SPEC section 5."""
     a, t, p, k = cfg.max_agents, cfg.history_frames, cfg.max_polylines, cfg.polyline_points
     r, n = cfg.max_reference_lines, cfg.reference_line_points
     f32 = np.float32
@@ -130,7 +144,7 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
         polylines: the scenario's map segments.
 
     Returns:
-        A dict matching :func:`observation_space`.
+        A dict matching :func:`nested_observation_space` (the envs flatten it for the "flat" layout).
     """
     cfg: EnvConfig = world.config
     ego = world.vehicle(vehicle_id)
@@ -196,8 +210,8 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
     ref[..., 2] = np.cos(ref_h)
     ref[..., 3] = np.sin(ref_h)
     ref[~valid] = 0.0
-    clip = np.float32(POSITION_BOUND)
-    return {
+    clip = np.float32(POSITION_BOUND)  # never reached on the scenarios' maps; keeps the space's promise
+    out = {
         "agent_history": np.clip(history, -clip, clip),
         "agent_history_mask": history_mask,
         "agent_mask": agent_mask,
@@ -210,3 +224,4 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
         "reference_lines_mask": lines.mask.astype(np.float32),
         "reference_line_points_mask": valid.astype(np.float32),
     }
+    return out

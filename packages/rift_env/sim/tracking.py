@@ -37,6 +37,8 @@ class TrackingGains:
     """Derivative gain [-]."""
     integral_limit: float = 3.0
     """Anti-windup bound on the integrated speed error [m]."""
+    integral_band: float = 1.0
+    """The speed error is integrated only while below this [m/s] (conditional anti-windup)."""
     speed_horizon_s: float = 1.0
     """The speed reference is the trajectory's mean speed over this first segment [s]."""
     aim_gain: float = 0.5
@@ -132,7 +134,9 @@ def track(x: np.ndarray, y: np.ndarray, heading: np.ndarray, speed: np.ndarray,
     origin = np.stack([x, y], axis=-1)
     v_ref = speed_reference(trajectory, origin, dt, gains.speed_horizon_s)
     error = v_ref - speed
-    integral = np.clip(state.integral + error * dt, -gains.integral_limit, gains.integral_limit)
+    integrating = np.abs(error) < gains.integral_band
+    integral = np.where(integrating, state.integral + error * dt, state.integral)
+    integral = np.clip(integral, -gains.integral_limit, gains.integral_limit)
     derivative = np.where(np.isnan(state.previous_error), 0.0, (error - np.nan_to_num(state.previous_error)) / dt)
     acc = gains.speed_kp * error + gains.speed_ki * integral + gains.speed_kd * derivative
     acc = np.clip(acc, -gains.max_acceleration, gains.max_acceleration)

@@ -108,8 +108,12 @@ class World:
         return self.vehicles[vehicle_id]
 
     # --- reset -----------------------------------------------------------------------------------
-    def reset(self, seed: int) -> None:
-        """Build a new scenario: the AV on a random approach and route, BVs spread over the road."""
+    def reset(self, seed: int, populate: bool = True) -> None:
+        """Build a new scenario: the AV on a random approach and route, BVs spread over the road.
+
+        With ``populate=False`` the road is left empty for a hand-built scene (:meth:`place`; the
+        first vehicle placed is the AV).
+        """
         self.rng = np.random.default_rng(seed)
         self.road = TrafficRoad(self.scenario.network, self.graph, np_random=np.random.RandomState(seed % 2**32))
         self.junction.reset()
@@ -117,6 +121,8 @@ class World:
         self.step_count, self.av_blocked_s, self.scenario_over, self.end_reason = 0, 0.0, False, None
         self._next_id = 0
         self._to_remove = []
+        if not populate:
+            return
         cfg = self.config
         entrances = self.scenario.entrance_lanes
         approach = entrances[int(self.rng.integers(len(entrances)))]
@@ -126,6 +132,24 @@ class World:
         self._add_vehicle(route, s_av, 0.8 * lane.speed_limit, role="av", params=DriverParams())
         self._spawn_initial_bvs()
         self.road.refresh_index()
+
+    def place(self, route: list[LaneIndex], s: float, speed: float, role: str = "bv",
+              params: DriverParams | None = None) -> RouteVehicle:
+        """Put a vehicle on ``route[0]`` at longitudinal position ``s`` (for hand-built scenes).
+
+        The first vehicle placed after ``reset(populate=False)`` must be the AV (``role="av"``).
+        """
+        if role not in ("av", "bv"):
+            raise ValueError(f"role must be 'av' or 'bv' (CBVs are selected, not placed), got {role!r}")
+        if (role == "av") != (self._next_id == AV_ID):
+            raise ValueError("place the AV first, and only once")
+        for lane in route:
+            if lane not in self.graph.lanes:
+                raise ValueError(f"unknown lane {lane!r} in route")
+        vehicle = self._add_vehicle(list(route), float(s), float(speed), role=role, params=params or DriverParams())
+        assert vehicle is not None
+        self.road.refresh_index()
+        return vehicle
 
     def _driver_params(self) -> DriverParams:
         cfg = self.config

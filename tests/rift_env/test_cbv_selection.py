@@ -1,0 +1,148 @@
+"""CBV selection (SPEC section 4) on hand-built scenes, release rules and the selection rate."""
+
+import numpy as np
+import pytest
+from rift_env.cbv.selection import interaction_points, select_cbvs
+from rift_env.config import EnvConfig
+from rift_env.sim.world import World
+
+AV_ROUTE = [("o0", "ir0", 0), ("ir0", "il2", 0), ("il2", "o2", 0)]  # straight through, x = 2
+BV_ROUTE = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]  # crossing, y = 2
+
+
+def scene(scenario, bv_s, **overrides):
+    cfg = EnvConfig(num_vehicles=0, **overrides)
+    world = World(cfg, scenario)
+    world.reset(0, populate=False)
+    world.place(AV_ROUTE, 125.0, 8.0, role="av")
+    bv = world.place(BV_ROUTE, bv_s, 8.0)
+    return world, bv
+
+
+def independent_min_difference(world, bv):
+    """min |D_bv - D_av| over the AV's route points, with brute-force lane-path distances."""
+    cfg, graph, av = world.config, world.graph, world.av
+    best = np.inf
+    path = graph.path(av.route)
+    for k in range(1, int(cfg.interaction_horizon / cfg.interaction_spacing) + 1):
+        d_av = k * cfg.interaction_spacing
+        d = av.s + d_av
+        lane_no = int(np.searchsorted(path.offsets, d, side="right") - 1)
+        lane, s = av.route[lane_no], d - path.offsets[lane_no]
+        p = graph.lanes[lane].position(s, 0.0)
+        rel = p - bv.position
+        dist = np.linalg.norm(rel)
+        if dist > cfg.interaction_max_distance or rel @ [np.cos(bv.heading), np.sin(bv.heading)] < np.cos(
+                np.radians(cfg.interaction_cone_deg)) * dist:
+            continue
+        for start in [bv.lane_index] + graph.side_lanes(bv.lane_index):
+            # walk the lane sequence by hand: start lane remainder + whole lanes + s on the goal lane
+            frontier = [(start, graph.lengths[start] - bv.s)]
+            if start == lane and s >= bv.s:
+                best = min(best, abs((s - bv.s) - d_av))
+            while frontier:
+                cur, cost = frontier.pop()
+                for nxt in graph.successors(cur):
+                    if nxt == lane:
+                        best = min(best, abs(cost + s - d_av))
+                    frontier.append((nxt, cost + graph.lengths[nxt]))
+    return best
+
+
+def test_bv_matching_the_av_within_delta_is_selected(scenario):
+    world, bv = scene(scenario, bv_s=129.0)  # both ~39 m from the crossing at (2, 2)
+    assert 10.0 <= np.linalg.norm(bv.position - world.av.position) <= 60.0
+    diff = independent_min_difference(world, bv)
+    assert diff < world.config.delta
+    new = world.select_new_cbvs()
+    assert new == [bv.vehicle_id]
+    sel = world.cbvs[bv.vehicle_id].selection
+    assert sel.distance_difference == pytest.approx(diff, abs=1e-9)
+    assert abs(sel.bv_distance - sel.av_distance) == pytest.approx(sel.distance_difference)
+    assert world.vehicle(bv.vehicle_id).role == "cbv"
+    # the CBV's route: A* path to the interaction point, extended to about cbv_route_length
+    assert sel.route[0] == bv.lane_index and sel.interaction_lane in sel.route
+    assert world.vehicle(bv.vehicle_id).route_remaining() >= world.config.cbv_route_length - 1.0 or \
+        not world.graph.successors(sel.route[-1])
+    info = sel.as_info()
+    assert set(info) >= {"interaction_point", "distance_difference", "route"}
+
+
+@pytest.mark.parametrize("bv_s, delta", [(129.0, 1e-3), (129.0, 2.0), (140.0, 15.0), (110.0, 15.0)])
+def test_selection_agrees_with_an_independent_computation(scenario, bv_s, delta):
+    world, bv = scene(scenario, bv_s=bv_s, delta=delta)
+    in_range = 10.0 <= np.linalg.norm(bv.position - world.av.position) <= 60.0
+    expected = in_range and independent_min_difference(world, bv) < delta
+    assert (world.select_new_cbvs() == [bv.vehicle_id]) == expected
+
+
+def test_bv_outside_the_distance_band_is_not_a_candidate(scenario):
+    world, bv = scene(scenario, bv_s=40.0)  # ~130 m away
+    assert world.cbv_candidates() == []
+    assert world.select_new_cbvs() == []
+
+
+def test_pure_selection_ranks_by_difference_then_distance(scenario):
+    world, bv = scene(scenario, bv_s=129.0)
+    other = world.place(BV_ROUTE, 120.0, 8.0)
+    candidates = world.cbv_candidates()
+    av = world.av
+    points = interaction_points(world.graph, av.route, av.s, 80.0, 4.0)
+    assert [p.av_distance for p in points[:3]] == [4.0, 8.0, 12.0]
+    sels = select_cbvs(world.graph, av.position, points, candidates, delta=15.0, max_distance=90.0, cone_deg=75.0,
+                       route_length=160.0, rng=np.random.default_rng(0))
+    diffs = [s.distance_difference for s in sels]
+    assert diffs == sorted(diffs) and {s.vehicle_id for s in sels} <= {bv.vehicle_id, other.vehicle_id}
+
+
+def test_release_on_collision_removes_and_never_reselects(scenario):
+    world, bv = scene(scenario, bv_s=129.0)
+    world.select_new_cbvs()
+    vid = bv.vehicle_id
+    blocker = world.place([("o1", "ir1", 0)], 140.0, 0.0)  # parked right ahead of the CBV
+    released = None
+    for _ in range(40):
+        events = world.advance({vid: (3.0, 0.0)} if vid in world.cbvs else {})
+        if vid in events.released:
+            released = events.released[vid]
+            break
+    assert released == "collision"
+    assert vid in world.vehicles  # still observable during this step ...
+    world.flush_removals()
+    assert vid not in world.vehicles  # ... then removed
+    assert blocker.vehicle_id not in world.vehicles  # the crashed BV leaves the road as well
+    assert vid in world.ever_cbv
+
+
+def test_release_on_route_end_hands_back_to_rule_based_driver(scenario):
+    world, bv = scene(scenario, bv_s=129.0)
+    world.select_new_cbvs()
+    vid = bv.vehicle_id
+    v = world.vehicle(vid)
+    v.route = [v.lane_index]  # the route now ends at the end of this lane, ~21 m ahead
+    released = None
+    for _ in range(60):
+        events = world.advance({vid: (0.0, 0.0)} if vid in world.cbvs else {})
+        released = events.released.get(vid, released)
+        if released:
+            break
+    assert released == "route_end"
+    assert world.vehicle(vid).role == "bv" and vid not in world.cbvs
+    for _ in range(5):
+        world.advance({})
+        assert all(c.vehicle_id != vid for c in world.cbv_candidates())
+
+
+def test_at_least_one_cbv_in_90_percent_of_20_default_episodes(scenario):
+    cfg = EnvConfig()
+    world = World(cfg, scenario)
+    selected = 0
+    for seed in range(20):
+        world.reset(seed)
+        ever = False
+        while not world.scenario_over and not ever:
+            world.advance({i: (0.0, 0.0) for i in world.cbvs})
+            ever = bool(world.ever_cbv)
+        selected += ever
+    print(f"episodes with a CBV: {selected}/20")
+    assert selected >= 18

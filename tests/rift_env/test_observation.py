@@ -1,0 +1,89 @@
+"""Observations (SPEC section 5)."""
+
+import numpy as np
+import pytest
+import rift_env
+from rift_env.features.observation import CATEGORY
+
+
+@pytest.fixture(scope="module")
+def env_and_obs():
+    env = rift_env.parallel_env()
+    obs, _ = env.reset(seed=11)
+    return env, obs[env.agents[0]]
+
+
+def test_observation_is_in_its_space_and_finite(env_and_obs):
+    env, obs = env_and_obs
+    space = env.observation_space(env.agents[0])
+    assert space.contains(obs)
+    assert all(np.all(np.isfinite(v)) for v in obs.values())
+
+
+def test_ego_row_is_the_cbv_in_its_own_frame(env_and_obs):
+    env, obs = env_and_obs
+    vid = int(env.agents[0].split("_")[1])
+    v = env.sim.world.vehicle(vid)
+    now = obs["agent_history"][0, -1]
+    np.testing.assert_allclose(now[:4], [0, 0, 1, 0], atol=1e-5)
+    np.testing.assert_allclose(now[4:6], [v.speed, 0.0], atol=1e-4)
+    np.testing.assert_allclose(now[6:], [v.LENGTH, v.WIDTH])
+    assert obs["agent_category"][0] == CATEGORY["cbv"] and obs["agent_mask"][0] == 1
+    np.testing.assert_allclose(obs["current_state"][0], v.speed, rtol=1e-6)
+
+
+def test_neighbours_are_sorted_within_the_radius_and_transformed(env_and_obs):
+    env, obs = env_and_obs
+    world = env.sim.world
+    vid = int(env.agents[0].split("_")[1])
+    ego = world.vehicle(vid)
+    rows = np.flatnonzero(obs["agent_mask"])
+    xy = obs["agent_history"][rows, -1, :2]
+    dist = np.linalg.norm(xy, axis=1)
+    assert np.all(np.diff(dist) >= -1e-4) and np.all(dist <= world.config.neighbour_radius + 1e-3)
+    expected = sum(1 for v in world.road.vehicles if v is not ego
+                   and np.linalg.norm(v.position - ego.position) <= world.config.neighbour_radius)
+    assert len(rows) == 1 + min(expected, world.config.max_agents - 1)
+    # an independent transform of the nearest neighbour
+    others = sorted((v for v in world.road.vehicles if v is not ego), key=lambda v: np.linalg.norm(v.position - ego.position))
+    nb = others[0]
+    c, s = np.cos(ego.heading), np.sin(ego.heading)
+    d = nb.position - ego.position
+    np.testing.assert_allclose(xy[1], [c * d[0] + s * d[1], -s * d[0] + c * d[1]], atol=1e-3)
+    assert obs["agent_category"][1] == CATEGORY[nb.role]
+    assert np.all(obs["agent_history"][rows[-1] + 1:] == 0) and np.all(obs["agent_history_mask"][rows[-1] + 1:] == 0)
+
+
+def test_history_frames_are_aligned_in_time(env_and_obs):
+    env, obs = env_and_obs
+    world = env.sim.world
+    mask = obs["agent_history_mask"][0]
+    assert mask[-1] == 1
+    vid = int(env.agents[0].split("_")[1])
+    frames = list(world.history[vid])
+    assert mask.sum() == min(len(frames), world.config.history_frames)
+    # the frame one step back is the previous recorded pose
+    prev = frames[-2]
+    ego = world.vehicle(vid)
+    c, s = np.cos(ego.heading), np.sin(ego.heading)
+    d = np.array(prev[1:3]) - ego.position
+    np.testing.assert_allclose(obs["agent_history"][0, -2, :2], [c * d[0] + s * d[1], -s * d[0] + c * d[1]], atol=1e-4)
+
+
+def test_map_segments_route_flags_and_reference_lines(env_and_obs):
+    env, obs = env_and_obs
+    cfg = env.config
+    m = obs["map_mask"] > 0
+    assert m.sum() > 10
+    pts = obs["map"][m, :, :2]
+    assert np.all(np.linalg.norm(pts, axis=-1).min(axis=1) <= cfg.map_radius + 1e-3)
+    assert np.any(obs["map"][m, 0, 5] == 1) and np.any(obs["map"][m, 0, 5] == 0)  # on and off the route
+    assert np.all(obs["map"][~m] == 0)
+    np.testing.assert_allclose(np.hypot(obs["map"][m, :, 2], obs["map"][m, :, 3]), 1.0, atol=1e-5)
+    lines = obs["reference_lines"]
+    first = lines[0, 0, :2]
+    assert np.linalg.norm(first) < 3.0  # the first line starts at the CBV's projection
+    assert obs["reference_lines_mask"][0] == 1
+    valid = obs["reference_line_points_mask"][0] > 0
+    steps = np.linalg.norm(np.diff(lines[0, valid, :2], axis=0), axis=1)
+    np.testing.assert_allclose(steps, 1.0, atol=1e-4)  # float32 of 1 m spacing

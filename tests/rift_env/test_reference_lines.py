@@ -1,0 +1,90 @@
+"""Reference lines (SPEC section 3)."""
+
+import numpy as np
+import pytest
+from rift_env.road.reference_lines import reference_lines
+
+KW = dict(max_lines=4, n_points=120, spacing=1.0, merge_distance=0.5)
+
+
+def line_points(lines, r):
+    return lines.points[r][lines.point_mask[r]]
+
+
+def test_spacing_is_exactly_one_metre_across_lane_joints(scenario):
+    graph = scenario.graph
+    # Inner lane of arm 0 close to the junction, turning left: straight -> arc -> straight joints.
+    route = [("o0", "ir0", 0), ("ir0", "il1", 0), ("il1", "o1", 0)]
+    position = graph.lanes[route[0]].position(100.0, 0.0)
+    lines = reference_lines(graph, route[0], position, route, **KW)
+    pts = line_points(lines, 0)
+    assert len(pts) == 120
+    spacing = np.linalg.norm(np.diff(pts[:, :2], axis=0), axis=1)
+    assert np.max(np.abs(spacing - 1.0)) < 1e-6
+    # the line really crosses both joints
+    arc = graph.lanes[route[1]]
+    local = np.array([arc.local_coordinates(p) for p in pts[:, :2]])
+    on_arc = (local[:, 0] > 0) & (local[:, 0] < arc.length) & (np.abs(local[:, 1]) < 1e-6)
+    assert on_arc.sum() > 20 and on_arc[0] == False and on_arc[-1] == False  # noqa: E712
+
+
+def test_headings_are_continuous_and_unit(scenario):
+    graph = scenario.graph
+    route = [("o2", "ir2", 1), ("ir2", "il1", 0), ("il1", "o1", 1)]  # right turn, radius 10 m
+    position = graph.lanes[route[0]].position(130.0, 0.0)
+    lines = reference_lines(graph, route[0], position, route, **KW)
+    pts = line_points(lines, 0)
+    assert np.allclose(np.hypot(pts[:, 2], pts[:, 3]), 1.0)
+    heading = np.unwrap(np.arctan2(pts[:, 3], pts[:, 2]))
+    # a 1 m chord on the 10 m radius turns the heading by 2 arcsin(1/20) at most
+    assert np.max(np.abs(np.diff(heading))) < 2 * np.arcsin(1 / 20) + 1e-9
+    assert abs(heading[-1] - heading[0]) == pytest.approx(np.pi / 2, abs=1e-6)
+    # heading matches the direction of travel between points
+    chord = np.arctan2(np.diff(pts[:, 1]), np.diff(pts[:, 0]))
+    assert np.max(np.abs(np.angle(np.exp(1j * (chord - heading[:-1]))))) < 0.06
+
+
+def test_two_lines_on_a_two_lane_approach_and_mask(scenario):
+    graph = scenario.graph
+    route = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]  # straight from the inner lane
+    position = graph.lanes[route[0]].position(40.0, 0.3)
+    lines = reference_lines(graph, route[0], position, route, **KW)
+    assert lines.mask.tolist() == [True, True, False, False]
+    assert lines.lanes[0][0] == ("o1", "ir1", 0) and lines.lanes[1][0] == ("o1", "ir1", 1)
+    assert np.all(lines.point_mask[:2]) and not np.any(lines.point_mask[2:])
+    assert np.all(lines.points[2:] == 0.0)
+    # both lines start at the vehicle's projection onto their lane
+    for r in range(2):
+        lane = graph.lanes[lines.lanes[r][0]]
+        s, lat = lane.local_coordinates(lines.points[r, 0, :2])
+        assert abs(lat) < 1e-9 and s == pytest.approx(40.0)
+    # 4 m apart, parallel
+    assert np.allclose(np.linalg.norm(lines.points[0, :, :2] - lines.points[1, :, :2], axis=1), 4.0)
+
+
+def test_lane_change_option_that_cannot_follow_the_route_is_dropped(scenario):
+    graph = scenario.graph
+    route = [("o0", "ir0", 1), ("ir0", "il3", 0), ("il3", "o3", 1)]  # right turn from the outer lane
+    position = graph.lanes[route[0]].position(100.0, 0.0)
+    lines = reference_lines(graph, route[0], position, route, **KW)
+    assert lines.mask.tolist() == [True, False, False, False]
+
+
+def test_near_duplicates_are_merged(scenario):
+    graph = scenario.graph
+    route = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]
+    position = graph.lanes[route[0]].position(40.0, 0.0)
+    merged = reference_lines(graph, route[0], position, route, **{**KW, "merge_distance": 4.5})
+    assert merged.mask.tolist() == [True, False, False, False]  # the parallel line (4 m away) merged
+    kept = reference_lines(graph, route[0], position, route, **{**KW, "merge_distance": 3.5})
+    assert kept.mask.sum() == 2
+
+
+def test_line_ends_with_the_route(scenario):
+    graph = scenario.graph
+    route = [("il3", "o3", 0)]
+    position = graph.lanes[route[0]].position(100.0, 0.0)
+    lines = reference_lines(graph, route[0], position, route, **KW)
+    n = lines.point_mask[0].sum()
+    assert n == 51  # points at s = 100 ... 150
+    assert lines.points[0, n - 1, 0] == pytest.approx(graph.end_point(route[0])[0])
