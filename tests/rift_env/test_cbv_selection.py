@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from rift_env.cbv.selection import interaction_points, select_cbvs
 from rift_env.config import EnvConfig
 from rift_env.sim.world import World

@@ -5,8 +5,9 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-import rift_env
 from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+import rift_env
 from rift_env.envs.core import agent_name
 
 

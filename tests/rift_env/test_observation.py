@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 import rift_env
 from rift_env.features.observation import CATEGORY
 

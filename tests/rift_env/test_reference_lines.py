@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from rift_env.road.reference_lines import reference_lines
 
 KW = dict(max_lines=4, n_points=120, spacing=1.0, merge_distance=0.5)

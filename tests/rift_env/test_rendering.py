@@ -1,5 +1,6 @@
 import gymnasium as gym
 import numpy as np
+
 import rift_env  # noqa: F401
 
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from rift_env.rewards import STYLES, RewardModel, RewardWeights, StepFeatures
 
 

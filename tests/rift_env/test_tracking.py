@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
+
 from rift_env.road.geometry import LanePath
 from rift_env.sim.kinematics import bicycle_step
 from rift_env.sim.tracking import TrackingGains, TrackingState, track
@@ -61,6 +62,7 @@ def closed_loop(path_points: np.ndarray, speed_profile, start_speed: float, step
 def test_straight_reference_at_10_mps_speed_error_below_0_2_after_3_s():
     pts = np.stack([np.linspace(0, 400, 4001), np.zeros(4001)], axis=1)
     speeds, lateral = closed_loop(pts, lambda t: 10.0, start_speed=5.0, steps=100)
+    print(f"straight, 10 m/s from 5 m/s: max speed error after 3 s {np.max(np.abs(speeds[30:] - 10.0)):.3f} m/s")
     assert np.max(np.abs(speeds[30:] - 10.0)) < 0.2
     assert np.max(lateral) < 1e-6
 
@@ -72,6 +74,8 @@ def test_left_turn_lane_at_8_mps_lateral_error_below_0_5(scenario):
     d = np.arange(100.0, path.length, 0.05)
     pts = path.positions(d)
     speeds, lateral = closed_loop(pts, lambda t: 8.0, start_speed=8.0, steps=120)  # 96 m: through the turn
+    print(f"left turn at 8 m/s: max lateral error {np.max(lateral):.3f} m, max speed error "
+          f"{np.max(np.abs(speeds - 8.0)):.3f} m/s")
     assert np.max(lateral) < 0.5
     assert np.max(np.abs(speeds - 8.0)) < 0.3
 

@@ -14,8 +14,10 @@ from rift_env.config import EnvConfig, IntersectionConfig
 from rift_env.envs.actions import trajectory_to_world, validate_continuous, validate_trajectory
 from rift_env.features.observation import MapPolylines, flatten_layout, observe
 from rift_env.rewards import RewardModel, StepFeatures
+from rift_env.road.drivable import DrivableArea
 from rift_env.road.reference_lines import ReferenceLines, reference_lines
 from rift_env.scenario.intersection import IntersectionScenario
+from rift_env.sim.forward import ForwardConfig, RolloutResult, SceneSnapshot, forward_simulate
 from rift_env.sim.tracking import TrackingGains, TrackingState, track
 from rift_env.sim.world import AV_ID, StepEvents, World
 
@@ -43,6 +45,11 @@ def _scenario(config: IntersectionConfig) -> IntersectionScenario:
 
 
 @lru_cache(maxsize=8)
+def _drivable(config: IntersectionConfig) -> DrivableArea:
+    return DrivableArea.build(_scenario(config).graph)
+
+
+@lru_cache(maxsize=8)
 def _polylines(config: IntersectionConfig, segment_length: float, n_points: int) -> MapPolylines:
     return MapPolylines.build(_scenario(config).graph, segment_length, n_points)
 
@@ -59,6 +66,7 @@ class RiftSimulation:
         self.scenario = _scenario(config.scenario_config)
         self.graph = self.scenario.graph
         self.polylines = _polylines(config.scenario_config, config.polyline_length, config.polyline_points)
+        self.drivable = _drivable(config.scenario_config)
         self.world = World(config, self.scenario)
         self.reward_model = RewardModel(config.reward_style)
         self.gains = TrackingGains(max_acceleration=config.max_acceleration, max_steering=config.max_steering)
@@ -161,16 +169,40 @@ class RiftSimulation:
         return float(wrap_angle(frames[-1 - lag][3] - frames[-2 - lag][3]) / self.config.dt)
 
     def is_offroad(self, vehicle_id: int) -> bool:
-        """Whether the vehicle's centre lies outside every lane near it (exact lane geometry)."""
-        v = self.world.vehicle(vehicle_id)
-        lanes = [v.lane_index] + self.graph.side_lanes(v.lane_index) + self.graph.successors(v.lane_index) \
-            + self.graph.predecessors(v.lane_index)
-        for idx in lanes:
-            lane = self.graph.lanes[idx]
-            s, r = lane.local_coordinates(v.position)
-            if 0.0 <= s <= lane.length and abs(r) <= lane.width_at(s) / 2.0:
-                return False
-        return True
+        """Whether the vehicle's centre lies outside the drivable area (exact lane geometry)."""
+        return not bool(self.drivable.is_drivable(self.world.vehicle(vehicle_id).position[None])[0])
+
+    # --- forward simulation ----------------------------------------------------------------------
+    def snapshot(self, vehicle_id: int) -> SceneSnapshot:
+        """The scene around a CBV, copied out of the world."""
+        world = self.world
+        ego = world.vehicle(vehicle_id)
+        others = [v for v in world.road.vehicles if v is not ego and v.vehicle_id not in world._to_remove]
+        neighbours = np.array([[v.position[0], v.position[1], v.heading, v.speed, v.action["acceleration"],
+                                v.action["steering"]] for v in others], dtype=np.float64).reshape(-1, 6)
+        sizes = np.array([[v.LENGTH, v.WIDTH] for v in others], dtype=np.float64).reshape(-1, 2)
+        state = world.cbvs.get(vehicle_id)
+        tracking = state.tracking.copy() if state is not None else TrackingState.zeros(1)
+        return SceneSnapshot(ego=np.array([ego.position[0], ego.position[1], ego.heading, ego.speed]),
+                             ego_size=np.array([ego.LENGTH, ego.WIDTH]), ego_yaw_rate=self.yaw_rate(vehicle_id),
+                             tracking=tracking, neighbours=neighbours, neighbour_size=sizes, dt=self.config.dt)
+
+    def forward_simulate(self, vehicle_id: int, trajectories, horizon: int = 40, gamma: float = 0.98,
+                         inflation: float = 1.1, line_of=None, agent: str = "the vehicle") -> RolloutResult:
+        """Roll out vehicle-frame candidate trajectories ``(G, T, 2 | 6)`` of a vehicle (SPEC section 7)."""
+        cfg, v = self.config, self.world.vehicle(vehicle_id)
+        arr = np.asarray(trajectories, dtype=np.float64)
+        if arr.ndim != 3:
+            raise ValueError(f"trajectories of {agent} must have shape (G, T, 2 | 6), got {arr.shape}")
+        world_traj = np.stack([trajectory_to_world(validate_trajectory(f"{agent} (candidate {k})", arr[k],
+                                                                       arr.shape[1]), v.position, v.heading)
+                               for k in range(arr.shape[0])])
+        lines = self.reference_lines(vehicle_id)
+        return forward_simulate(self.snapshot(vehicle_id), world_traj, lines.points, lines.point_mask, lines.mask,
+                                self.drivable, self.reward_model,
+                                ForwardConfig(horizon=horizon, gamma=gamma, inflation=inflation,
+                                              neighbour_radius=cfg.neighbour_radius),
+                                self.gains, line_of=line_of)
 
     def step_features(self, vehicle_id: int, collided: bool) -> StepFeatures:
         """Features of the real step of a CBV against its nearest reference line."""

@@ -12,12 +12,12 @@ from rift_env.config import EnvConfig, make_config
 from rift_env.envs.actions import action_space
 from rift_env.envs.core import RiftSimulation, agent_name, vehicle_of
 from rift_env.features.observation import observation_space
-from rift_env.render.renderer import Renderer
+from rift_env.render.renderer import Renderer, RenderingMixin
 
 RENDER_MODES = ("human", "rgb_array")
 
 
-class RiftParallelEnv(ParallelEnv):
+class RiftParallelEnv(RenderingMixin, ParallelEnv):
     """AV-centric closed-loop traffic whose critical background vehicles are the agents.
 
     ## Description
@@ -68,6 +68,9 @@ class RiftParallelEnv(ParallelEnv):
         self._seed_rng = np.random.default_rng()
         self._renderer: Renderer | None = None
         self.episode_seed: int | None = None
+        self.fast_forward_frames: list[np.ndarray] = []
+        """In "rgb_array" mode, the frames of the steps the last ``reset``/``step`` advanced on its own
+        (no CBV yet), oldest first; ``render()`` gives the frame after them."""
 
     # --- spaces (one cached object per agent) ----------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Space:
@@ -89,6 +92,7 @@ class RiftParallelEnv(ParallelEnv):
             self.episode_seed = int(seed)
         else:
             self.episode_seed = int(self._seed_rng.integers(2**31 - 1))
+        self.fast_forward_frames = []
         ids = self.sim.reset(self.episode_seed)
         self.agents = [agent_name(i) for i in ids]
         observations = {agent_name(i): self.sim.agent_observation(i) for i in ids}
@@ -111,6 +115,7 @@ class RiftParallelEnv(ParallelEnv):
         if missing:
             raise ValueError(f"no action given for agent(s) {missing}")
         sim, world = self.sim, self.sim.world
+        self.fast_forward_frames = []
         controls = {vehicle_of(a): sim.control(vehicle_of(a), actions[a], self.config.action_type, a)
                     for a in self.agents}
         events = sim.advance(controls)
@@ -133,6 +138,10 @@ class RiftParallelEnv(ParallelEnv):
         if not remaining and not world.scenario_over:
             world.flush_removals()
             while not world.cbvs and not world.scenario_over:
+                if self.render_mode == "rgb_array":
+                    self.fast_forward_frames.append(self.render())
+                elif self.render_mode == "human":
+                    self.render()
                 idle = sim.advance({})
                 for vid in idle.new_cbvs:
                     self._add_new_agent(vid, obs, rewards, terms, truncs, infos)
@@ -153,19 +162,6 @@ class RiftParallelEnv(ParallelEnv):
         obs[agent] = self.sim.agent_observation(vid)
         rewards[agent], terms[agent], truncs[agent] = 0.0, False, False
         infos[agent] = self._new_agent_info(vid)
-
-    # --- forward simulation, rendering --------------------------------------------------------------
-    def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            return None
-        if self._renderer is None:
-            self._renderer = Renderer(self.sim, mode=self.render_mode)
-        return self._renderer.render()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
 
     @property
     def unwrapped(self) -> RiftParallelEnv:

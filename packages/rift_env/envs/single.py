@@ -5,19 +5,18 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from rift_env.config import EnvConfig, make_config
 from rift_env.envs.actions import action_space
 from rift_env.envs.core import RiftSimulation
 from rift_env.features.observation import observation_space
 from rift_env.policies import ReferenceLineFollower
-from rift_env.render.renderer import Renderer
+from rift_env.render.renderer import Renderer, RenderingMixin
 
 RENDER_MODES = ("human", "rgb_array")
 
 
-class RiftGymEnv(gym.Env):
+class RiftGymEnv(RenderingMixin, gym.Env):
     """A single critical background vehicle (CBV) in AV-centric closed-loop traffic.
 
     ## Description
@@ -102,16 +101,3 @@ class RiftGymEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, info
-
-    def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        if self._renderer is None:
-            self._renderer = Renderer(self.sim, mode=self.render_mode)
-        return self._renderer.render()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None

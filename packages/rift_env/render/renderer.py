@@ -9,6 +9,7 @@ planned trajectory as dots and its executed path as a trail. ``rgb_array`` frame
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 
@@ -79,3 +80,26 @@ class Renderer:
         if self.screen is not None:
             pygame.display.quit()
             self.screen = None
+
+
+class RenderingMixin:
+    """``render()`` and ``close()`` for an env holding ``sim`` and ``render_mode``."""
+
+    sim: object
+    render_mode: str | None
+    _renderer: Renderer | None = None
+
+    def render(self) -> np.ndarray | None:
+        """The current frame (``rgb_array``), or draw the window (``human``); None without a render mode."""
+        if self.render_mode is None:
+            warnings.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'",
+                          stacklevel=2)
+            return None
+        if self._renderer is None:
+            self._renderer = Renderer(self.sim, mode=self.render_mode)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

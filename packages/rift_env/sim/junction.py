@@ -28,7 +28,8 @@ from rift_env.sim.vehicles import RouteVehicle
 CONFLICT_DISTANCE = 3.0  # [m] junction lanes closer than this conflict
 DECISION_BRAKING = 3.5  # [m/s2] a vehicle requests its lane when it could still stop at this deceleration ...
 DECISION_MARGIN = 6.0  # [m] ... plus this margin
-EXTERNAL_ENTRY_DISTANCE = 15.0  # [m] an external vehicle this close to an entry holds the lane it approaches
+EXTERNAL_ENTRY_DISTANCE = 15.0  # [m] an external vehicle this close to an entry holds the lane it approaches,
+EXTERNAL_ENTRY_TIME = 3.0  # [s] ... or this close in time at its current speed
 STOP_BEFORE_ENTRY = 3.0  # [m] a vehicle without a grant stops its centre this far before the entry
 
 
@@ -113,7 +114,8 @@ class JunctionManager:
                 held.append(v.lane_index)
             else:
                 lane, distance = self._next_junction_lane(v)
-                if lane is not None and distance < EXTERNAL_ENTRY_DISTANCE and v.speed > 0.5:
+                reach = max(EXTERNAL_ENTRY_DISTANCE, EXTERNAL_ENTRY_TIME * v.speed)
+                if lane is not None and distance < reach and v.speed > 0.5:
                     held.append(lane)
         for v in vehicles:
             v.stop_distance, v.yield_to = None, None
