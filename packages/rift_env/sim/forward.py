@@ -24,9 +24,9 @@ import numpy as np
 
 from rift_env.rewards import RewardModel, StepFeatures
 from rift_env.road.drivable import DrivableArea
-from rift_env.sim.collision import boxes_overlap
-from rift_env.sim.kinematics import VEHICLE_LENGTH, VEHICLE_WIDTH, bicycle_step
-from rift_env.sim.tracking import TrackingGains, TrackingState, track
+from rift_env.sim.kernels import forecast, line_errors, nearest_lines, rollout, rollout_collisions
+from rift_env.sim.kinematics import VEHICLE_LENGTH, VEHICLE_WIDTH
+from rift_env.sim.tracking import TrackingGains, TrackingState, gains_array
 
 MAX_HORIZON = 80
 
@@ -127,56 +127,6 @@ def discounted_returns(rewards: np.ndarray, collision: np.ndarray, gamma: float)
     return (rewards * alive * discount).sum(axis=1)
 
 
-def forecast_neighbours(neighbours: np.ndarray, horizon: int, dt: float, length: np.ndarray) -> np.ndarray:
-    """Constant acceleration and steering, speed clamped at 0: ``(N, H+1, 4)``."""
-    out = np.empty((len(neighbours), horizon + 1, 4))
-    x, y, h, v = (neighbours[:, k].astype(np.float64) for k in range(4))
-    acc, steer = neighbours[:, 4], neighbours[:, 5]
-    out[:, 0] = np.stack([x, y, h, v], axis=1)
-    for t in range(horizon):
-        x, y, h, v = bicycle_step(x, y, h, v, acc, steer, dt, length)
-        v = np.maximum(v, 0.0)
-        out[:, t + 1] = np.stack([x, y, h, v], axis=1)
-    return out
-
-
-def line_errors(xy: np.ndarray, heading: np.ndarray, lines: np.ndarray, line_valid: np.ndarray,
-                line_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Lateral offset and heading error of rollout states against each candidate's reference line.
-
-    Args:
-        xy: ``(G, H, 2)``; heading: ``(G, H)``.
-        lines: ``(R, P, 4)`` world-frame reference lines; line_valid: ``(R, P)`` point mask.
-        line_of: ``(G,)`` line index per candidate.
-    """
-    pts = lines[line_of]  # [G, P, 4]
-    valid = line_valid[line_of]  # [G, P]
-    d = xy[:, :, None, :] - pts[:, None, :, :2]  # [G, H, P, 2]
-    dist2 = np.einsum("ghpc,ghpc->ghp", d, d)
-    dist2 = np.where(valid[:, None, :], dist2, np.inf)
-    k = np.argmin(dist2, axis=2)  # [G, H] nearest point
-    g = np.arange(xy.shape[0])[:, None]
-    near = pts[g, k]  # [G, H, 4]
-    dx = xy - near[..., :2]
-    offset = -near[..., 3] * dx[..., 0] + near[..., 2] * dx[..., 1]
-    error = wrap(heading - np.arctan2(near[..., 3], near[..., 2]))
-    return offset, error
-
-
-def nearest_line(trajectories: np.ndarray, lines: np.ndarray, line_valid: np.ndarray,
-                 line_mask: np.ndarray) -> np.ndarray:
-    """Per candidate, the valid reference line closest on average to its points: ``(G,)``."""
-    pts = trajectories[:, :, :2]  # [G, T, 2]
-    best = np.zeros(len(pts), dtype=np.int64)
-    best_cost = np.full(len(pts), np.inf)
-    for r in np.flatnonzero(line_mask):
-        line = lines[r, line_valid[r], :2]
-        d = np.linalg.norm(pts[:, :, None, :] - line[None, None], axis=-1).min(axis=2).mean(axis=1)
-        better = d < best_cost
-        best[better], best_cost[better] = r, d[better]
-    return best
-
-
 def forward_simulate(snapshot: SceneSnapshot, trajectories: np.ndarray, lines: np.ndarray, line_valid: np.ndarray,
                      line_mask: np.ndarray, drivable: DrivableArea, reward_model: RewardModel,
                      config: ForwardConfig = ForwardConfig(), gains: TrackingGains | None = None,
@@ -208,7 +158,9 @@ def forward_simulate(snapshot: SceneSnapshot, trajectories: np.ndarray, lines: n
         raise ValueError("at least one valid reference line is needed")
     g_count, horizon, dt = traj.shape[0], config.horizon, snapshot.dt
     if line_of is None:
-        line_of = nearest_line(traj, lines, line_valid, line_mask)
+        line_of = nearest_lines(np.ascontiguousarray(traj), np.ascontiguousarray(lines, dtype=np.float64),
+                                np.ascontiguousarray(line_valid, dtype=np.bool_),
+                                np.ascontiguousarray(line_mask, dtype=np.bool_), 8)
     line_of = np.asarray(line_of, dtype=np.int64)
     if line_of.shape != (g_count,) or not np.all(line_mask[line_of]):
         raise ValueError("line_of must give a valid reference line index for every candidate")
@@ -217,21 +169,14 @@ def forward_simulate(snapshot: SceneSnapshot, trajectories: np.ndarray, lines: n
     near = np.linalg.norm(snapshot.neighbours[:, :2] - snapshot.ego[:2], axis=1) <= config.neighbour_radius
     nb = snapshot.neighbours[near]
     nb_size = snapshot.neighbour_size[near]
-    nb_states = forecast_neighbours(nb, horizon, dt, nb_size[:, 0])  # [N, H+1, 4]
+    nb_states = forecast(np.ascontiguousarray(nb, dtype=np.float64), horizon, float(dt),
+                         np.ascontiguousarray(nb_size[:, 0], dtype=np.float64))  # [N, H+1, 4]
 
-    # --- the CBV, vectorised over candidates ---------------------------------------------------------
-    states = np.empty((g_count, horizon + 1, 4))
-    states[:, 0] = snapshot.ego
-    acc_log = np.empty((g_count, horizon))
-    x, y, h, v = (np.full(g_count, float(c)) for c in snapshot.ego)
-    tracking = TrackingState(np.repeat(snapshot.tracking.integral, g_count),
-                             np.repeat(snapshot.tracking.previous_error, g_count))
+    # --- the CBV: compiled loop over candidates and steps ------------------------------------------
     length, width = float(snapshot.ego_size[0]), float(snapshot.ego_size[1])
-    for t in range(horizon):
-        acc, steer, tracking = track(x, y, h, v, traj[:, t:], tracking, dt, gains, length)
-        x, y, h, v = bicycle_step(x, y, h, v, acc, steer, dt, length)
-        acc_log[:, t] = acc
-        states[:, t + 1, 0], states[:, t + 1, 1], states[:, t + 1, 2], states[:, t + 1, 3] = x, y, h, v
+    states, acc_log = rollout(np.ascontiguousarray(snapshot.ego, dtype=np.float64), np.ascontiguousarray(traj),
+                              float(snapshot.tracking.integral[0]), float(snapshot.tracking.previous_error[0]),
+                              float(dt), gains_array(gains), length, horizon)
 
     # --- per-step features on the rollout ------------------------------------------------------------
     nxt = states[:, 1:]  # [G, H, 4]
@@ -240,22 +185,13 @@ def forward_simulate(snapshot: SceneSnapshot, trajectories: np.ndarray, lines: n
     yaw_acc = (yaw_rate - prev_yaw) / dt
     lat_acc = nxt[..., 3] * yaw_rate  # speed after the step, as in the closed loop's features
     if len(nb):
-        f = config.inflation
-        ego_b = nxt[:, :, None, :]  # [G, H, 1, 4]
-        nb_b = nb_states[None, :, 1:, :].transpose(0, 2, 1, 3)  # [1, H, N, 4]
-        reach = (np.hypot(length, width) + np.hypot(nb_size[:, 0], nb_size[:, 1])) * f / 2.0  # [N]
-        close = np.linalg.norm(ego_b[..., :2] - nb_b[..., :2], axis=-1) <= reach  # [G, H, N]
-        hit = np.zeros(close.shape, dtype=bool)
-        if np.any(close):
-            gi, ti, ni = np.nonzero(close)
-            a, b = nxt[gi, ti], nb_states[ni, ti + 1]
-            hit[gi, ti, ni] = boxes_overlap(a[:, 0], a[:, 1], a[:, 2], length * f, width * f,
-                                            b[:, 0], b[:, 1], b[:, 2], nb_size[ni, 0] * f, nb_size[ni, 1] * f)
-        collision = hit.any(axis=2)
+        collision = rollout_collisions(states, length, width, nb_states, np.ascontiguousarray(nb_size[:, 0]),
+                                       np.ascontiguousarray(nb_size[:, 1]), float(config.inflation))
     else:
         collision = np.zeros((g_count, horizon), dtype=bool)
     offroad = ~drivable.is_drivable(nxt[..., :2])
-    offset, error = line_errors(nxt[..., :2], nxt[..., 2], lines, line_valid, line_of)
+    offset, error = line_errors(states, np.ascontiguousarray(lines, dtype=np.float64),
+                                np.ascontiguousarray(line_valid, dtype=np.bool_), line_of)
     features = StepFeatures(collision=collision, offroad=offroad, speed=nxt[..., 3],
                             acceleration=np.hypot(acc_log, lat_acc), yaw_acceleration=yaw_acc,
                             heading_error=error, lateral_offset=offset)

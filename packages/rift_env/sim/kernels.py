@@ -1,0 +1,253 @@
+"""Compiled inner loops (numba) of trajectory tracking, the bicycle model and rollouts.
+
+These are the only implementations of the tracking controller and of the rollout loop: closed-loop
+execution (:func:`rift_env.sim.tracking.track`) and forward simulation
+(:func:`rift_env.sim.forward.forward_simulate`) both call them, so a candidate's first rolled-out state
+is the closed loop's next state. The maths is documented in :mod:`rift_env.sim.tracking` and
+:mod:`rift_env.sim.kinematics`; here it is written once per vehicle and step, in loops that numba
+compiles (cached on disk after the first call).
+
+``gains`` is a float64 array in the order of :data:`GAIN_FIELDS`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+GAIN_FIELDS = ("speed_kp", "speed_ki", "speed_kd", "integral_limit", "integral_band", "speed_horizon_s",
+               "aim_gain", "aim_offset", "aim_min", "aim_max", "max_acceleration", "max_steering")
+MAX_SPEED = 40.0  # [m/s] highway-env Vehicle.MAX_SPEED
+MIN_SPEED = -40.0  # [m/s] highway-env Vehicle.MIN_SPEED
+
+
+@numba.njit(cache=True, inline="always")
+def _clip(x, lo, hi):
+    return min(max(x, lo), hi)
+
+
+@numba.njit(cache=True)
+def bicycle_scalar(x, y, h, v, acc, steer, dt, length):
+    """highway-env's ``Vehicle.step`` for one vehicle (see :mod:`rift_env.sim.kinematics`)."""
+    if v > MAX_SPEED:
+        acc = min(acc, MAX_SPEED - v)
+    elif v < MIN_SPEED:
+        acc = max(acc, MIN_SPEED - v)
+    beta = math.atan(0.5 * math.tan(steer))
+    x_new = x + v * math.cos(h + beta) * dt
+    y_new = y + v * math.sin(h + beta) * dt
+    h_new = h + v * math.sin(beta) / (0.5 * length) * dt
+    return x_new, y_new, h_new, v + acc * dt
+
+
+@numba.njit(cache=True)
+def track_scalar(x, y, h, v, traj, start, integral, prev_error, dt, gains, length):
+    """Tracking commands of one vehicle following ``traj[start:]`` (``(T, C)`` world frame).
+
+    Returns ``(acceleration, steering, integral, error)``.
+    """
+    n = traj.shape[0] - start
+    channels = traj.shape[1]
+    kp, ki, kd = gains[0], gains[1], gains[2]
+    limit, band, horizon_s = gains[3], gains[4], gains[5]
+    aim_gain, aim_offset, aim_min, aim_max = gains[6], gains[7], gains[8], gains[9]
+    max_acc, max_steer = gains[10], gains[11]
+
+    # speed reference: mean speed over the first horizon_s of the trajectory
+    k = max(1, min(n, int(round(horizon_s / dt))))
+    if channels >= 6:
+        total = 0.0
+        for i in range(k):
+            total += math.hypot(traj[start + i, 4], traj[start + i, 5])
+        v_ref = total / k
+    else:
+        px, py, path = x, y, 0.0
+        for i in range(k):
+            qx, qy = traj[start + i, 0], traj[start + i, 1]
+            path += math.hypot(qx - px, qy - py)
+            px, py = qx, qy
+        v_ref = path / (k * dt)
+    error = v_ref - v
+    if abs(error) < band:
+        integral = integral + error * dt
+    integral = _clip(integral, -limit, limit)
+    derivative = 0.0 if math.isnan(prev_error) else (error - prev_error) / dt
+    acc = _clip(kp * error + ki * integral + kd * derivative, -max_acc, max_acc)
+    acc = max(acc, -max(v, 0.0) / dt)  # brake to a stop, never reverse
+
+    # aim point at path length aim_d along [position, traj[start], traj[start + 1], ...]
+    aim_d = _clip(aim_gain * max(v, 0.0) + aim_offset, aim_min, aim_max)
+    px, py, cum = x, y, 0.0
+    ax, ay = x, y
+    dx, dy = 0.0, 0.0  # last non-degenerate segment direction
+    found = False
+    for i in range(n):
+        qx, qy = traj[start + i, 0], traj[start + i, 1]
+        seg = math.hypot(qx - px, qy - py)
+        if seg > 1e-9:
+            dx, dy = (qx - px) / seg, (qy - py) / seg
+            if cum + seg >= aim_d:
+                frac = (aim_d - cum) / seg
+                ax, ay = px + frac * (qx - px), py + frac * (qy - py)
+                found = True
+                cum = aim_d
+                break
+        cum += seg
+        px, py = qx, qy
+    if not found:  # extend past the end along the last direction
+        ax, ay = px + (aim_d - cum) * dx, py + (aim_d - cum) * dy
+    steer = 0.0
+    rx, ry = ax - x, ay - y
+    dist = math.hypot(rx, ry)
+    if cum > 0.5 and dist > 1e-6:
+        bearing = math.atan2(ry, rx) - h
+        kk = length / dist
+        beta = math.atan2(kk * math.sin(bearing), 1.0 + kk * math.cos(bearing))
+        beta = _clip(beta, -math.pi / 2 + 1e-3, math.pi / 2 - 1e-3)
+        steer = _clip(math.atan(2.0 * math.tan(beta)), -max_steer, max_steer)
+    return acc, steer, integral, error
+
+
+@numba.njit(cache=True)
+def track_batch(x, y, h, v, traj, integral, prev_error, dt, gains, length):
+    """:func:`track_scalar` for ``N`` vehicles with trajectories ``(N, T, C)``."""
+    n = x.shape[0]
+    acc = np.empty(n)
+    steer = np.empty(n)
+    new_integral = np.empty(n)
+    error = np.empty(n)
+    for i in range(n):
+        acc[i], steer[i], new_integral[i], error[i] = track_scalar(
+            x[i], y[i], h[i], v[i], traj[i], 0, integral[i], prev_error[i], dt, gains, length)
+    return acc, steer, new_integral, error
+
+
+@numba.njit(cache=True)
+def rollout(ego, traj, integral0, prev_error0, dt, gains, length, horizon):
+    """Track each of ``G`` trajectories ``(G, T, C)`` from state ``ego`` (x, y, heading, speed).
+
+    Step ``t`` follows ``traj[g, t:]`` (the plan, re-read from where time has come).
+
+    Returns ``(states (G, H+1, 4), accelerations (G, H))``.
+    """
+    g_count = traj.shape[0]
+    states = np.empty((g_count, horizon + 1, 4))
+    accs = np.empty((g_count, horizon))
+    for g in range(g_count):
+        x, y, h, v = ego[0], ego[1], ego[2], ego[3]
+        integral, prev = integral0, prev_error0
+        states[g, 0, 0], states[g, 0, 1], states[g, 0, 2], states[g, 0, 3] = x, y, h, v
+        for t in range(horizon):
+            acc, steer, integral, prev = track_scalar(x, y, h, v, traj[g], t, integral, prev, dt, gains, length)
+            x, y, h, v = bicycle_scalar(x, y, h, v, acc, steer, dt, length)
+            accs[g, t] = acc
+            states[g, t + 1, 0], states[g, t + 1, 1], states[g, t + 1, 2], states[g, t + 1, 3] = x, y, h, v
+    return states, accs
+
+
+@numba.njit(cache=True)
+def _separated(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2):
+    dx, dy = x2 - x1, y2 - y1
+    c1, s1, c2, s2 = math.cos(h1), math.sin(h1), math.cos(h2), math.sin(h2)
+    axes = ((c1, s1), (-s1, c1), (c2, s2), (-s2, c2))
+    for ax, ay in axes:
+        dist = abs(dx * ax + dy * ay)
+        reach = (abs(c1 * ax + s1 * ay) * l1 + abs(-s1 * ax + c1 * ay) * w1
+                 + abs(c2 * ax + s2 * ay) * l2 + abs(-s2 * ax + c2 * ay) * w2) / 2.0
+        if dist > reach:
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def rollout_collisions(states, length, width, nb_states, nb_length, nb_width, inflation):
+    """Oriented-box overlap of the rollout states ``(G, H+1, 4)`` (steps 1..H) with the neighbours'
+    forecast ``(N, H+1, 4)``, boxes scaled by ``inflation``: ``(G, H)`` bool."""
+    g_count, horizon = states.shape[0], states.shape[1] - 1
+    n = nb_states.shape[0]
+    out = np.zeros((g_count, horizon), dtype=np.bool_)
+    el, ew = length * inflation, width * inflation
+    ego_r = math.hypot(el, ew) / 2.0
+    for g in range(g_count):
+        for t in range(horizon):
+            x, y, h = states[g, t + 1, 0], states[g, t + 1, 1], states[g, t + 1, 2]
+            for j in range(n):
+                ox, oy = nb_states[j, t + 1, 0], nb_states[j, t + 1, 1]
+                nl, nw = nb_length[j] * inflation, nb_width[j] * inflation
+                if math.hypot(ox - x, oy - y) > ego_r + math.hypot(nl, nw) / 2.0:
+                    continue
+                if not _separated(x, y, h, el, ew, ox, oy, nb_states[j, t + 1, 2], nl, nw):
+                    out[g, t] = True
+                    break
+    return out
+
+
+@numba.njit(cache=True)
+def line_errors(states, lines, line_valid, line_of):
+    """Signed lateral offset (left > 0) and heading error of rollout states ``(G, H+1, 4)``, steps 1..H,
+    against the nearest point of each candidate's reference line ``lines[line_of[g]]`` ``(P, 4)``."""
+    g_count, horizon = states.shape[0], states.shape[1] - 1
+    points = lines.shape[1]
+    offset = np.empty((g_count, horizon))
+    error = np.empty((g_count, horizon))
+    for g in range(g_count):
+        r = line_of[g]
+        for t in range(horizon):
+            x, y, h = states[g, t + 1, 0], states[g, t + 1, 1], states[g, t + 1, 2]
+            best, best_d = 0, np.inf
+            for p in range(points):
+                if not line_valid[r, p]:
+                    continue
+                d = (x - lines[r, p, 0]) ** 2 + (y - lines[r, p, 1]) ** 2
+                if d < best_d:
+                    best, best_d = p, d
+            c, s = lines[r, best, 2], lines[r, best, 3]
+            offset[g, t] = -s * (x - lines[r, best, 0]) + c * (y - lines[r, best, 1])
+            e = h - math.atan2(s, c)
+            error[g, t] = (e + math.pi) % (2 * math.pi) - math.pi
+    return offset, error
+
+
+@numba.njit(cache=True)
+def forecast(neighbours, horizon, dt, length):
+    """Neighbours ``(N, 6)`` (x, y, heading, speed, acceleration, steering) with constant controls and
+    speed clamped at 0: ``(N, H+1, 4)``."""
+    n = neighbours.shape[0]
+    out = np.empty((n, horizon + 1, 4))
+    for j in range(n):
+        x, y, h, v = neighbours[j, 0], neighbours[j, 1], neighbours[j, 2], neighbours[j, 3]
+        acc, steer = neighbours[j, 4], neighbours[j, 5]
+        out[j, 0, 0], out[j, 0, 1], out[j, 0, 2], out[j, 0, 3] = x, y, h, v
+        for t in range(horizon):
+            x, y, h, v = bicycle_scalar(x, y, h, v, acc, steer, dt, length[j])
+            v = max(v, 0.0)
+            out[j, t + 1, 0], out[j, t + 1, 1], out[j, t + 1, 2], out[j, t + 1, 3] = x, y, h, v
+    return out
+
+
+@numba.njit(cache=True)
+def nearest_lines(traj, lines, line_valid, line_mask, stride):
+    """Per candidate ``(G, T, C)``, the valid line with the smallest mean distance from every
+    ``stride``-th trajectory point to the line's nearest point: ``(G,)``."""
+    g_count = traj.shape[0]
+    out = np.zeros(g_count, dtype=np.int64)
+    for g in range(g_count):
+        best_cost = np.inf
+        for r in range(lines.shape[0]):
+            if not line_mask[r]:
+                continue
+            cost, count = 0.0, 0
+            for i in range(0, traj.shape[1], stride):
+                best_d = np.inf
+                for p in range(lines.shape[1]):
+                    if line_valid[r, p]:
+                        d = (traj[g, i, 0] - lines[r, p, 0]) ** 2 + (traj[g, i, 1] - lines[r, p, 1]) ** 2
+                        best_d = min(best_d, d)
+                cost += math.sqrt(best_d)
+                count += 1
+            cost /= max(count, 1)
+            if cost < best_cost:
+                best_cost, out[g] = cost, r
+    return out
