@@ -173,6 +173,12 @@ class EnvConfig:
     """Acceleration for a continuous action of +-1 [m/s2]; also the tracking controller's limit."""
     max_steering: float = math.pi / 4
     """Steering angle for a continuous action of +-1 [rad]; also the tracking controller's limit."""
+    n_lon: int = 12
+    """Longitudinal profiles per reference line of the candidate lattice."""
+    candidate_generator: Callable[[dict], Any] | None = None
+    """``"candidates"`` only: callable from the CBV's nested observation to ``(trajectories
+    (max_reference_lines * n_lon, trajectory_length, 2 | 6), mask)`` in the CBV frame; None: the
+    built-in :class:`rift_env.candidates.LatticeGenerator`."""
     av_action_type: str = "trajectory"
     """Action format of ``av_policy``: "trajectory" or "continuous"."""
     av_policy: Callable[[dict], Any] | None = None
@@ -222,11 +228,9 @@ class EnvConfig:
         _check_range("reference_line_merge_distance", self.reference_line_merge_distance, 0.0)
         _check_choice("observation_layout", self.observation_layout, OBSERVATION_LAYOUTS)
         _check_choice("action_type", self.action_type, ACTION_TYPES)
-        if self.action_type == "candidates":
-            raise ValueError(
-                "action_type='candidates' needs the candidate generator of the forward-simulation "
-                "release; use 'trajectory' or 'continuous'"
-            )
+        _check_int("n_lon", self.n_lon, 1, 64)
+        if self.candidate_generator is not None and not callable(self.candidate_generator):
+            raise ValueError(f"candidate_generator must be a callable or None, got {self.candidate_generator!r}")
         _check_int("trajectory_length", self.trajectory_length, 2, 400)
         if self.trajectory_channels not in (2, 6):
             raise ValueError(f"trajectory_channels must be 2 or 6, got {self.trajectory_channels!r}")
@@ -238,6 +242,11 @@ class EnvConfig:
             if value is not None and not callable(value):
                 raise ValueError(f"{name} must be a callable or None, got {value!r}")
         _check_choice("reward_style", self.reward_style, ("normal", "aggressive"))
+
+    @property
+    def num_candidates(self) -> int:
+        """``G``: candidates per CBV for the ``"candidates"`` action type."""
+        return self.max_reference_lines * self.n_lon
 
     @property
     def episode_steps(self) -> int:

@@ -60,7 +60,7 @@ def test_new_agents_appear_with_their_first_observation_in_the_same_step():
     assert appeared >= 1
 
 
-@pytest.mark.parametrize("action_type", ["trajectory", "continuous"])
+@pytest.mark.parametrize("action_type", ["trajectory", "candidates", "continuous"])
 def test_gymnasium_check_env(action_type):
     from gymnasium.utils.env_checker import check_env
 
@@ -211,11 +211,6 @@ def test_unknown_config_field_lists_valid_fields():
     with pytest.raises(ValueError, match="unknown config field") as err:
         gym.make("RIFT-Intersection-v0", num_vehicle=3)
     assert "num_vehicles" in str(err.value)
-
-
-def test_candidates_action_type_says_what_is_missing():
-    with pytest.raises(ValueError, match="candidate"):
-        rift_env.parallel_env(action_type="candidates")
 
 
 # --- traffic --------------------------------------------------------------------------------------

@@ -5,6 +5,9 @@
   the velocity channels, when given, set its speed reference; the heading channels are carried into
   the world frame with the rest (for rendering and logging) but do not steer: the path comes from the
   points.
+* ``"candidates"``: ``Discrete(G)``, the index of one of the ``G`` candidates in the observation; it
+  is executed as a trajectory action. Indices of padded candidates execute the trajectory shown at
+  that index (a copy of a valid one).
 * ``"continuous"``: ``(2,)`` in ``[-1, 1]``: acceleration and steering as fractions of
   ``max_acceleration`` and ``max_steering``.
 
@@ -39,7 +42,9 @@ def action_space(cfg: EnvConfig, action_type: str | None = None) -> spaces.Space
         return trajectory_space(cfg.trajectory_length, cfg.trajectory_channels)
     if action_type == "continuous":
         return continuous_space()
-    raise ValueError(f"action_type must be 'trajectory' or 'continuous', got {action_type!r}")
+    if action_type == "candidates":
+        return spaces.Discrete(cfg.num_candidates)
+    raise ValueError(f"action_type must be 'trajectory', 'candidates' or 'continuous', got {action_type!r}")
 
 
 def validate_trajectory(agent: str, action, length: int) -> np.ndarray:
@@ -76,6 +81,17 @@ def validate_continuous(agent: str, action) -> np.ndarray:
     if np.any(np.abs(arr) > 1.0 + 1e-6):
         raise ValueError(f"action of {agent} must lie in [-1, 1], got {arr.tolist()}")
     return arr
+
+
+def validate_candidate_index(agent: str, action, count: int) -> int:
+    """Check a ``"candidates"`` action: an integer index in ``[0, count)``."""
+    arr = np.asarray(action)
+    if arr.shape not in ((), (1,)) or not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"action of {agent} must be an integer candidate index in [0, {count}), got {action!r}")
+    index = int(arr.reshape(()))
+    if not 0 <= index < count:
+        raise ValueError(f"action of {agent} must be a candidate index in [0, {count}), got {index}")
+    return index
 
 
 def trajectory_to_world(traj: np.ndarray, position: np.ndarray, heading: float) -> np.ndarray:

@@ -10,8 +10,14 @@ from functools import lru_cache
 
 import numpy as np
 
+from rift_env.candidates import LatticeGenerator
 from rift_env.config import EnvConfig, IntersectionConfig
-from rift_env.envs.actions import trajectory_to_world, validate_continuous, validate_trajectory
+from rift_env.envs.actions import (
+    trajectory_to_world,
+    validate_candidate_index,
+    validate_continuous,
+    validate_trajectory,
+)
 from rift_env.features.observation import MapPolylines, flatten_layout, observe
 from rift_env.rewards import RewardModel, StepFeatures
 from rift_env.road.drivable import DrivableArea
@@ -72,6 +78,10 @@ class RiftSimulation:
         self.gains = TrackingGains(max_acceleration=config.max_acceleration, max_steering=config.max_steering)
         self.av_tracking = TrackingState.zeros(1)
         self._lines: dict[int, tuple[int, ReferenceLines]] = {}
+        self._candidates: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+        self.candidate_generator = config.candidate_generator or LatticeGenerator(
+            n_lon=config.n_lon, horizon=config.trajectory_length, dt=config.dt,
+            speed_limit=config.scenario_config.speed_limit, max_lines=config.max_reference_lines)
         self._yaw_rate: dict[int, float] = {}
         self.reset_attempts = 0
 
@@ -92,7 +102,7 @@ class RiftSimulation:
             scenario_seed = int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
             self.world.reset(scenario_seed if attempt else seed)
             self.av_tracking = TrackingState.zeros(1)
-            self._lines, self._yaw_rate = {}, {}
+            self._lines, self._yaw_rate, self._candidates = {}, {}, {}
             while not self.world.cbvs and not self.world.scenario_over:
                 self.advance({})
             if self.world.cbvs:
@@ -123,9 +133,33 @@ class RiftSimulation:
         return observe(self.world, vehicle_id, self.reference_lines(vehicle_id), self.polylines)
 
     def agent_observation(self, vehicle_id: int) -> dict[str, np.ndarray]:
-        """The observation in the configured ``observation_layout``, as the envs return it."""
+        """The observation in the configured ``observation_layout``, as the envs return it (with the
+        candidates for the ``"candidates"`` action type)."""
         obs = self.observe(vehicle_id)
+        if self.config.action_type == "candidates":
+            trajectories, mask = self.candidates(vehicle_id, obs)
+            obs = {**obs, "candidates": trajectories[..., :2].astype(np.float32), "candidates_mask": mask}
         return flatten_layout(obs) if self.config.observation_layout == "flat" else obs
+
+    def candidates(self, vehicle_id: int, obs: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate trajectories ``(G, T, 2 | 6)`` (vehicle frame) and mask ``(G,)`` of a vehicle at the
+        current step, from ``candidate_generator`` or the lattice (cached per step)."""
+        cached = self._candidates.get(vehicle_id)
+        if cached is not None and cached[0] == self.world.step_count:
+            return cached[1], cached[2]
+        cfg = self.config
+        obs = obs if obs is not None else self.observe(vehicle_id)
+        trajectories, mask = self.candidate_generator(obs)
+        trajectories = np.asarray(trajectories, dtype=np.float64)
+        mask = np.asarray(mask, dtype=np.float32)
+        g, t = cfg.num_candidates, cfg.trajectory_length
+        if trajectories.shape not in ((g, t, 2), (g, t, 6)) or mask.shape != (g,):
+            raise ValueError(f"candidate_generator must return trajectories of shape ({g}, {t}, 2 | 6) and a "
+                             f"mask of shape ({g},), got {trajectories.shape} and {mask.shape}")
+        if not np.all(np.isfinite(trajectories)) or np.any(np.abs(trajectories[..., :2]) > 400.0):
+            raise ValueError("candidate_generator returned NaN, inf or points beyond +-400 m")
+        self._candidates[vehicle_id] = (self.world.step_count, trajectories, mask)
+        return trajectories, mask
 
     # --- actions -------------------------------------------------------------------------------
     def control(self, vehicle_id: int, action, action_type: str, agent: str) -> tuple[float, float]:
@@ -136,6 +170,9 @@ class RiftSimulation:
             u = validate_continuous(agent, action)
             state.trajectory = None
             return float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering)
+        if action_type == "candidates":
+            index = validate_candidate_index(agent, action, cfg.num_candidates)
+            action = self.candidates(vehicle_id)[0][index]
         traj = trajectory_to_world(validate_trajectory(agent, action, cfg.trajectory_length), v.position, v.heading)
         state.trajectory = traj
         acc, steer, state.tracking = track(np.array([v.position[0]]), np.array([v.position[1]]),

@@ -12,7 +12,8 @@ from rift_env.config import EnvConfig, make_config
 from rift_env.envs.actions import action_space
 from rift_env.envs.core import RiftSimulation, agent_name, vehicle_of
 from rift_env.features.observation import observation_space
-from rift_env.render.renderer import Renderer, RenderingMixin
+from rift_env.render.renderer import RenderingMixin
+from rift_env.sim.forward import RolloutResult
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -37,8 +38,9 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
 
     ## Action space
     ``"trajectory"`` (default): ``Box((80, 2))`` points in the CBV frame, 0.1 s apart (``(80, 6)``
-    with headings and velocities is accepted too); ``"continuous"``: ``Box(-1, 1, (2,))`` normalised
-    acceleration and steering. See :mod:`rift_env.envs.actions`.
+    with headings and velocities is accepted too); ``"candidates"``: ``Discrete(G)``, one of the ``G``
+    candidate trajectories given in the observation (:mod:`rift_env.candidates`); ``"continuous"``:
+    ``Box(-1, 1, (2,))`` normalised acceleration and steering. See :mod:`rift_env.envs.actions`.
 
     ## Rewards
     The state-wise reward model of SPEC section 8 on the real step (``reward_style``).
@@ -66,7 +68,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         self._obs_spaces: dict[str, spaces.Space] = {}
         self._act_spaces: dict[str, spaces.Space] = {}
         self._seed_rng = np.random.default_rng()
-        self._renderer: Renderer | None = None
+        self._renderer = None
         self.episode_seed: int | None = None
         self.fast_forward_frames: list[np.ndarray] = []
         """In "rgb_array" mode, the frames of the steps the last ``reset``/``step`` advanced on its own
@@ -162,6 +164,27 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         obs[agent] = self.sim.agent_observation(vid)
         rewards[agent], terms[agent], truncs[agent] = 0.0, False, False
         infos[agent] = self._new_agent_info(vid)
+
+    def forward_simulate(self, agent: str, trajectories, horizon: int = 40, gamma: float = 0.98,
+                         inflation: float = 1.1, line_of=None) -> RolloutResult:
+        """Roll out candidate trajectories of an acting agent without changing the simulation (SPEC 7).
+
+        Args:
+            agent: an agent in :attr:`agents`.
+            trajectories: ``(G, T, 2 | 6)`` candidates in the agent's frame, as trajectory actions
+                (``T >= horizon``).
+            horizon: steps to roll out (at most 80).
+            gamma: discount of the returns.
+            inflation: scale of the boxes in the collision test.
+            line_of: ``(G,)`` reference line of each candidate (default: the nearest line).
+
+        Returns:
+            A :class:`~rift_env.sim.forward.RolloutResult` (world frame).
+        """
+        if agent not in self.agents:
+            raise ValueError(f"{agent!r} is not acting; acting agents: {self.agents}")
+        return self.sim.forward_simulate(vehicle_of(agent), trajectories, horizon=horizon, gamma=gamma,
+                                         inflation=inflation, line_of=line_of, agent=agent)
 
     @property
     def unwrapped(self) -> RiftParallelEnv:

@@ -11,7 +11,8 @@ from rift_env.envs.actions import action_space
 from rift_env.envs.core import RiftSimulation
 from rift_env.features.observation import observation_space
 from rift_env.policies import ReferenceLineFollower
-from rift_env.render.renderer import Renderer, RenderingMixin
+from rift_env.render.renderer import RenderingMixin
+from rift_env.sim.forward import RolloutResult
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -23,14 +24,16 @@ class RiftGymEnv(RenderingMixin, gym.Env):
     ``reset()`` builds a scenario (one AV on its route among rule-based BVs) and advances it until a
     CBV is selected by route-level interaction analysis; the agent then drives that CBV. With
     ``max_cbvs > 1`` other CBVs may be selected meanwhile; ``background_cbv_policy`` drives them
-    (default: :class:`~rift_env.policies.ReferenceLineFollower`).
+    (default: :class:`~rift_env.policies.ReferenceLineFollower`) from their nested observations, its
+    actions read as continuous controls when ``action_type="continuous"`` and as trajectories
+    otherwise.
 
     ## Observation space
     A ``Dict`` of ``Box`` arrays in the CBV's frame (:mod:`rift_env.features.observation`).
 
     ## Action space
-    ``"trajectory"`` (default) ``Box((80, 2))`` or ``"continuous"`` ``Box(-1, 1, (2,))``
-    (:mod:`rift_env.envs.actions`).
+    ``"trajectory"`` (default) ``Box((80, 2))``, ``"candidates"`` ``Discrete(G)`` over the candidates in
+    the observation, or ``"continuous"`` ``Box(-1, 1, (2,))`` (:mod:`rift_env.envs.actions`).
 
     ## Rewards
     The state-wise reward model of SPEC section 8 on the real step (``reward_style``).
@@ -56,12 +59,23 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         self.sim = RiftSimulation(self.config)
         self.observation_space = observation_space(self.config)
         self.action_space = action_space(self.config)
+        # Background CBVs act with continuous controls when the agent does, with trajectories otherwise.
+        self.background_action_type = "continuous" if self.config.action_type == "continuous" else "trajectory"
         self.background_policy = self.config.background_cbv_policy or ReferenceLineFollower(
-            action_type=self.config.action_type, horizon=self.config.trajectory_length, dt=self.config.dt,
+            action_type=self.background_action_type, horizon=self.config.trajectory_length, dt=self.config.dt,
             max_acceleration=self.config.max_acceleration, max_steering=self.config.max_steering)
         self.ego: int | None = None
         self._done = True
-        self._renderer: Renderer | None = None
+        self._renderer = None
+
+    def forward_simulate(self, trajectories, horizon: int = 40, gamma: float = 0.98, inflation: float = 1.1,
+                         line_of=None) -> RolloutResult:
+        """Roll out candidate trajectories ``(G, T, 2 | 6)`` (the agent's frame) of the agent's CBV without
+        changing the simulation; see :meth:`rift_env.RiftParallelEnv.forward_simulate`."""
+        if self._done or self.ego is None:
+            raise RuntimeError("the episode is over; call reset()")
+        return self.sim.forward_simulate(self.ego, trajectories, horizon=horizon, gamma=gamma, inflation=inflation,
+                                         line_of=line_of, agent="the agent's CBV")
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
@@ -82,8 +96,8 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         controls = {self.ego: sim.control(self.ego, action, cfg.action_type, "the agent's CBV")}
         for vid in world.cbvs:
             if vid != self.ego:
-                controls[vid] = sim.control(vid, self.background_policy(sim.observe(vid)), cfg.action_type,
-                                            f"background CBV {vid}")
+                controls[vid] = sim.control(vid, self.background_policy(sim.observe(vid)),
+                                            self.background_action_type, f"background CBV {vid}")
         events = sim.advance(controls)
         crashed = {i for pair in events.collisions for i in pair}
         features = sim.step_features(self.ego, self.ego in crashed)

@@ -46,6 +46,7 @@ MAP_CHANNELS = 7
 CATEGORY = {"av": 0, "bv": 1, "cbv": 2}
 POSITION_BOUND = 1000.0  # [m] bound of every frame-relative coordinate
 SPEED_BOUND = 100.0  # [m/s]
+CANDIDATE_BOUND = 400.0  # [m] bound of candidate points (the trajectory action's bound)
 
 
 def flatten_layout(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -54,8 +55,17 @@ def flatten_layout(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def observation_space(cfg: EnvConfig) -> spaces.Dict:
-    """The observation space for a config (the same object layout for every agent)."""
+    """The observation space for a config (the same object layout for every agent).
+
+    With ``action_type="candidates"`` it also holds ``candidates`` ``(G, T, 2)`` (x, y of each
+    candidate in the CBV frame) and ``candidates_mask`` ``(G,)``.
+    """
     nested = nested_observation_space(cfg)
+    if cfg.action_type == "candidates":
+        g, t = cfg.num_candidates, cfg.trajectory_length
+        nested = spaces.Dict({**nested.spaces,
+                              "candidates": spaces.Box(-CANDIDATE_BOUND, CANDIDATE_BOUND, (g, t, 2), np.float32),
+                              "candidates_mask": spaces.Box(0.0, 1.0, (g,), np.float32)})
     if cfg.observation_layout == "nested":
         return nested
     return spaces.Dict({k: spaces.Box(low, high, dtype=np.float32) for k, (low, high) in (
