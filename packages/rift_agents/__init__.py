@@ -1,7 +1,13 @@
 """rift_agents: PyTorch planners and fine-tuning methods against the rift_env API.
 
-The Pluto-style planner, its imitation pre-training, the RIFT loss and its baselines arrive in later
-releases; this package currently exposes its version only.
+* :class:`PlutoPolicy`: a Pluto-style planner (reference-line-conditioned multimodal trajectories and a
+  separable scoring head), :func:`collate` to turn env observations into its inputs.
 """
 
+from rift_agents.batch import PlannerBatch, collate, to_actions
+from rift_agents.config import PRESETS, PlannerConfig
+from rift_agents.planner import PlannerOutput, PlutoPolicy
+
 __version__ = "0.1.0"
+
+__all__ = ["PRESETS", "PlannerBatch", "PlannerConfig", "PlannerOutput", "PlutoPolicy", "collate", "to_actions"]

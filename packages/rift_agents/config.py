@@ -1,0 +1,74 @@
+"""Configuration of the Pluto-style planner (SPEC section 10)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Sizes of the planner. The defaults run one CBV in a few milliseconds on one CPU core."""
+
+    dim: int = 64
+    """Width of every token and hidden layer."""
+    heads: int = 4
+    """Attention heads."""
+    encoder_layers: int = 2
+    """Pre-norm transformer layers over the scene tokens."""
+    decoder_layers: int = 2
+    """Decoder layers (self-attention across lines, across modes, cross-attention to the scene)."""
+    max_agents: int = 17
+    """Rows of ``agent_history`` used: the CBV and its ``max_agents - 1`` nearest neighbours."""
+    max_polylines: int = 32
+    """Nearest lane segments used."""
+    max_reference_lines: int = 4
+    """Reference lines (lateral queries)."""
+    n_lon: int = 12
+    """Learnable longitudinal queries (modes) per reference line."""
+    horizon: int = 80
+    """Trajectory points (0.1 s apart)."""
+    fourier_frequencies: int = 16
+    """Learnable frequencies per input of the Fourier positional embedding."""
+    state_dropout: float = 0.75
+    """During training, each of speed, acceleration and steering of the CBV's state token is hidden
+    with this probability (against the history shortcut)."""
+    dropout: float = 0.1
+    """Dropout in the transformer layers (training only)."""
+
+    def __post_init__(self) -> None:
+        for name in ("dim", "heads", "encoder_layers", "decoder_layers", "max_agents", "max_polylines",
+                     "max_reference_lines", "n_lon", "horizon", "fourier_frequencies"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"PlannerConfig.{name} must be a positive int, got {value!r}")
+        if self.dim % self.heads:
+            raise ValueError(f"PlannerConfig.dim ({self.dim}) must be divisible by heads ({self.heads})")
+        for name in ("state_dropout", "dropout"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0:
+                raise ValueError(f"PlannerConfig.{name} must be in [0, 1), got {value!r}")
+
+    @property
+    def num_candidates(self) -> int:
+        return self.max_reference_lines * self.n_lon
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PlannerConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown PlannerConfig field(s) {unknown}; valid fields are {sorted(names)}")
+        return cls(**data)
+
+
+PRESETS: dict[str, PlannerConfig] = {
+    "default": PlannerConfig(),
+    "published": PlannerConfig(dim=128, encoder_layers=4, decoder_layers=4, max_agents=33, max_polylines=64,
+                               fourier_frequencies=64),
+}
+"""Named sizes: "default" (CPU) and "published" (the Pluto paper's width and depth)."""

@@ -1,0 +1,119 @@
+"""Building blocks of the Pluto-style planner: embeddings, encoders and the decoder layer."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class FourierEmbedding(nn.Module):
+    """Fourier features of ``C`` scalars: per scalar, learnable frequencies -> [cos, sin, raw] -> MLP;
+    summed over scalars, then LayerNorm-ReLU-Linear."""
+
+    def __init__(self, inputs: int, dim: int, frequencies: int) -> None:
+        super().__init__()
+        self.freqs = nn.Parameter(torch.randn(inputs, frequencies) * 0.1)
+        self.mlps = nn.ModuleList(nn.Sequential(nn.Linear(2 * frequencies + 1, dim), nn.LayerNorm(dim), nn.ReLU(),
+                                                nn.Linear(dim, dim)) for _ in range(inputs))
+        self.out = nn.Sequential(nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: [..., C]
+        phase = x.unsqueeze(-1) * self.freqs * 2 * math.pi  # [..., C, F]
+        feats = torch.cat([phase.cos(), phase.sin(), x.unsqueeze(-1)], dim=-1)  # [..., C, 2F+1]
+        total = sum(mlp(feats[..., i, :]) for i, mlp in enumerate(self.mlps))
+        return self.out(total)
+
+
+def masked_max(x: torch.Tensor, mask: torch.Tensor, dim: int) -> torch.Tensor:
+    """Max over ``dim`` of the entries where ``mask``; 0 where nothing is valid."""
+    filled = x.masked_fill(~mask.unsqueeze(-1), float("-inf"))
+    out = filled.max(dim=dim).values
+    return torch.where(torch.isfinite(out), out, torch.zeros_like(out))
+
+
+class PointNet(nn.Module):
+    """Per-point MLP, masked max-pool, the pooled vector concatenated back, MLP, masked max-pool."""
+
+    def __init__(self, inputs: int, dim: int) -> None:
+        super().__init__()
+        self.first = nn.Sequential(nn.Linear(inputs, dim), nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
+        self.second = nn.Sequential(nn.Linear(2 * dim, dim), nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
+
+    def forward(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:  # [..., K, C], [..., K]
+        h = self.first(points)  # [..., K, D]
+        pooled = masked_max(h, mask, dim=-2)  # [..., D]
+        h = self.second(torch.cat([h, pooled.unsqueeze(-2).expand_as(h)], dim=-1))
+        return masked_max(h, mask, dim=-2)
+
+
+class AgentEncoder(nn.Module):
+    """1-D convolutions over the step-to-step differences of an agent's history, last-step feature.
+
+    Per step (``T - 1`` differences): displacement (2), velocity change (2), cos/sin of the heading
+    change (2), length, width, and whether both frames are valid: 9 channels.
+    """
+
+    CHANNELS = 9
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv1d(self.CHANNELS, dim, kernel_size=3, padding=1), nn.ReLU(),
+            nn.Conv1d(dim, dim, kernel_size=3, padding=1), nn.ReLU(),
+            nn.Conv1d(dim, dim, kernel_size=3, padding=1))
+        self.category = nn.Embedding(3, dim)
+
+    @staticmethod
+    def differences(history: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """``(B, A, T, 8)`` history -> ``(B, A, T-1, 9)`` difference features (zero where invalid)."""
+        prev, nxt = history[..., :-1, :], history[..., 1:, :]
+        both = (mask[..., :-1] & mask[..., 1:]).unsqueeze(-1).float()
+        cos_d = nxt[..., 2] * prev[..., 2] + nxt[..., 3] * prev[..., 3]
+        sin_d = nxt[..., 3] * prev[..., 2] - nxt[..., 2] * prev[..., 3]
+        feats = torch.cat([nxt[..., 0:2] - prev[..., 0:2], nxt[..., 4:6] - prev[..., 4:6],
+                           torch.stack([cos_d, sin_d], dim=-1), nxt[..., 6:8]], dim=-1)
+        return torch.cat([feats * both, both], dim=-1)
+
+    def forward(self, history: torch.Tensor, mask: torch.Tensor, category: torch.Tensor) -> torch.Tensor:
+        b, a, t, _ = history.shape
+        x = self.differences(history, mask).reshape(b * a, t - 1, self.CHANNELS).transpose(1, 2)
+        h = self.conv(x)[..., -1].reshape(b, a, -1)  # feature of the last step
+        return h + self.category(category.clamp(0, 2))
+
+
+class DecoderLayer(nn.Module):
+    """Self-attention across reference lines, then across modes, then cross-attention to the scene;
+    pre-norm and residual everywhere."""
+
+    def __init__(self, dim: int, heads: int, dropout: float, n_lon: int) -> None:
+        super().__init__()
+        self.norm_r, self.norm_m, self.norm_x, self.norm_f = (nn.LayerNorm(dim) for _ in range(4))
+        self.attn_r = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.attn_m = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.attn_x = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.ffn = nn.Sequential(nn.Linear(dim, 4 * dim), nn.ReLU(), nn.Dropout(dropout), nn.Linear(4 * dim, dim))
+        self.mode_pos = nn.Parameter(torch.randn(n_lon, dim) * 0.02)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, q: torch.Tensor, line_mask: torch.Tensor, memory: torch.Tensor,
+                memory_mask: torch.Tensor) -> torch.Tensor:
+        b, r, m, d = q.shape
+        # across reference lines, for each mode: keys of padded lines are masked per (sample, mode) row
+        x = q.permute(0, 2, 1, 3).reshape(b * m, r, d)
+        pad = (~line_mask).unsqueeze(1).expand(b, m, r).reshape(b * m, r)
+        h = self.norm_r(x)
+        x = x + self.drop(self.attn_r(h, h, h, key_padding_mask=pad, need_weights=False)[0])
+        q = x.reshape(b, m, r, d).permute(0, 2, 1, 3)
+        # across modes, for each line, with a learnable mode embedding on queries and keys
+        x = q.reshape(b * r, m, d)
+        h = self.norm_m(x)
+        hp = h + self.mode_pos
+        x = x + self.drop(self.attn_m(hp, hp, h, need_weights=False)[0])
+        # cross-attention of every (line, mode) query to the scene
+        x = x.reshape(b, r * m, d)
+        h = self.norm_x(x)
+        x = x + self.drop(self.attn_x(h, memory, memory, key_padding_mask=~memory_mask, need_weights=False)[0])
+        x = x + self.drop(self.ffn(self.norm_f(x)))
+        return x.reshape(b, r, m, d)

@@ -1,0 +1,206 @@
+"""The Pluto-style planner: a generation part (scene encoder, reference-line decoder, trajectory head)
+and a separable scoring head (SPEC section 10).
+
+``PlutoPolicy(batch)`` returns a :class:`PlannerOutput`: ``R x M`` candidate trajectories (``R``
+reference lines x ``M`` longitudinal modes, 80 x [x, y, cos, sin, vx, vy] in the vehicle frame) and one
+logit per candidate; the policy is the softmax over the valid candidates. Fine-tuning can freeze
+:attr:`PlutoPolicy.generator` and train :attr:`PlutoPolicy.scorer` on cached ``hidden`` states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from rift_agents.batch import PlannerBatch
+from rift_agents.config import PlannerConfig
+from rift_agents.planner.layers import AgentEncoder, DecoderLayer, FourierEmbedding, PointNet
+
+MAP_POINT_FEATURES = 9
+LINE_POINT_FEATURES = 6
+TRAJECTORY_CHANNELS = 6
+
+
+@dataclass
+class PlannerOutput:
+    """Planner outputs for a batch of ``B`` vehicles.
+
+    Attributes:
+        trajectories: ``(B, R, M, T, 6)`` x, y, cos, sin, vx, vy in the vehicle frame.
+        logits: ``(B, R * M)`` scores, ``-inf`` for candidates of padded reference lines.
+        candidate_mask: ``(B, R * M)`` bool, True for candidates of real lines.
+        hidden: ``(B, R, M, D)`` decoder states the scoring head reads.
+    """
+
+    trajectories: torch.Tensor
+    logits: torch.Tensor
+    candidate_mask: torch.Tensor
+    hidden: torch.Tensor
+
+    @property
+    def probabilities(self) -> torch.Tensor:
+        return torch.softmax(self.logits, dim=-1)
+
+
+def heading_of(cos_sin: torch.Tensor) -> torch.Tensor:
+    return torch.atan2(cos_sin[..., 1], cos_sin[..., 0])
+
+
+class Generator(nn.Module):
+    """Scene encoder, reference-line decoder and trajectory head."""
+
+    def __init__(self, cfg: PlannerConfig) -> None:
+        super().__init__()
+        d = cfg.dim
+        self.cfg = cfg
+        self.pose = FourierEmbedding(3, d, cfg.fourier_frequencies)
+        self.agents = AgentEncoder(d)
+        self.map = PointNet(MAP_POINT_FEATURES, d)
+        self.state = nn.Sequential(nn.Linear(3, d), nn.ReLU(), nn.Linear(d, d))
+        layer = nn.TransformerEncoderLayer(d, cfg.heads, 4 * d, cfg.dropout, batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, cfg.encoder_layers, enable_nested_tensor=False)
+        self.encoder_norm = nn.LayerNorm(d)
+        self.lines = PointNet(LINE_POINT_FEATURES, d)
+        self.lon = nn.Parameter(torch.randn(cfg.n_lon, d) * 0.02)
+        self.query = nn.Linear(2 * d, d)
+        self.decoder = nn.ModuleList(DecoderLayer(d, cfg.heads, cfg.dropout, cfg.n_lon)
+                                     for _ in range(cfg.decoder_layers))
+        self.decoder_norm = nn.LayerNorm(d)
+        self.trajectory = nn.Sequential(nn.Linear(d, 2 * d), nn.ReLU(), nn.Linear(2 * d, cfg.horizon * TRAJECTORY_CHANNELS))
+
+    def encode(self, batch: PlannerBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Scene tokens ``(B, S, D)`` and their validity ``(B, S)``."""
+        # neighbours (rows 1..): their history; the planning vehicle's own history is not used
+        hist = batch.agent_history[:, 1:]
+        hmask = batch.agent_history_mask[:, 1:] & batch.agent_mask[:, 1:, None]
+        amask = batch.agent_mask[:, 1:]
+        now = hist[:, :, -1]
+        agent_tok = self.agents(hist * hmask[..., None], hmask, batch.agent_category[:, 1:])
+        agent_tok = agent_tok + self.pose(torch.stack([now[..., 0], now[..., 1], heading_of(now[..., 2:4])], -1))
+        # lane segments: points relative to the segment centre, direction, attributes
+        pts = batch.map * batch.map_mask[:, :, None, None]
+        centre = pts[..., :2].mean(dim=2, keepdim=True)
+        direction = torch.diff(pts[..., :2], dim=2, append=pts[..., -1:, :2] + (pts[..., -1:, :2] - pts[..., -2:-1, :2]))
+        feats = torch.cat([pts[..., :2] - centre, direction, pts[..., 2:4], pts[..., 4:5], pts[..., 5:6],
+                           pts[..., 6:7] / 10.0], dim=-1)
+        point_mask = batch.map_mask[:, :, None].expand(feats.shape[:3])
+        mid = pts[:, :, pts.shape[2] // 2]
+        map_tok = self.map(feats, point_mask) + self.pose(
+            torch.stack([centre[:, :, 0, 0], centre[:, :, 0, 1], heading_of(mid[..., 2:4])], -1))
+        # the planning vehicle's current state (parts hidden at random while training)
+        state = batch.current_state[:, :3]
+        if self.training and self.cfg.state_dropout > 0:
+            keep = torch.rand_like(state) >= self.cfg.state_dropout
+            state = state * keep
+        ego_tok = self.state(state) + self.pose(torch.zeros_like(state))
+        tokens = torch.cat([ego_tok[:, None], agent_tok, map_tok], dim=1)
+        valid = torch.cat([torch.ones_like(amask[:, :1]), amask, batch.map_mask], dim=1)
+        tokens = tokens * valid[..., None]
+        memory = self.encoder_norm(self.encoder(tokens, src_key_padding_mask=~valid))
+        return memory, valid
+
+    def forward(self, batch: PlannerBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(hidden (B, R, M, D), trajectories (B, R, M, T, 6), candidate_mask (B, R*M))``."""
+        cfg = self.cfg
+        memory, valid = self.encode(batch)
+        lines = batch.reference_lines * batch.reference_line_points_mask[..., None]
+        start = lines[:, :, :1]
+        direction = torch.diff(lines[..., :2], dim=2, append=lines[..., -1:, :2])
+        feats = torch.cat([lines[..., :2] - start[..., :2], direction, lines[..., 2:4]], dim=-1)
+        lateral = self.lines(feats, batch.reference_line_points_mask)
+        lateral = lateral + self.pose(torch.stack([start[:, :, 0, 0], start[:, :, 0, 1],
+                                                   heading_of(start[:, :, 0, 2:4])], -1))
+        b, r = lateral.shape[:2]
+        line_mask = batch.reference_lines_mask
+        lateral = lateral * line_mask[..., None]
+        q = self.query(torch.cat([lateral[:, :, None].expand(b, r, cfg.n_lon, -1),
+                                  self.lon[None, None].expand(b, r, -1, -1)], dim=-1))  # [B, R, M, D]
+        for layer in self.decoder:
+            q = layer(q, line_mask, memory, valid)
+        hidden = self.decoder_norm(q)
+        traj = self.trajectory(hidden).reshape(b, r, cfg.n_lon, cfg.horizon, TRAJECTORY_CHANNELS)
+        candidate_mask = line_mask[:, :, None].expand(b, r, cfg.n_lon).reshape(b, r * cfg.n_lon)
+        return hidden, traj, candidate_mask
+
+
+class ScoringHead(nn.Module):
+    """One logit per candidate from its decoder state."""
+
+    def __init__(self, cfg: PlannerConfig) -> None:
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(), nn.Linear(cfg.dim, 1))
+
+    def forward(self, hidden: torch.Tensor, candidate_mask: torch.Tensor) -> torch.Tensor:
+        """``(B, R, M, D)`` -> ``(B, R*M)`` logits, ``-inf`` where masked (rows with no valid
+        candidate keep their raw scores so that the softmax stays finite)."""
+        raw = self.mlp(hidden).flatten(1)  # [B, R*M]
+        any_valid = candidate_mask.any(dim=1, keepdim=True)
+        return torch.where(candidate_mask | ~any_valid, raw, torch.full_like(raw, float("-inf")))
+
+
+class PlutoPolicy(nn.Module):
+    """Pluto-style planner with a separable scoring head.
+
+    Args:
+        config: sizes (:class:`~rift_agents.config.PlannerConfig`).
+    """
+
+    def __init__(self, config: PlannerConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or PlannerConfig()
+        self.generator = Generator(self.config)
+        self.scorer = ScoringHead(self.config)
+
+    def forward(self, batch: PlannerBatch) -> PlannerOutput:
+        hidden, traj, mask = self.generator(batch)
+        return PlannerOutput(trajectories=traj, logits=self.scorer(hidden, mask), candidate_mask=mask, hidden=hidden)
+
+    def score(self, hidden: torch.Tensor, candidate_mask: torch.Tensor) -> torch.Tensor:
+        """Logits from cached generator states (fine-tuning of the scoring head only)."""
+        return self.scorer(hidden, candidate_mask)
+
+    @staticmethod
+    def select(output: PlannerOutput, deterministic: bool = True,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+        """Index ``(B,)`` of the executed candidate: the highest-scoring one, or sampled."""
+        if deterministic:
+            return output.logits.argmax(dim=-1)
+        return torch.multinomial(output.probabilities, 1, generator=generator).squeeze(-1)
+
+    @staticmethod
+    def gather(output: PlannerOutput, index: torch.Tensor) -> torch.Tensor:
+        """Trajectories ``(B, T, 6)`` of the candidates ``index`` ``(B,)``."""
+        b = output.trajectories.shape[0]
+        flat = output.trajectories.reshape(b, -1, *output.trajectories.shape[-2:])
+        return flat[torch.arange(b), index]
+
+    # --- checkpoints ------------------------------------------------------------------------------
+    def save(self, path: str | Path, extra: dict | None = None) -> None:
+        """Save weights and config (and ``extra`` metadata) to ``path``."""
+        torch.save({"config": self.config.to_dict(), "state_dict": self.state_dict(), "extra": extra or {}}, path)
+
+    @classmethod
+    def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> PlutoPolicy:
+        """Build the planner from a checkpoint's own config and load its weights (eval mode)."""
+        data = torch.load(path, map_location=map_location, weights_only=True)
+        policy = cls(PlannerConfig.from_dict(data["config"]))
+        policy.load_state_dict(data["state_dict"])
+        policy.checkpoint_extra = data.get("extra", {})
+        return policy.eval()
+
+    @classmethod
+    def from_pretrained(cls, name: str = "default", map_location: str | torch.device = "cpu") -> PlutoPolicy:
+        """The checkpoint bundled with the package (offline).
+
+        Raises:
+            FileNotFoundError: when no bundled checkpoint has that name (the message lists them).
+        """
+        folder = Path(__file__).resolve().parent.parent / "checkpoints"
+        path = folder / f"pluto_{name}.pt"
+        if not path.exists():
+            available = sorted(p.stem.removeprefix("pluto_") for p in folder.glob("pluto_*.pt"))
+            raise FileNotFoundError(f"no bundled checkpoint {name!r}; available: {available}")
+        return cls.load(path, map_location)
