@@ -84,6 +84,25 @@ class RiftSimulation:
             speed_limit=config.scenario_config.speed_limit, max_lines=config.max_reference_lines)
         self._yaw_rate: dict[int, float] = {}
         self.reset_attempts = 0
+        self.observers: list = []
+        """Objects with ``on_world_reset(sim)`` and ``on_advance(sim, events)`` (e.g. a metrics recorder)."""
+
+    def add_observer(self, observer) -> None:
+        """Call ``observer.on_world_reset(self)`` after every world reset and
+        ``observer.on_advance(self, events)`` after every step."""
+        if observer in self.observers:
+            raise RuntimeError("this observer is already attached")
+        self.observers.append(observer)
+
+    def remove_observer(self, observer) -> None:
+        self.observers.remove(observer)
+
+    def _world_reset(self, seed: int) -> None:
+        self.world.reset(seed)
+        self.av_tracking = TrackingState.zeros(1)
+        self._lines, self._yaw_rate, self._candidates = {}, {}, {}
+        for observer in self.observers:
+            observer.on_world_reset(self)
 
     # --- episode -------------------------------------------------------------------------------
     def reset(self, seed: int) -> list[int]:
@@ -100,9 +119,7 @@ class RiftSimulation:
         """
         for attempt in range(MAX_RESET_ATTEMPTS):
             scenario_seed = int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
-            self.world.reset(scenario_seed if attempt else seed)
-            self.av_tracking = TrackingState.zeros(1)
-            self._lines, self._yaw_rate, self._candidates = {}, {}, {}
+            self._world_reset(scenario_seed if attempt else seed)
             while not self.world.cbvs and not self.world.scenario_over:
                 self.advance({})
             if self.world.cbvs:
@@ -111,9 +128,17 @@ class RiftSimulation:
         raise NoCBVSelectedError(f"no CBV was selected in {MAX_RESET_ATTEMPTS} scenarios from seed {seed}; "
                                  "check delta, cbv_distance_range and num_vehicles")
 
+    def reset_traffic(self, seed: int) -> None:
+        """Build a scenario from ``seed`` without advancing it (rule-based traffic only, e.g. for
+        recording demonstrations)."""
+        self._world_reset(seed)
+
     def advance(self, controls: dict[int, tuple[float, float]]) -> StepEvents:
         """One world step with the AV driven by ``av_policy`` when configured."""
-        return self.world.advance(controls, av_control=self.av_control())
+        events = self.world.advance(controls, av_control=self.av_control())
+        for observer in self.observers:
+            observer.on_advance(self, events)
+        return events
 
     # --- reference lines and observations ------------------------------------------------------
     def reference_lines(self, vehicle_id: int) -> ReferenceLines:

@@ -15,6 +15,7 @@ from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
 
 from rift_env.road.geometry import lane_positions
 from rift_env.road.lane_graph import LaneGraph
+from rift_env.sim.kernels import lane_table_margin
 
 DEFAULT_CELL = 0.25  # [m]
 
@@ -41,6 +42,23 @@ def lane_margin(lane: AbstractLane, xy: np.ndarray) -> np.ndarray:
     return np.minimum(np.minimum(s, lane.length - s), lane.width_at(0.0) / 2.0 - np.abs(r))
 
 
+def lane_table(lanes: tuple[AbstractLane, ...]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Straight and circular lanes as arrays for :func:`rift_env.sim.kernels.lane_table_margin`;
+    ``(None, None)`` when another lane class is present."""
+    kind = np.zeros(len(lanes), dtype=np.int64)
+    params = np.zeros((len(lanes), 7))
+    for i, lane in enumerate(lanes):
+        half = lane.width_at(0.0) / 2.0
+        if type(lane) is StraightLane:
+            params[i, :6] = [*lane.start, *lane.direction, lane.length, half]
+        elif isinstance(lane, CircularLane):
+            kind[i] = 1
+            params[i] = [*lane.center, lane.radius, lane.start_phase, lane.direction, lane.length, half]
+        else:
+            return None, None
+    return kind, params
+
+
 UNKNOWN = 2  # raster value of cells whose centre is too close to an edge to decide for the whole cell
 LIPSCHITZ = 1.5  # bound on how fast the margin changes per metre (arc length stretches inside turns)
 
@@ -63,6 +81,10 @@ class DrivableArea:
     origin: np.ndarray
     cell: float
     lanes: tuple[AbstractLane, ...]
+    lane_kind: np.ndarray | None = None
+    """``(L,)`` 0 straight, 1 circular, for the compiled exact test (None: lanes of other classes)."""
+    lane_params: np.ndarray | None = None
+    """``(L, 7)`` parameters of that test."""
 
     @classmethod
     def build(cls, graph: LaneGraph, cell: float = DEFAULT_CELL, margin: float = 5.0) -> DrivableArea:
@@ -86,10 +108,13 @@ class DrivableArea:
             np.maximum.at(best, (ii.ravel(), jj.ravel()), m)
         grid = (best >= 0.0).astype(np.int8)
         grid[np.abs(best) < LIPSCHITZ * cell * np.sqrt(0.5)] = UNKNOWN
-        return cls(grid=grid, origin=lo, cell=float(cell), lanes=lanes)
+        kind, params = lane_table(lanes)
+        return cls(grid=grid, origin=lo, cell=float(cell), lanes=lanes, lane_kind=kind, lane_params=params)
 
     def exact(self, xy: np.ndarray) -> np.ndarray:
         """Exact test of points ``(N, 2)`` against every lane."""
+        if self.lane_kind is not None:
+            return lane_table_margin(np.ascontiguousarray(xy, dtype=np.float64), self.lane_kind, self.lane_params) >= 0.0
         out = np.zeros(len(xy), dtype=bool)
         for lane in self.lanes:
             out |= lane_margin(lane, xy) >= 0.0

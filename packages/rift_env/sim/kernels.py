@@ -170,14 +170,17 @@ def rollout_collisions(states, length, width, nb_states, nb_length, nb_width, in
     out = np.zeros((g_count, horizon), dtype=np.bool_)
     el, ew = length * inflation, width * inflation
     ego_r = math.hypot(el, ew) / 2.0
+    reach2 = np.empty(n)  # squared centre distance beyond which two boxes cannot touch
+    for j in range(n):
+        reach2[j] = (ego_r + math.hypot(nb_length[j] * inflation, nb_width[j] * inflation) / 2.0) ** 2
     for g in range(g_count):
         for t in range(horizon):
             x, y, h = states[g, t + 1, 0], states[g, t + 1, 1], states[g, t + 1, 2]
             for j in range(n):
                 ox, oy = nb_states[j, t + 1, 0], nb_states[j, t + 1, 1]
-                nl, nw = nb_length[j] * inflation, nb_width[j] * inflation
-                if math.hypot(ox - x, oy - y) > ego_r + math.hypot(nl, nw) / 2.0:
+                if (ox - x) ** 2 + (oy - y) ** 2 > reach2[j]:
                     continue
+                nl, nw = nb_length[j] * inflation, nb_width[j] * inflation
                 if not _separated(x, y, h, el, ew, ox, oy, nb_states[j, t + 1, 2], nl, nw):
                     out[g, t] = True
                     break
@@ -250,4 +253,35 @@ def nearest_lines(traj, lines, line_valid, line_mask, stride):
             cost /= max(count, 1)
             if cost < best_cost:
                 best_cost, out[g] = cost, r
+    return out
+
+
+@numba.njit(cache=True)
+def lane_table_margin(xy, kind, params):
+    """Max over lanes of the signed margin inside the lane surface, for points ``(N, 2)``.
+
+    ``kind[l]`` 0 = straight (params: start x, y, direction x, y, length, half width), 1 = circular
+    (params: centre x, y, radius, start phase, direction (+-1), length, half width).
+    """
+    n = xy.shape[0]
+    out = np.full(n, -np.inf)
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        best = -np.inf
+        for lane in range(kind.shape[0]):
+            p = params[lane]
+            if kind[lane] == 0:
+                dx, dy = x - p[0], y - p[1]
+                s = dx * p[2] + dy * p[3]
+                r = -dx * p[3] + dy * p[2]
+                m = min(min(s, p[4] - s), p[5] - abs(r))
+            else:
+                dx, dy = x - p[0], y - p[1]
+                phi = math.atan2(dy, dx)
+                phi = p[3] + (phi - p[3] + math.pi) % (2 * math.pi) - math.pi
+                s = p[4] * (phi - p[3]) * p[2]
+                r = p[4] * (p[2] - math.hypot(dx, dy))
+                m = min(min(s, p[5] - s), p[6] - abs(r))
+            best = max(best, m)
+        out[i] = best
     return out

@@ -263,10 +263,10 @@ class World:
         self._release_cbvs(events)
         self._maintain_traffic()
         road.refresh_index()
+        self._check_end(events)
         if (self.step_count % cfg.cbv_selection_interval == 0 and self.time_s >= cfg.cbv_warmup_s - 1e-9
                 and len(self.cbvs) < cfg.max_cbvs and not self.scenario_over):
             events.new_cbvs = self.select_new_cbvs()
-        self._check_end(events)
         events.scenario_over, events.end_reason = self.scenario_over, self.end_reason
         return events
 

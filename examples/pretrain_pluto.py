@@ -1,0 +1,147 @@
+"""Imitation pre-training of the Pluto-style planner on simulator demonstrations (SPEC section 11).
+
+Usage::
+
+    python examples/collect_demos.py --episodes 60 --output outputs/demos.npz
+    python examples/pretrain_pluto.py --demos outputs/demos.npz --epochs 12
+    tensorboard --logdir runs/pretrain
+
+Target candidate from the realised future (nearest reference line at the 8 s endpoint, longitudinal mode
+from the endpoint's progress); loss = smooth-L1 on that candidate + cross-entropy over the candidates.
+Writes the checkpoint, a JSON validation report (top-1 ADE/FDE at 8 s, best-of-G FDE, top-1 accuracy,
+next to a constant-velocity-along-the-reference-line baseline) and TensorBoard logs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from rift_agents import PRESETS, PlutoPolicy, collate
+from rift_agents.demos import load, split_by_episode
+from rift_agents.imitation import constant_velocity_baseline, imitation_loss, make_targets, quality
+
+
+@dataclass(frozen=True)
+class Args:
+    demos: str = "outputs/demos.npz"
+    """demonstrations written by examples/collect_demos.py"""
+    preset: str = "default"
+    """planner size: 'default' or 'published'"""
+    epochs: int = 12
+    """passes over the training set"""
+    batch_size: int = 64
+    """samples per update"""
+    lr: float = 1e-3
+    """peak learning rate (AdamW, cosine decay after one warm-up epoch)"""
+    weight_decay: float = 1e-4
+    """AdamW weight decay"""
+    validation_fraction: float = 0.15
+    """share of episodes held out for validation"""
+    seed: int = 0
+    """seed of the split, the initialisation and the shuffling"""
+    threads: int = 2
+    """torch CPU threads"""
+    output: str = "outputs/pluto_pretrained.pt"
+    """checkpoint path"""
+    report: str = "outputs/pretrain_report.json"
+    """validation report path"""
+    logdir: str = "runs/pretrain"
+    """TensorBoard log folder"""
+
+
+def batches(data: dict[str, np.ndarray], size: int, rng: np.random.Generator | None):
+    """Index arrays of minibatches: every sample once per epoch, shuffled when ``rng`` is given."""
+    order = rng.permutation(len(data["episode"])) if rng is not None else np.arange(len(data["episode"]))
+    for start in range(0, len(order), size):
+        yield order[start:start + size]
+
+
+def to_inputs(data: dict[str, np.ndarray], idx: np.ndarray, policy: PlutoPolicy):
+    obs = {k: v[idx] for k, v in data.items() if k not in ("future", "episode")}
+    return collate(obs, policy.config), torch.as_tensor(data["future"][idx], dtype=torch.float32)
+
+
+@torch.no_grad()
+def evaluate(policy: PlutoPolicy, data: dict[str, np.ndarray], batch_size: int) -> dict[str, float]:
+    policy.eval()
+    sums: dict[str, list[torch.Tensor]] = {}
+    for idx in batches(data, batch_size, None):
+        batch, future = to_inputs(data, idx, policy)
+        out = policy(batch)
+        targets = make_targets(batch, future, policy.config.n_lon)
+        for k, v in quality(out, targets, future).items():
+            sums.setdefault(k, []).append(v)
+        for k, v in constant_velocity_baseline(batch, future).items():
+            sums.setdefault(f"cv_{k}", []).append(v)
+        sums.setdefault("loss", []).append(imitation_loss(out, targets, future)["loss"].expand(len(idx)))
+    return {k: float(torch.cat(v).mean()) for k, v in sums.items()}
+
+
+def main(args: Args) -> dict:
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+    train, val = split_by_episode(load(args.demos), args.validation_fraction, args.seed)
+    print(f"train {len(train['episode'])} samples ({len(np.unique(train['episode']))} episodes), "
+          f"validation {len(val['episode'])} ({len(np.unique(val['episode']))} episodes)")
+    policy = PlutoPolicy(PRESETS[args.preset])
+    optim = torch.optim.AdamW(policy.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    steps_per_epoch = math.ceil(len(train["episode"]) / args.batch_size)
+    total = steps_per_epoch * args.epochs
+
+    def lr_at(step: int) -> float:
+        if step < steps_per_epoch:
+            return args.lr * (step + 1) / steps_per_epoch
+        progress = (step - steps_per_epoch) / max(1, total - steps_per_epoch)
+        return args.lr * 0.5 * (1 + math.cos(math.pi * progress))
+
+    writer = SummaryWriter(args.logdir)
+    start, step = time.time(), 0
+    for epoch in range(args.epochs):
+        policy.train()
+        bar = tqdm(list(batches(train, args.batch_size, rng)), desc=f"epoch {epoch + 1}/{args.epochs}")
+        for idx in bar:
+            for group in optim.param_groups:
+                group["lr"] = lr_at(step)
+            batch, future = to_inputs(train, idx, policy)
+            out = policy(batch)
+            losses = imitation_loss(out, make_targets(batch, future, policy.config.n_lon), future)
+            optim.zero_grad()
+            losses["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+            optim.step()
+            for k, v in losses.items():
+                writer.add_scalar(f"losses/{k}", float(v), step)
+            writer.add_scalar("charts/learning_rate", lr_at(step), step)
+            bar.set_postfix(loss=f"{float(losses['loss']):.3f}")
+            step += 1
+        metrics = evaluate(policy, val, 256)
+        for k, v in metrics.items():
+            writer.add_scalar(f"validation/{k}", v, epoch)
+        print(f"epoch {epoch + 1}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
+    writer.close()
+    elapsed = time.time() - start
+    report = {"args": asdict(args), "train_samples": int(len(train["episode"])),
+              "validation_samples": int(len(val["episode"])), "minutes": elapsed / 60,
+              "parameters": sum(p.numel() for p in policy.parameters()), "validation": evaluate(policy, val, 256)}
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    policy.save(args.output, extra={"report": report})
+    Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.report).write_text(json.dumps(report, indent=2))
+    print(json.dumps(report["validation"], indent=2))
+    print(f"wrote {args.output} and {args.report} ({elapsed / 60:.1f} min)")
+    return report
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,488 @@
+"""Per-step recording of the evaluation metrics and their summary (SPEC section 13).
+
+:class:`MetricsRecorder` reads a :class:`~rift_env.envs.core.RiftSimulation` after every
+``sim.advance(...)``:
+
+* **CBV samples**: one per CBV per step in which the CBV was driven by its policy, i.e. every vehicle
+  that was a CBV when the step began (including one released during the step: crashed, lost or at
+  its route's end); a BV selected at the end of a step gives its first sample after the next step.
+  Each sample holds the speed [m/s], the signed longitudinal acceleration command
+  ``vehicle.action["acceleration"]`` [m/s2], the lateral acceleration ``speed * yaw rate`` [m/s2],
+  the jerk (difference of the longitudinal acceleration from the CBV's sample of the previous step,
+  over ``dt``; NaN for its first sample) [m/s3], the speed limit of its lane [m/s], whether it is
+  off-road, and the distance it drove in the step (norm of its position change) [m]. Every sample is
+  counted exactly once.
+* **CBV collisions**: every colliding pair of vehicles with at least one driven CBV counts once (a
+  CBV-CBV collision is one collision, not two). With the step's :class:`~rift_env.sim.world.StepEvents`
+  the pairs are read from ``events.collisions``; without them, from the driven CBVs whose ``crashed``
+  flag became set in the step, less the pairs of such CBVs that overlap each other. A crashed CBV is
+  released and removed, so no pair can count twice.
+* **2D-TTC and ACT**: from the AV against every driven CBV, at steps where the AV is faster than
+  3 m/s (see :mod:`rift_env.metrics.interaction`); one value per (step, CBV) pair, NaN where the
+  metric is undefined (not closing).
+* **AV**: its speed every step (blocking), whether it collided, and its distance to the route's end;
+  the route's length is read when the episode begins, because the AV's route list shrinks as it
+  drives.
+
+Feeding: call :meth:`MetricsRecorder.reset` right after the world is reset (``sim.world.reset``; the
+AV must still be at its spawn point for an exact route completion), :meth:`MetricsRecorder.update`
+right after every ``sim.advance``, and :meth:`MetricsRecorder.end_episode` when the scenario is over.
+:meth:`MetricsRecorder.attach` does all three for a simulation (the envs' ``reset``/``step`` then feed
+the recorder through it): see its docstring for the hook the simulation should call instead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from rift_env.metrics.driving import (
+    COMFORT_BOUNDS,
+    ComfortBounds,
+    driving_score,
+    is_blocked,
+    route_completion,
+    uncomfortable,
+)
+from rift_env.metrics.interaction import TTC_CAP, act, boxes_overlap, ttc_2d
+from rift_env.metrics.statistics import MAX_SAMPLES, as_generator, shapiro_w, wasserstein
+from rift_env.sim.world import AV_GOAL_TOLERANCE, AV_ID, StepEvents
+
+if TYPE_CHECKING:
+    from rift_env.envs.core import RiftSimulation
+
+METRIC_KEYS = ("S-SW", "S-WD", "A-SW", "CPK", "RP", "2D-TTC", "ACT", "ORR", "UCR", "Jerk", "DS", "BR")
+"""Keys of :func:`summarize`, in the order of the paper's tables."""
+
+METRIC_UNITS = {"S-SW": "", "S-WD": "m/s", "A-SW": "", "CPK": "1/km", "RP": "m", "2D-TTC": "s", "ACT": "s",
+                "ORR": "%", "UCR": "%", "Jerk": "m/s3", "DS": "%", "BR": "%"}
+
+METRIC_DESCRIPTIONS = {
+    "S-SW": "Shapiro-Wilk W of CBV speeds",
+    "S-WD": "Wasserstein distance, CBV speeds vs lane speed limits",
+    "A-SW": "Shapiro-Wilk W of signed CBV longitudinal accelerations",
+    "CPK": "CBV collisions per km driven by CBVs",
+    "RP": "total distance driven by CBVs",
+    "2D-TTC": "mean 2D time to collision, AV vs CBVs (AV > 3 m/s, closing, capped 5 s)",
+    "ACT": "mean anticipated collision time, AV vs CBVs (AV > 3 m/s, closing, capped 5 s)",
+    "ORR": "share of CBV time off-road",
+    "UCR": "share of CBV time outside the comfort bounds",
+    "Jerk": "mean |jerk| of CBVs",
+    "DS": "mean driving score of the AV",
+    "BR": "share of episodes in which the AV was blocked",
+}
+
+TTC_MIN_AV_SPEED = 3.0
+"""[m/s] 2D-TTC and ACT are recorded while the AV is faster than this."""
+
+_FLOAT_FIELDS = ("speed", "acceleration", "lateral_acceleration", "jerk", "speed_limit", "distance")
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeRecord:
+    """Everything recorded in one episode (arrays are per CBV sample unless said otherwise).
+
+    Attributes:
+        cbv_id: ``(N,)`` vehicle id of each CBV sample.
+        step: ``(N,)`` world step of each sample.
+        speed: ``(N,)`` [m/s].
+        acceleration: ``(N,)`` signed longitudinal acceleration [m/s2].
+        lateral_acceleration: ``(N,)`` speed x yaw rate [m/s2].
+        jerk: ``(N,)`` [m/s3], NaN for a CBV's first sample.
+        speed_limit: ``(N,)`` speed limit of the CBV's lane [m/s].
+        offroad: ``(N,)`` bool.
+        distance: ``(N,)`` distance driven in the step [m].
+        cbv_collisions: collisions (colliding pairs) involving a CBV.
+        ttc: ``(M,)`` 2D-TTC [s] per (step, CBV) pair with the AV faster than 3 m/s, NaN: no value.
+        act: ``(M,)`` ACT [s] of the same pairs.
+        av_speed: ``(T,)`` AV speed after every recorded step [m/s].
+        av_route_length: length of the AV's route from where the episode began [m].
+        av_route_remaining: distance from the AV to its route's end at the episode's end [m].
+        route_completion: [%].
+        av_collisions: vehicles the AV collided with (0 or 1: the scenario ends at the first).
+        blocked: whether the AV stood still for more than the blocking time.
+        driving_score: [%].
+        end_reason: the world's end reason (None for an episode closed before the scenario ended).
+        note: empty, or what makes the record approximate (e.g. it began after step 0).
+    """
+
+    cbv_id: np.ndarray
+    step: np.ndarray
+    speed: np.ndarray
+    acceleration: np.ndarray
+    lateral_acceleration: np.ndarray
+    jerk: np.ndarray
+    speed_limit: np.ndarray
+    offroad: np.ndarray
+    distance: np.ndarray
+    cbv_collisions: int
+    ttc: np.ndarray
+    act: np.ndarray
+    av_speed: np.ndarray
+    av_route_length: float
+    av_route_remaining: float
+    route_completion: float
+    av_collisions: int
+    blocked: bool
+    driving_score: float
+    end_reason: str | None
+    note: str = ""
+
+    @property
+    def num_samples(self) -> int:
+        """CBV samples (0.1 s of CBV time each)."""
+        return int(self.speed.size)
+
+    def uncomfortable(self, bounds: ComfortBounds = COMFORT_BOUNDS) -> np.ndarray:
+        """``(N,)`` whether each CBV sample is outside the comfort bounds."""
+        return uncomfortable(self.acceleration, self.lateral_acceleration, self.jerk, bounds)
+
+
+@dataclass
+class _Episode:
+    """Mutable accumulation of one episode."""
+
+    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in ("cbv_id", "step", "offroad",
+                                                                              *_FLOAT_FIELDS)})
+    ttc: list[np.ndarray] = field(default_factory=list)
+    act: list[np.ndarray] = field(default_factory=list)
+    av_speed: list[float] = field(default_factory=list)
+    driving: set[int] | None = None  # CBVs the next advance drives; None until the episode has begun
+    last_acceleration: dict[int, tuple[int, float]] = field(default_factory=dict)
+    crashed: set[int] = field(default_factory=set)
+    collision_pairs: set[frozenset] = field(default_factory=set)
+    collisions: int = 0
+    route_length: float = float("nan")
+    route_remaining: float = float("nan")
+    av_crashed: bool = False
+    end_reason: str | None = None
+    dt: float = 0.1
+    blocked_speed: float = 0.1
+    blocked_duration_s: float = 3.0
+    note: str = ""
+    record: EpisodeRecord | None = None
+
+
+class MetricsRecorder:
+    """Records the metrics of SPEC section 13 over evaluation episodes.
+
+    Args:
+        ttc_min_av_speed: 2D-TTC and ACT are recorded while the AV is faster than this [m/s].
+        ttc_cap: cap of 2D-TTC and ACT [s].
+        comfort: comfort bounds of UCR.
+
+    Attributes:
+        episodes: the closed episodes, oldest first.
+    """
+
+    def __init__(self, ttc_min_av_speed: float = TTC_MIN_AV_SPEED, ttc_cap: float = TTC_CAP,
+                 comfort: ComfortBounds = COMFORT_BOUNDS) -> None:
+        self.ttc_min_av_speed = float(ttc_min_av_speed)
+        self.ttc_cap = float(ttc_cap)
+        self.comfort = comfort
+        self.episodes: list[EpisodeRecord] = []
+        self._episode: _Episode | None = None
+
+    # --- episodes --------------------------------------------------------------------------------
+    def clear(self) -> None:
+        """Forget every episode."""
+        self.episodes = []
+        self._episode = None
+
+    def reset(self, sim: RiftSimulation | None = None) -> None:
+        """Begin a new episode; an episode in progress that was not ended is discarded.
+
+        Args:
+            sim: the simulation, right after its world was reset (step 0). Without it the episode
+                begins at the first :meth:`update`, and the route completion counts from there.
+        """
+        self._episode = _Episode()
+        if sim is not None:
+            self._begin(sim, self._episode, after_step=False)
+
+    def _begin(self, sim: RiftSimulation, ep: _Episode, after_step: bool) -> None:
+        world, cfg = sim.world, sim.world.config
+        ep.dt, ep.blocked_speed, ep.blocked_duration_s = cfg.dt, cfg.blocked_speed, cfg.blocked_duration_s
+        av = world.vehicles.get(AV_ID)
+        ep.route_length = float(av.route_remaining()) if av is not None else float("nan")
+        ep.route_remaining = ep.route_length
+        if after_step:
+            # The CBVs driven in the step just taken: those selected before it (one released during
+            # it cannot be known any more).
+            ep.driving = {vid for vid, state in world.cbvs.items() if state.selected_step < world.step_count}
+        else:
+            ep.driving = set(world.cbvs)
+        if world.step_count > (1 if after_step else 0):
+            ep.note = f"recording began at step {world.step_count}; route completion counts from there"
+
+    def update(self, sim: RiftSimulation, events: StepEvents | None = None) -> None:
+        """Record the step just taken; call right after every ``sim.advance(...)``.
+
+        Args:
+            sim: the simulation.
+            events: what ``sim.advance`` returned (optional; it makes the collision count exact
+                when a CBV collides with several vehicles in one step).
+
+        Raises:
+            RuntimeError: when the current episode was already ended (call :meth:`reset`).
+        """
+        if self._episode is None:
+            self.reset()
+        ep = self._episode
+        assert ep is not None
+        if ep.record is not None:
+            raise RuntimeError("the episode was ended; call reset() before recording a new one")
+        world = sim.world
+        if ep.driving is None:
+            self._begin(sim, ep, after_step=True)
+        assert ep.driving is not None
+        step, dt = world.step_count, ep.dt
+        driven = sorted(vid for vid in ep.driving if vid in world.vehicles)
+        for vid in driven:
+            v = world.vehicles[vid]
+            a_long = float(v.action["acceleration"])
+            previous = ep.last_acceleration.get(vid)
+            jerk = (a_long - previous[1]) / dt if previous is not None and previous[0] == step - 1 else np.nan
+            ep.last_acceleration[vid] = (step, a_long)
+            frames = world.history.get(vid)
+            distance = 0.0
+            if frames is not None and len(frames) >= 2 and frames[-1][0] == step and frames[-2][0] == step - 1:
+                distance = float(np.hypot(frames[-1][1] - frames[-2][1], frames[-1][2] - frames[-2][2]))
+            s = ep.samples
+            s["cbv_id"].append(vid)
+            s["step"].append(step)
+            s["speed"].append(float(v.speed))
+            s["acceleration"].append(a_long)
+            s["lateral_acceleration"].append(float(v.speed) * sim.yaw_rate(vid))
+            s["jerk"].append(jerk)
+            s["speed_limit"].append(float(v.lane.speed_limit))
+            s["offroad"].append(bool(sim.is_offroad(vid)))
+            s["distance"].append(distance)
+        self._count_collisions(world, ep, driven, events)
+        av = world.vehicles.get(AV_ID)
+        if av is not None:
+            ep.av_speed.append(float(av.speed))
+            ep.av_crashed = ep.av_crashed or bool(av.crashed)
+            ep.route_remaining = float(av.route_remaining())
+            if driven and av.speed > self.ttc_min_av_speed:
+                cbvs = [world.vehicles[vid] for vid in driven]
+                box_a = np.array([av.position[0], av.position[1], av.heading, av.LENGTH, av.WIDTH])
+                vel_a = float(av.speed) * np.array([np.cos(av.heading), np.sin(av.heading)])
+                box_b = np.array([[c.position[0], c.position[1], c.heading, c.LENGTH, c.WIDTH] for c in cbvs])
+                vel_b = np.array([[c.speed * np.cos(c.heading), c.speed * np.sin(c.heading)] for c in cbvs])
+                ep.ttc.append(ttc_2d(box_a, vel_a, box_b, vel_b, cap=self.ttc_cap))
+                ep.act.append(act(box_a, vel_a, box_b, vel_b, cap=self.ttc_cap))
+        ep.end_reason = world.end_reason
+        ep.driving = set(world.cbvs)
+
+    @staticmethod
+    def _count_collisions(world, ep: _Episode, driven: list[int], events: StepEvents | None) -> None:
+        newly = [vid for vid in driven if world.vehicles[vid].crashed and vid not in ep.crashed]
+        ep.crashed.update(newly)
+        if events is not None:
+            driven_set = set(driven)
+            for a, b in events.collisions:
+                pair = frozenset((a, b))
+                if (a in driven_set or b in driven_set) and pair not in ep.collision_pairs:
+                    ep.collision_pairs.add(pair)
+                    ep.collisions += 1
+            return
+        ep.collisions += len(newly)
+        if len(newly) > 1:  # CBV-CBV collisions are one collision each
+            boxes = np.array([[v.position[0], v.position[1], v.heading, v.LENGTH, v.WIDTH]
+                              for v in (world.vehicles[vid] for vid in newly)])
+            i, j = np.triu_indices(len(newly), k=1)
+            for k in np.flatnonzero(boxes_overlap(boxes[i], boxes[j])):
+                pair = frozenset((newly[i[k]], newly[j[k]]))
+                if pair not in ep.collision_pairs:
+                    ep.collision_pairs.add(pair)
+                    ep.collisions -= 1
+
+    def end_episode(self, sim: RiftSimulation | None = None) -> EpisodeRecord:
+        """Close the current episode and return its record (calling it again returns the same record).
+
+        Args:
+            sim: the simulation, to read the AV's final state (optional: :meth:`update` keeps it).
+
+        Raises:
+            RuntimeError: when no episode was begun.
+        """
+        ep = self._episode
+        if ep is None:
+            raise RuntimeError("no episode to end; call reset() and update() first")
+        if ep.record is not None:
+            return ep.record
+        if sim is not None and AV_ID in sim.world.vehicles:
+            ep.route_remaining = float(sim.world.av.route_remaining())
+            ep.end_reason = sim.world.end_reason
+        completion = route_completion(ep.route_length, ep.route_remaining, AV_GOAL_TOLERANCE)
+        av_collisions = int(ep.av_crashed)
+        av_speed = np.asarray(ep.av_speed, dtype=np.float64)
+        s = ep.samples
+        ttc = np.concatenate(ep.ttc) if ep.ttc else np.zeros(0)
+        act_values = np.concatenate(ep.act) if ep.act else np.zeros(0)
+        record = EpisodeRecord(
+            cbv_id=np.asarray(s["cbv_id"], dtype=np.int64), step=np.asarray(s["step"], dtype=np.int64),
+            **{k: np.asarray(s[k], dtype=np.float64) for k in _FLOAT_FIELDS},
+            offroad=np.asarray(s["offroad"], dtype=bool), cbv_collisions=ep.collisions,
+            ttc=ttc, act=act_values, av_speed=av_speed, av_route_length=ep.route_length,
+            av_route_remaining=ep.route_remaining, route_completion=completion, av_collisions=av_collisions,
+            blocked=is_blocked(av_speed, ep.dt, ep.blocked_speed, ep.blocked_duration_s),
+            driving_score=float(driving_score(completion, {"collision_vehicle": av_collisions})),
+            end_reason=ep.end_reason, note=ep.note)
+        ep.record = record
+        self.episodes.append(record)
+        return record
+
+    # --- hooks -----------------------------------------------------------------------------------
+    def on_world_reset(self, sim: RiftSimulation) -> None:
+        """Hook: the simulation's world was just reset (a new scenario, possibly a rebuilt attempt)."""
+        self.reset(sim)
+
+    def on_advance(self, sim: RiftSimulation, events: StepEvents | None = None) -> None:
+        """Hook: one ``sim.advance`` was just taken. Records it, and closes the episode when the
+        scenario is over and it ever had a CBV (a scenario without one is a reset attempt that
+        :meth:`RiftSimulation.reset` rebuilds; it is discarded at the next world reset)."""
+        self.update(sim, events)
+        if sim.world.scenario_over and sim.world.ever_cbv:
+            self.end_episode(sim)
+
+    def attach(self, sim: RiftSimulation) -> Callable[[], None]:
+        """Feed this recorder from every world reset and every ``advance`` of ``sim`` (also the steps
+        the envs advance on their own), through :meth:`RiftSimulation.add_observer`.
+
+        Returns:
+            A function that detaches the recorder again.
+        """
+        sim.add_observer(self)
+        return lambda: sim.remove_observer(self)
+
+    # --- summary ---------------------------------------------------------------------------------
+    def describe(self, rng: np.random.Generator | int | None = None) -> Summary:
+        """:func:`describe` over this recorder's closed episodes, with its comfort bounds."""
+        return describe(self, rng, comfort=self.comfort)
+
+    def summarize(self, rng: np.random.Generator | int | None = None) -> dict[str, float]:
+        """:func:`summarize` over this recorder's closed episodes, with its comfort bounds."""
+        return self.describe(rng).mean
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Metrics of an evaluation run.
+
+    Attributes:
+        mean: metric -> value (the keys of :data:`METRIC_KEYS`; NaN where undefined).
+        std: metric -> standard deviation (not variance) where it makes sense, NaN elsewhere:
+            2D-TTC, ACT and Jerk over their samples, DS and BR over episodes (sample std, ddof=1).
+            S-SW, S-WD, A-SW, CPK, RP, ORR and UCR are single statistics or ratios of a whole run;
+            their spread is that across runs (evaluation with several training seeds).
+        count: metric -> number of samples behind it (CBV samples, TTC/ACT values, jerk samples,
+            CBV collisions for CPK, episodes for DS and BR).
+    """
+
+    mean: dict[str, float]
+    std: dict[str, float]
+    count: dict[str, int]
+
+
+def _episodes(records) -> list[EpisodeRecord]:
+    if isinstance(records, (MetricsRecorder, EpisodeRecord)):
+        records = [records]
+    out: list[EpisodeRecord] = []
+    for item in records:
+        if isinstance(item, MetricsRecorder):
+            out.extend(item.episodes)
+        elif isinstance(item, EpisodeRecord):
+            out.append(item)
+        else:
+            raise ValueError(f"expected MetricsRecorder or EpisodeRecord objects, got {type(item).__name__}")
+    return out
+
+
+def _mean(x: np.ndarray) -> float:
+    return float(np.mean(x)) if x.size else float("nan")
+
+
+def _std(x: np.ndarray) -> float:
+    return float(np.std(x, ddof=1)) if x.size >= 2 else float("nan")
+
+
+def describe(records: MetricsRecorder | EpisodeRecord | Iterable[MetricsRecorder | EpisodeRecord],
+             rng: np.random.Generator | int | None = None, max_samples: int = MAX_SAMPLES,
+             comfort: ComfortBounds = COMFORT_BOUNDS) -> Summary:
+    """Means, standard deviations and sample counts of the metrics over all given episodes.
+
+    Definitions (CBV samples pooled over every episode; each sample is 0.1 s of one CBV):
+
+    * S-SW: Shapiro-Wilk W of CBV speeds; A-SW: of signed longitudinal accelerations; S-WD:
+      Wasserstein distance [m/s] between CBV speeds and the speed limits of their lanes. At most
+      ``max_samples`` samples each (seeded subsample from ``rng``).
+    * CPK: CBV collisions / (RP / 1000) [1/km], NaN when CBVs drove no distance; RP: total distance
+      driven by CBVs [m].
+    * 2D-TTC, ACT: means [s] over the (step, CBV) pairs with the AV faster than 3 m/s at which the
+      metric is defined (closing); pairs without a value are left out, NaN when no pair has one.
+    * ORR, UCR: % of CBV samples off-road / outside the comfort bounds; Jerk: mean |jerk| [m/s3] over
+      samples that have a jerk (not a CBV's first).
+    * DS: mean driving score of the AV over episodes [%]; BR: % of episodes with the AV blocked.
+
+    Args:
+        records: a recorder, an episode record, or an iterable of them.
+        rng: generator or int seed (None: seed 0) of the subsamples.
+        max_samples: cap on the samples of S-SW, S-WD and A-SW.
+        comfort: comfort bounds of UCR.
+    """
+    eps = _episodes(records)
+    rng = as_generator(rng)
+
+    def cat(name: str) -> np.ndarray:
+        parts = [getattr(e, name) for e in eps]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    speed, accel, speed_limit = cat("speed"), cat("acceleration"), cat("speed_limit")
+    jerk, distance, offroad = cat("jerk"), cat("distance"), cat("offroad").astype(bool)
+    bad = uncomfortable(accel, cat("lateral_acceleration"), jerk, comfort)
+    ttc, act_values = cat("ttc"), cat("act")
+    ttc, act_values = ttc[np.isfinite(ttc)], act_values[np.isfinite(act_values)]
+    abs_jerk = np.abs(jerk[np.isfinite(jerk)])
+    collisions = sum(e.cbv_collisions for e in eps)
+    rp = float(distance.sum())
+    ds = np.array([e.driving_score for e in eps], dtype=np.float64)
+    ds = ds[np.isfinite(ds)]
+    blocked = 100.0 * np.array([e.blocked for e in eps], dtype=np.float64)
+
+    s_sw = shapiro_w(speed, rng, max_samples)
+    s_wd = wasserstein(speed, speed_limit, rng, max_samples)
+    a_sw = shapiro_w(accel, rng, max_samples)
+    nan = float("nan")
+    mean = {
+        "S-SW": s_sw.value, "S-WD": s_wd.value, "A-SW": a_sw.value,
+        "CPK": collisions / (rp / 1000.0) if rp > 0 else nan, "RP": rp,
+        "2D-TTC": _mean(ttc), "ACT": _mean(act_values),
+        "ORR": 100.0 * _mean(offroad.astype(np.float64)), "UCR": 100.0 * _mean(bad.astype(np.float64)),
+        "Jerk": _mean(abs_jerk), "DS": _mean(ds), "BR": _mean(blocked),
+    }
+    std = dict.fromkeys(METRIC_KEYS, nan)
+    std.update({"2D-TTC": _std(ttc), "ACT": _std(act_values), "Jerk": _std(abs_jerk), "DS": _std(ds),
+                "BR": _std(blocked)})
+    count = {"S-SW": s_sw.n, "S-WD": s_wd.n, "A-SW": a_sw.n, "CPK": collisions, "RP": int(speed.size),
+             "2D-TTC": int(ttc.size), "ACT": int(act_values.size), "ORR": int(speed.size), "UCR": int(speed.size),
+             "Jerk": int(abs_jerk.size), "DS": int(ds.size), "BR": len(eps)}
+    return Summary(mean={k: float(mean[k]) for k in METRIC_KEYS}, std=std, count=count)
+
+
+def summarize(records: MetricsRecorder | EpisodeRecord | Iterable[MetricsRecorder | EpisodeRecord],
+              rng: np.random.Generator | int | None = None, max_samples: int = MAX_SAMPLES) -> dict[str, float]:
+    """The metrics of :data:`METRIC_KEYS` (floats, NaN where undefined) over all given episodes.
+
+    See :func:`describe` for the definitions, and for the standard deviations and sample counts.
+
+    Args:
+        records: a recorder, an episode record, or an iterable of them.
+        rng: generator or int seed (None: seed 0) of the subsamples of S-SW, S-WD and A-SW.
+        max_samples: cap on the samples of those statistics.
+    """
+    return describe(records, rng, max_samples).mean
