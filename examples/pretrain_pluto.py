@@ -33,8 +33,8 @@ from rift_agents.imitation import constant_velocity_baseline, imitation_loss, ma
 
 @dataclass(frozen=True)
 class Args:
-    demos: str = "outputs/demos.npz"
-    """demonstrations written by examples/collect_demos.py"""
+    demos: tuple[str, ...] = ("outputs/demos.npz",)
+    """demonstration files written by examples/collect_demos.py (concatenated)"""
     preset: str = "default"
     """planner size: 'default' or 'published'"""
     epochs: int = 12
@@ -91,7 +91,11 @@ def main(args: Args) -> dict:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
-    train, val = split_by_episode(load(args.demos), args.validation_fraction, args.seed)
+    parts = [load(path) for path in args.demos]
+    for n, part in enumerate(parts):  # episodes of different files stay distinct
+        part["episode"] = part["episode"] + n * 1_000_000
+    data = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
+    train, val = split_by_episode(data, args.validation_fraction, args.seed)
     print(f"train {len(train['episode'])} samples ({len(np.unique(train['episode']))} episodes), "
           f"validation {len(val['episode'])} ({len(np.unique(val['episode']))} episodes)")
     policy = PlutoPolicy(PRESETS[args.preset])
@@ -121,7 +125,7 @@ def main(args: Args) -> dict:
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
             optim.step()
             for k, v in losses.items():
-                writer.add_scalar(f"losses/{k}", float(v), step)
+                writer.add_scalar(f"losses/{k}", v.item(), step)
             writer.add_scalar("charts/learning_rate", lr_at(step), step)
             bar.set_postfix(loss=f"{float(losses['loss']):.3f}")
             step += 1

@@ -165,3 +165,18 @@ def test_config_validation_and_presets():
     assert PRESETS["published"].dim == 128 and PRESETS["published"].encoder_layers == 4
     with pytest.raises(FileNotFoundError, match="available"):
         PlutoPolicy.from_pretrained("nope")
+
+
+def test_bundled_checkpoint_loads_offline_and_drives(observations):
+    policy = PlutoPolicy.from_pretrained()
+    assert not policy.training
+    report = policy.checkpoint_extra["report"]
+    assert report["validation"]["fde"] < report["validation"]["cv_fde"]  # beats the baseline it was checked on
+    out = policy(collate(observations, policy.config))
+    assert torch.isfinite(out.trajectories).all() and torch.isfinite(out.logits[out.candidate_mask]).all()
+    from rift_agents.agent import PlannerAgent
+
+    agent = PlannerAgent(policy)
+    action = agent(observations[0])
+    assert action.shape == (80, 2) and np.all(np.isfinite(action))
+    assert agent.act_batch(observations).shape == (len(observations), 80, 2)

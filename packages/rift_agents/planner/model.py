@@ -70,6 +70,8 @@ class Generator(nn.Module):
                                      for _ in range(cfg.decoder_layers))
         self.decoder_norm = nn.LayerNorm(d)
         self.trajectory = nn.Sequential(nn.Linear(d, 2 * d), nn.ReLU(), nn.Linear(2 * d, cfg.horizon * TRAJECTORY_CHANNELS))
+        # x, y [m], cos, sin, vx, vy [m/s]: the head's unit outputs scaled to the quantities' ranges
+        self.register_buffer("output_scale", torch.tensor([20.0, 20.0, 1.0, 1.0, 10.0, 10.0]), persistent=False)
 
     def encode(self, batch: PlannerBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Scene tokens ``(B, S, D)`` and their validity ``(B, S)``."""
@@ -121,7 +123,7 @@ class Generator(nn.Module):
         for layer in self.decoder:
             q = layer(q, line_mask, memory, valid)
         hidden = self.decoder_norm(q)
-        traj = self.trajectory(hidden).reshape(b, r, cfg.n_lon, cfg.horizon, TRAJECTORY_CHANNELS)
+        traj = self.trajectory(hidden).reshape(b, r, cfg.n_lon, cfg.horizon, TRAJECTORY_CHANNELS) * self.output_scale
         candidate_mask = line_mask[:, :, None].expand(b, r, cfg.n_lon).reshape(b, r * cfg.n_lon)
         return hidden, traj, candidate_mask
 

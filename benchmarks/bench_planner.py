@@ -1,0 +1,74 @@
+"""Planner inference latency on CPU: one CBV and a batch of 32, with 1 and 2 threads, and its size.
+
+Usage::
+
+    python benchmarks/bench_planner.py            # default size (and the published one with --published)
+
+Observations are real ones from ``rift_env.parallel_env()`` (seeded); each figure is the median of
+``--calls`` timed forward passes after 5 warm-up passes, without gradients, in eval mode. Collation
+(numpy -> tensors) is timed separately. Target (issue): one CBV under 10 ms on one core at the
+default size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+import rift_env
+from rift_agents import PRESETS, PlutoPolicy, collate
+
+
+def observations(n: int, seed: int) -> list[dict]:
+    env = rift_env.parallel_env()
+    out, episode = [], 0
+    policy = rift_env.ReferenceLineFollower()
+    while len(out) < n:
+        obs, _ = env.reset(seed=seed + episode)
+        while env.agents and len(out) < n:
+            out += [obs[a] for a in env.agents]
+            obs, *_ = env.step({a: policy(obs[a]) for a in env.agents})
+        episode += 1
+    return out[:n]
+
+
+def median_ms(fn, calls: int) -> float:
+    for _ in range(5):
+        fn()
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) * 1000)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--calls", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--published", action="store_true", help="also time the published size")
+    args = parser.parse_args()
+    obs = observations(32, args.seed)
+    presets = ["default"] + (["published"] if args.published else [])
+    print("| size | parameters | threads | 1 CBV [ms] | batch of 32 [ms] | per CBV in the batch [ms] | collate 1 [ms] |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for name in presets:
+        torch.manual_seed(0)
+        policy = PlutoPolicy(PRESETS[name]).eval()
+        params = sum(p.numel() for p in policy.parameters())
+        one, batch = collate(obs[0], policy.config), collate(obs, policy.config)
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            with torch.no_grad():
+                t1 = median_ms(lambda p=policy, b=one: p(b), args.calls)
+                t32 = median_ms(lambda p=policy, b=batch: p(b), max(5, args.calls // 5))
+            tc = median_ms(lambda c=policy.config: collate(obs[0], c), args.calls)
+            print(f"| {name} | {params:,} | {threads} | {t1:.2f} | {t32:.1f} | {t32 / 32:.2f} | {tc:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,112 @@
+"""Demonstrations and imitation targets (SPEC section 11)."""
+
+import numpy as np
+import pytest
+import torch
+
+from rift_agents import PlannerConfig, PlutoPolicy, collate
+from rift_agents.demos import DemoConfig, collect, load, save, split_by_episode
+from rift_agents.imitation import (
+    TOP_SPEED,
+    constant_velocity_baseline,
+    imitation_loss,
+    make_targets,
+    progress_along,
+    quality,
+)
+
+SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
+                      fourier_frequencies=8)
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return collect(DemoConfig(episodes=2, seed=5, record_every=10, per_step=3), progress=False)
+
+
+def test_demonstrations_are_consistent(demos, tmp_path):
+    n = len(demos["episode"])
+    assert n > 20 and demos["future"].shape == (n, 80, 6)
+    assert set(np.unique(demos["episode"])) == {0, 1}
+    # the realised future starts one step ahead of the observed vehicle, at its speed
+    first = demos["future"][:, 0, :2]
+    speed = demos["current_state"][:, 0]
+    np.testing.assert_allclose(np.linalg.norm(first, axis=1), speed * 0.1, atol=0.05)
+    assert np.allclose(np.hypot(demos["future"][..., 2], demos["future"][..., 3]), 1.0, atol=1e-5)
+    path = tmp_path / "d.npz"
+    save(demos, path)
+    back = load(path)
+    np.testing.assert_allclose(back["future"], demos["future"])
+    np.testing.assert_allclose(back["agent_history"], demos["agent_history"], atol=0.1)  # float16 storage
+    np.testing.assert_array_equal(back["map_mask"] > 0, demos["map_mask"] > 0)
+    train, val = split_by_episode(demos, 0.5, seed=0)
+    assert not set(train["episode"]) & set(val["episode"])
+    assert len(train["episode"]) + len(val["episode"]) == n
+    again = collect(DemoConfig(episodes=2, seed=5, record_every=10, per_step=3), progress=False)
+    np.testing.assert_array_equal(again["future"], demos["future"])  # seeded and reproducible
+
+
+def line_batch(points_per_line):
+    lines = torch.zeros(1, 4, 120, 4)
+    valid = torch.zeros(1, 4, 120, dtype=torch.bool)
+    for r, pts in enumerate(points_per_line):
+        lines[0, r, :len(pts), :2] = torch.as_tensor(pts, dtype=torch.float32)
+        lines[0, r, :len(pts), 2] = 1.0
+        valid[0, r, :len(pts)] = True
+    return lines, valid
+
+
+def test_targets_from_the_realised_endpoint():
+    x = np.arange(120, dtype=np.float32)
+    lines, valid = line_batch([np.stack([x, np.zeros(120)], 1), np.stack([x, np.full(120, 4.0)], 1)])
+
+    class B:  # the fields make_targets reads
+        reference_lines = lines
+        reference_line_points_mask = valid
+        reference_lines_mask = valid.any(-1)
+
+    future = torch.zeros(1, 80, 6)
+    future[0, -1, :2] = torch.tensor([30.0, 3.6])  # on line 1 at 30 m
+    t = make_targets(B, future, n_lon=12)
+    bin_size = 8.0 * TOP_SPEED / 12
+    assert int(t.line) == 1 and int(t.mode) == int(30.0 // bin_size) and int(t.index) == 12 + int(t.mode)
+    future[0, -1, :2] = torch.tensor([130.0, 0.2])  # 11 m beyond the end of line 0
+    dist, progress = progress_along(lines[..., :2], valid, future[:, -1, :2])
+    assert float(progress[0, 0]) == pytest.approx(130.0, abs=1e-4)
+    t = make_targets(B, future, n_lon=12)
+    assert int(t.line) == 0 and int(t.mode) == 11
+
+
+def test_constant_velocity_baseline_is_exact_on_its_own_motion():
+    x = np.arange(120, dtype=np.float32)
+    lines, valid = line_batch([np.stack([x, np.zeros(120)], 1)])
+
+    class B:
+        reference_lines = lines
+        reference_line_points_mask = valid
+        current_state = torch.tensor([[10.0, 0.0, 0.0, 0.0]])
+
+    t = torch.arange(1, 81) * 0.1
+    future = torch.zeros(1, 80, 6)
+    future[0, :, 0] = 10.0 * t  # 80 m: within the line
+    out = constant_velocity_baseline(B, future)
+    assert float(out["fde"]) == pytest.approx(0.0, abs=1e-4)
+    B.current_state = torch.tensor([[17.0, 0.0, 0.0, 0.0]])  # 136 m: beyond the line's end
+    future[0, :, 0] = 17.0 * t
+    assert float(constant_velocity_baseline(B, future)["fde"]) == pytest.approx(0.0, abs=1e-3)
+
+
+def test_loss_and_quality_on_planner_outputs(demos):
+    torch.manual_seed(0)
+    policy = PlutoPolicy(SMALL)
+    obs = {k: v[:8] for k, v in demos.items() if k not in ("future", "episode")}
+    batch = collate(obs, SMALL)
+    future = torch.as_tensor(demos["future"][:8])
+    targets = make_targets(batch, future, SMALL.n_lon)
+    assert torch.all(batch.reference_lines_mask.gather(1, targets.line[:, None]))
+    out = policy(batch)
+    losses = imitation_loss(out, targets, future)
+    assert torch.isfinite(losses["loss"]) and losses["loss"] > 0
+    losses["loss"].backward()
+    q = quality(out, targets, future)
+    assert torch.all(q["best_fde"] <= q["fde"] + 1e-4)

@@ -1,0 +1,37 @@
+"""Smoke tests of the demonstration and pre-training examples on tiny budgets."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_example(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_collect_and_pretrain_tiny(tmp_path):
+    collect = load_example("collect_demos")
+    demos = tmp_path / "demos.npz"
+    out = collect.main(collect.Args(episodes=2, seed=3, record_every=20, per_step=2, output=str(demos)))
+    assert demos.exists() and out["samples"] > 5
+    pretrain = load_example("pretrain_pluto")
+    report = pretrain.main(pretrain.Args(demos=(str(demos),), epochs=1, batch_size=16, validation_fraction=0.5,
+                                         output=str(tmp_path / "p.pt"), report=str(tmp_path / "r.json"),
+                                         logdir=str(tmp_path / "tb"), threads=1))
+    assert (tmp_path / "p.pt").exists() and json.loads((tmp_path / "r.json").read_text())["validation"]
+    assert set(report["validation"]) >= {"ade", "fde", "best_fde", "top1", "cv_ade", "cv_fde"}
+    assert any((tmp_path / "tb").iterdir())  # TensorBoard events written
+
+    from rift_agents import PlutoPolicy
+
+    policy = PlutoPolicy.load(tmp_path / "p.pt")
+    assert policy.checkpoint_extra["report"]["train_samples"] > 0
