@@ -127,14 +127,19 @@ def main(args: Args) -> dict[str, float]:
     detach = recorder.attach(env.sim)
     start = time.time()
     episodes = []
+    releases: dict[str, int] = {}  # how CBVs left: route_end (completed), collision, lost, truncated
     try:
         for i in range(args.episodes):
             seed = args.seed_offset + i
             obs, _ = env.reset(seed=seed)
             steps = 0
             while env.agents:
-                obs, *_ = env.step({agent: policy(obs[agent]) for agent in env.agents})
+                obs, _, terms, truncs, infos = env.step({agent: policy(obs[agent]) for agent in env.agents})
                 steps += 1
+                for agent in terms:
+                    if terms[agent] or truncs[agent]:
+                        reason = infos[agent].get("release_reason", "truncated")
+                        releases[reason] = releases.get(reason, 0) + 1
             record = recorder.episodes[-1]
             episode = {"seed": seed, "env_steps": steps, "sim_steps": env.sim.world.step_count,
                        "end_reason": record.end_reason, "cbvs": len(env.sim.world.ever_cbv),
@@ -156,12 +161,16 @@ def main(args: Args) -> dict[str, float]:
         print(f"\n{args.episodes} episodes, policy {args.policy!r}, max_cbvs {args.max_cbvs}, "
               f"seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1} ({time.time() - start:.1f} s wall)")
         print(format_table(summary))
+        total = sum(releases.values())
+        print(f"CBVs: {total}; " + ", ".join(f"{k} {v} ({100 * v / max(total, 1):.1f} %)"
+                                             for k, v in sorted(releases.items())))
     if args.output is not None:
         path = Path(args.output)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"args": dataclasses.asdict(args), "mean": _json_floats(summary.mean),
                                     "std": _json_floats(summary.std),
-                                    "count": summary.count, "episodes": episodes}, indent=2))
+                                    "count": summary.count, "cbv_releases": releases, "episodes": episodes},
+                                   indent=2))
     return summary.mean
 
 

@@ -13,6 +13,7 @@ This package never imports torch.
 
 from __future__ import annotations
 
+from rift_env import metrics  # noqa: E402  (after the envs: the recorder reads RiftSimulation)
 from rift_env.config import ACTION_TYPES, SCENARIOS, EnvConfig, IntersectionConfig, make_config
 from rift_env.envs.core import NoCBVSelectedError
 from rift_env.envs.parallel import RiftParallelEnv, parallel_env
@@ -39,5 +40,6 @@ __all__ = [
     "RiftParallelEnv",
     "StepFeatures",
     "make_config",
+    "metrics",
     "parallel_env",
 ]

@@ -1,0 +1,111 @@
+"""Fine-tuning losses on hand-worked numbers, with finite-difference gradient checks."""
+
+import math
+
+import pytest
+import torch
+
+from rift_agents import losses
+
+
+def test_group_advantages_hand_worked():
+    r = torch.tensor([[1.0, 2.0, 3.0, 0.0]])
+    m = torch.tensor([[True, True, True, False]])
+    adv = losses.group_advantages(r, m, eps=0.0)
+    std = math.sqrt(2.0 / 3.0)  # population std of 1, 2, 3
+    torch.testing.assert_close(adv, torch.tensor([[-1 / std, 0.0, 1 / std, 0.0]]))
+
+
+def test_equal_returns_single_candidate_and_empty_rows_give_zero_not_nan():
+    r = torch.tensor([[5.0, 5.0, 5.0], [1.0, 9.0, 9.0], [2.0, 3.0, 4.0]])
+    m = torch.tensor([[True, True, True], [True, False, False], [False, False, False]])
+    adv = losses.group_advantages(r, m)
+    assert torch.all(adv == 0.0)
+    logp = torch.log_softmax(torch.randn(3, 3), dim=1).requires_grad_()
+    loss = losses.rift_loss(logp, logp.detach(), adv, m)
+    loss.backward()
+    assert torch.isfinite(loss) and float(loss) == 0.0 and torch.all(torch.isfinite(logp.grad))
+    empty = losses.rift_loss(logp, logp.detach(), adv, torch.zeros(3, 3, dtype=torch.bool))
+    assert float(empty) == 0.0
+
+
+def test_on_policy_gradient_is_the_advantage_weighted_score():
+    adv = torch.tensor([[1.0, -1.0, 0.5, -0.5]])
+    logp = torch.log(torch.tensor([[0.1, 0.2, 0.3, 0.4]])).requires_grad_()
+    loss = losses.rift_loss(logp, logp.detach(), adv)  # rho = 1: J = mean(A) = 0
+    assert float(loss) == pytest.approx(0.0)
+    loss.backward()
+    torch.testing.assert_close(logp.grad, -adv / 4)  # d(-J)/d logp_i = -A_i / G
+
+
+def one(rho: float, adv: float, **kw):
+    logp_old = torch.tensor([[math.log(0.5)]])
+    logp = (logp_old + math.log(rho)).requires_grad_()
+    loss = losses.rift_loss(logp, logp_old, torch.tensor([[adv]]), **kw)
+    loss.backward()
+    return float(loss), float(logp.grad)
+
+
+def test_clipping_cases():
+    # positive advantage, ratio above 1 + eps: psi = 1.2 A, no gradient
+    assert one(1.5, 1.0) == pytest.approx((-1.2, 0.0))
+    # positive advantage, ratio inside: psi = rho A, gradient -rho A
+    assert one(1.1, 2.0) == pytest.approx((-2.2, -2.2))
+    # negative advantage, ratio below 1 - eps: psi = 0.8 A (clipped), no gradient
+    assert one(0.5, -1.0) == pytest.approx((0.8, 0.0))
+    # negative advantage, ratio 2: psi = rho A = -2 (above c A = -3): gradient -rho A = 2
+    assert one(2.0, -1.0) == pytest.approx((2.0, 2.0))
+    # dual clip active: rho 4, psi = max(-4, -3) = -3, gradient zero
+    assert one(4.0, -1.0) == pytest.approx((3.0, 0.0))
+    # without the dual clip (PPO clip only) the same case is unbounded
+    assert one(4.0, -1.0, dual_clip=None) == pytest.approx((4.0, 4.0))
+
+
+def test_old_policy_weighting():
+    logp_old = torch.log(torch.tensor([[0.7, 0.2, 0.1]]))
+    adv = torch.tensor([[1.0, -2.0, 3.0]])
+    loss = losses.rift_loss(logp_old.clone(), logp_old, adv, weighting="old")
+    assert float(loss) == pytest.approx(-(0.7 * 1.0 + 0.2 * -2.0 + 0.1 * 3.0))
+    with pytest.raises(ValueError, match="weighting"):
+        losses.rift_loss(logp_old, logp_old, adv, weighting="new")
+
+
+@pytest.mark.parametrize("weighting", ["equal", "old"])
+def test_gradients_match_finite_differences(weighting):
+    torch.manual_seed(0)
+    logits_old = torch.randn(3, 5, dtype=torch.float64)
+    logp_old = torch.log_softmax(logits_old, dim=1)
+    adv = losses.group_advantages(torch.randn(3, 5, dtype=torch.float64))
+    mask = torch.tensor([[True] * 5, [True, True, True, False, False], [True] * 5])
+    # small perturbation: ratios stay inside the clip range, away from the kinks
+    logits = (logits_old + 0.05 * torch.randn(3, 5, dtype=torch.float64)).requires_grad_()
+
+    def f(x):
+        logp = torch.log_softmax(x.masked_fill(~mask, -1e9), dim=1)
+        return losses.rift_loss(logp, logp_old, adv, mask, weighting=weighting)
+
+    assert torch.autograd.gradcheck(f, (logits,), eps=1e-6, atol=1e-6)
+
+
+def test_grpo_adds_kl_to_the_reference():
+    logp_ref = torch.log(torch.tensor([[0.5, 0.5]]))
+    logp = torch.log(torch.tensor([[0.8, 0.2]]))
+    adv = torch.zeros(1, 2)
+    kl = 0.8 * math.log(0.8 / 0.5) + 0.2 * math.log(0.2 / 0.5)
+    assert float(losses.kl_to_reference(logp, logp_ref)) == pytest.approx(kl)
+    assert float(losses.grpo_loss(logp, logp, adv, logp_ref, beta=0.2)) == pytest.approx(0.2 * kl)
+
+
+def test_single_candidate_losses():
+    logp_all = torch.log(torch.tensor([[0.25, 0.75], [0.5, 0.5]])).requires_grad_()
+    action = torch.tensor([1, 0])
+    returns = torch.tensor([3.0, 1.0])
+    loss = losses.reinforce_loss(logp_all, action, returns)  # baseline 2: advantages +1, -1
+    assert float(loss) == pytest.approx(-(1.0 * math.log(0.75) - 1.0 * math.log(0.5)) / 2)
+    ppo = losses.ppo_loss(logp_all, logp_all.detach().gather(1, action[:, None]).squeeze(1), action,
+                          torch.tensor([1.0, -1.0]), torch.tensor([0.0, 0.0]), torch.tensor([1.0, 1.0]),
+                          entropy_coef=0.0, normalize_advantages=False)
+    assert float(ppo) == pytest.approx(0.0 + 0.5 * 1.0)  # rho = 1: mean(A) = 0; value MSE = 1
+    assert float(losses.sft_loss(torch.tensor([[0.0, 0.0]]), torch.tensor([1]))) == pytest.approx(math.log(2))
+    assert float(losses.rtr_loss(torch.tensor(1.0), torch.tensor(2.0))) == 7.0
+    assert float(losses.speed_shaping(torch.tensor(10.0), torch.tensor(7.0))) == pytest.approx(-0.6)
