@@ -2,27 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from example_loader import load_example
 
 from rift_env.metrics import METRIC_KEYS
-
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-
-
-def load_example(name: str):
-    """Import ``examples/<name>.py`` by path (examples/ is not a package)."""
-    spec = importlib.util.spec_from_file_location(f"rift_example_{name}", EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve the module of Args through sys.modules
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_evaluate_two_episodes(tmp_path, capsys):

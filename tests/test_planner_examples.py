@@ -2,20 +2,9 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_example(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+from example_loader import load_example
 
 
 def test_collect_and_pretrain_tiny(tmp_path):
@@ -35,3 +24,14 @@ def test_collect_and_pretrain_tiny(tmp_path):
 
     policy = PlutoPolicy.load(tmp_path / "p.pt")
     assert policy.checkpoint_extra["report"]["train_samples"] > 0
+
+
+def test_finetune_rift_quick(tmp_path):
+    finetune = load_example("finetune_rift")
+    results = finetune.main(finetune.Args(quick=True, eval_episodes=1, output_dir=str(tmp_path / "ft"),
+                                          logdir=str(tmp_path / "tb"), threads=1))
+    for name in ("rift.pt", "results.json", "distributions.png", "round_1.pt"):
+        assert (tmp_path / "ft" / name).exists()
+    assert results["rounds"][0]["cbv_steps"] == 256
+    assert set(results["after"]["metrics"]) == set(results["before"]["metrics"])
+    assert abs(results["rounds"][0]["ratio_mean"] - 1.0) < 0.1  # a small first round stays near the old policy
