@@ -287,8 +287,8 @@ def py_track(x: float, y: float, h: float, v: float, traj: list, start: int, int
     k = max(1, min(len(pts), int(round(g.speed_horizon_s / dt))))
     if len(pts[0]) >= 6:
         v_ref = sum(math.hypot(p[4], p[5]) for p in pts[:k]) / k
-    else:
-        path, px, py = 0.0, x, y
+    else:  # from the vehicle for a fresh plan, else from the plan's point of the current time
+        path, px, py = (0.0, x, y) if start == 0 else (0.0, traj[start - 1][0], traj[start - 1][1])
         for p in pts[:k]:
             path += math.hypot(p[0] - px, p[1] - py)
             px, py = p[0], p[1]
@@ -301,12 +301,16 @@ def py_track(x: float, y: float, h: float, v: float, traj: list, start: int, int
     acc = _clip(g.speed_kp * error + g.speed_ki * integral + g.speed_kd * derivative,
                 -g.max_acceleration, g.max_acceleration)
     acc = max(acc, -max(v, 0.0) / dt)  # never reverse
-    # Steering: aim point at path length aim_d along [position, traj...], extended past the end.
+    # Steering: aim point at path length aim_d along [position, points ahead...], extended past the end;
+    # planned points less than 0.5 m ahead of the vehicle along its heading are skipped.
     aim_d = _clip(g.aim_gain * max(v, 0.0) + g.aim_offset, g.aim_min, g.aim_max)
+    first = start
+    while first < len(traj) - 1 and ((traj[first][0] - x) * math.cos(h) + (traj[first][1] - y) * math.sin(h)) < 0.5:
+        first += 1
     px, py, cum = x, y, 0.0
     dx = dy = 0.0
     aim = None
-    for p in pts:
+    for p in traj[first:]:
         seg = math.hypot(p[0] - px, p[1] - py)
         if seg > 1e-9:
             dx, dy = (p[0] - px) / seg, (p[1] - py) / seg

@@ -41,8 +41,8 @@ EVAL_SEED_OFFSET = 1_000_000
 class Args:
     rounds: int = 3
     """fine-tuning rounds (collection + updates)"""
-    steps_per_round: int = 2048
-    """CBV steps collected per round (the paper's buffer is 4096)"""
+    steps_per_round: int = 4096
+    """CBV steps collected per round (the buffer)"""
     eval_episodes: int = 10
     """held-out evaluation scenarios (seeds 1000000, 1000001, ...)"""
     style: str = "normal"

@@ -21,6 +21,7 @@ GAIN_FIELDS = ("speed_kp", "speed_ki", "speed_kd", "integral_limit", "integral_b
                "aim_gain", "aim_offset", "aim_min", "aim_max", "max_acceleration", "max_steering")
 MAX_SPEED = 40.0  # [m/s] highway-env Vehicle.MAX_SPEED
 MIN_SPEED = -40.0  # [m/s] highway-env Vehicle.MIN_SPEED
+AHEAD_MIN = 0.5  # [m] planned points less than this far ahead of the vehicle are not aimed at
 
 
 @numba.njit(cache=True, inline="always")
@@ -55,7 +56,8 @@ def track_scalar(x, y, h, v, traj, start, integral, prev_error, dt, gains, lengt
     aim_gain, aim_offset, aim_min, aim_max = gains[6], gains[7], gains[8], gains[9]
     max_acc, max_steer = gains[10], gains[11]
 
-    # speed reference: mean speed over the first horizon_s of the trajectory
+    # speed reference: mean speed over the first horizon_s of the plan from now on; the plan's "now"
+    # is the vehicle itself for a fresh plan (start 0), else the plan's point of the current time
     k = max(1, min(n, int(round(horizon_s / dt))))
     if channels >= 6:
         total = 0.0
@@ -63,7 +65,7 @@ def track_scalar(x, y, h, v, traj, start, integral, prev_error, dt, gains, lengt
             total += math.hypot(traj[start + i, 4], traj[start + i, 5])
         v_ref = total / k
     else:
-        px, py, path = x, y, 0.0
+        px, py, path = (x, y, 0.0) if start == 0 else (traj[start - 1, 0], traj[start - 1, 1], 0.0)
         for i in range(k):
             qx, qy = traj[start + i, 0], traj[start + i, 1]
             path += math.hypot(qx - px, qy - py)
@@ -77,13 +79,18 @@ def track_scalar(x, y, h, v, traj, start, integral, prev_error, dt, gains, lengt
     acc = _clip(kp * error + ki * integral + kd * derivative, -max_acc, max_acc)
     acc = max(acc, -max(v, 0.0) / dt)  # brake to a stop, never reverse
 
-    # aim point at path length aim_d along [position, traj[start], traj[start + 1], ...]
+    # aim point at path length aim_d along [position, traj[first], traj[first + 1], ...], where
+    # traj[first] is the first planned point ahead of the vehicle (points it has passed are skipped)
     aim_d = _clip(aim_gain * max(v, 0.0) + aim_offset, aim_min, aim_max)
+    ch, sh = math.cos(h), math.sin(h)
+    first = start
+    while first < traj.shape[0] - 1 and (traj[first, 0] - x) * ch + (traj[first, 1] - y) * sh < AHEAD_MIN:
+        first += 1
     px, py, cum = x, y, 0.0
     ax, ay = x, y
     dx, dy = 0.0, 0.0  # last non-degenerate segment direction
     found = False
-    for i in range(n):
+    for i in range(first - start, n):
         qx, qy = traj[start + i, 0], traj[start + i, 1]
         seg = math.hypot(qx - px, qy - py)
         if seg > 1e-9:

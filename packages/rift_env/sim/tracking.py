@@ -13,8 +13,12 @@ after the vehicle's current state) into acceleration and steering commands for t
   its velocity (heading + slip angle beta), through the aim point. With bearing ``u`` of the aim point
   in the vehicle frame and distance ``l_a``, the bicycle model's path curvature ``2 sin(beta) / L``
   equals the pursuit curvature ``2 sin(u - beta) / l_a`` for ``beta = atan2(k sin u, 1 + k cos u)``,
-  ``k = L / l_a``; the steering angle is ``arctan(2 tan beta)``. Beyond the trajectory's end the last
-  segment is extended; a trajectory shorter than 0.5 m (a stop) gives zero steering.
+  ``k = L / l_a``; the steering angle is ``arctan(2 tan beta)``. Planned points less than 0.5 m ahead
+  of the vehicle (along its heading) are skipped, so that a vehicle ahead of its plan never aims
+  backwards; beyond the trajectory's end the last segment is extended; a path shorter than 0.5 m (a
+  stop) gives zero steering.
+* Forward simulation re-reads a fixed plan from where time has come (``traj[t:]`` at step ``t``); its
+  speed reference then starts from the plan's point of the current time, not from the vehicle.
 """
 
 from __future__ import annotations
