@@ -293,6 +293,9 @@ def py_track(x: float, y: float, h: float, v: float, traj: list, start: int, int
             path += math.hypot(p[0] - px, p[1] - py)
             px, py = p[0], p[1]
         v_ref = path / (k * dt)
+    if start > 0:  # re-read plan: close the gap to the plan's current point along the heading
+        ahead = (traj[start - 1][0] - x) * math.cos(h) + (traj[start - 1][1] - y) * math.sin(h)
+        v_ref = max(v_ref + g.position_gain * ahead, 0.0)
     error = v_ref - v
     if abs(error) < g.integral_band:
         integral += error * dt
@@ -310,7 +313,10 @@ def py_track(x: float, y: float, h: float, v: float, traj: list, start: int, int
     px, py, cum = x, y, 0.0
     dx = dy = 0.0
     aim = None
-    for p in traj[first:]:
+    rest = traj[first:]
+    if (traj[first][0] - x) * math.cos(h) + (traj[first][1] - y) * math.sin(h) < 0.5:  # all behind
+        aim, cum, rest = (x + aim_d * math.cos(h), y + aim_d * math.sin(h)), aim_d, []
+    for p in rest:
         seg = math.hypot(p[0] - px, p[1] - py)
         if seg > 1e-9:
             dx, dy = (p[0] - px) / seg, (p[1] - py) / seg

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 GAIN_FIELDS = ("speed_kp", "speed_ki", "speed_kd", "integral_limit", "integral_band", "speed_horizon_s",
-               "aim_gain", "aim_offset", "aim_min", "aim_max", "max_acceleration", "max_steering")
+               "aim_gain", "aim_offset", "aim_min", "aim_max", "max_acceleration", "max_steering", "position_gain")
 MAX_SPEED = 40.0  # [m/s] highway-env Vehicle.MAX_SPEED
 MIN_SPEED = -40.0  # [m/s] highway-env Vehicle.MIN_SPEED
 AHEAD_MIN = 0.5  # [m] planned points less than this far ahead of the vehicle are not aimed at
@@ -54,7 +54,8 @@ def track_scalar(x, y, h, v, traj, start, integral, prev_error, dt, gains, lengt
     kp, ki, kd = gains[0], gains[1], gains[2]
     limit, band, horizon_s = gains[3], gains[4], gains[5]
     aim_gain, aim_offset, aim_min, aim_max = gains[6], gains[7], gains[8], gains[9]
-    max_acc, max_steer = gains[10], gains[11]
+    max_acc, max_steer, position_gain = gains[10], gains[11], gains[12]
+    ch, sh = math.cos(h), math.sin(h)
 
     # speed reference: mean speed over the first horizon_s of the plan from now on; the plan's "now"
     # is the vehicle itself for a fresh plan (start 0), else the plan's point of the current time
@@ -71,6 +72,9 @@ def track_scalar(x, y, h, v, traj, start, integral, prev_error, dt, gains, lengt
             path += math.hypot(qx - px, qy - py)
             px, py = qx, qy
         v_ref = path / (k * dt)
+    if start > 0:  # a re-read plan: also close the gap to where the plan is now, along the heading
+        ahead = (traj[start - 1, 0] - x) * ch + (traj[start - 1, 1] - y) * sh
+        v_ref = max(v_ref + position_gain * ahead, 0.0)
     error = v_ref - v
     if abs(error) < band:
         integral = integral + error * dt
@@ -82,7 +86,6 @@ def track_scalar(x, y, h, v, traj, start, integral, prev_error, dt, gains, lengt
     # aim point at path length aim_d along [position, traj[first], traj[first + 1], ...], where
     # traj[first] is the first planned point ahead of the vehicle (points it has passed are skipped)
     aim_d = _clip(aim_gain * max(v, 0.0) + aim_offset, aim_min, aim_max)
-    ch, sh = math.cos(h), math.sin(h)
     first = start
     while first < traj.shape[0] - 1 and (traj[first, 0] - x) * ch + (traj[first, 1] - y) * sh < AHEAD_MIN:
         first += 1
@@ -90,6 +93,8 @@ def track_scalar(x, y, h, v, traj, start, integral, prev_error, dt, gains, lengt
     ax, ay = x, y
     dx, dy = 0.0, 0.0  # last non-degenerate segment direction
     found = False
+    if (traj[first, 0] - x) * ch + (traj[first, 1] - y) * sh < AHEAD_MIN:  # the whole plan is behind
+        ax, ay, cum, found, n = x + aim_d * ch, y + aim_d * sh, aim_d, True, 0
     for i in range(first - start, n):
         qx, qy = traj[start + i, 0], traj[start + i, 1]
         seg = math.hypot(qx - px, qy - py)

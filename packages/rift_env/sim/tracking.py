@@ -18,7 +18,9 @@ after the vehicle's current state) into acceleration and steering commands for t
   backwards; beyond the trajectory's end the last segment is extended; a path shorter than 0.5 m (a
   stop) gives zero steering.
 * Forward simulation re-reads a fixed plan from where time has come (``traj[t:]`` at step ``t``); its
-  speed reference then starts from the plan's point of the current time, not from the vehicle.
+  speed reference then starts from the plan's point of the current time, plus ``position_gain`` times
+  how far that point lies ahead of the vehicle (negative when the vehicle is ahead of its plan); when
+  every planned point is behind the vehicle, it aims straight ahead.
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ class TrackingGains:
     """|acceleration| limit [m/s2]."""
     max_steering: float = np.pi / 4
     """|steering| limit [rad]."""
+    position_gain: float = 0.5
+    """Re-read plans (forward simulation): speed added per metre the plan's current point lies ahead
+    of the vehicle [1/s]; a fresh plan starts at the vehicle, so the closed loop is unaffected."""
 
 
 @dataclass
