@@ -147,3 +147,29 @@ def test_at_least_one_cbv_in_90_percent_of_20_default_episodes(scenario):
         selected += ever
     print(f"episodes with a CBV: {selected}/20")
     assert selected >= 18
+
+
+def test_cbv_released_at_the_end_of_the_road_is_still_observable_in_that_step(scenario):
+    cfg = EnvConfig(num_vehicles=0)
+    world = World(cfg, scenario)
+    world.reset(0, populate=False)
+    world.place(AV_ROUTE, 125.0, 8.0, role="av")
+    exit_lane = ("il3", "o3", 0)
+    bv = world.place([exit_lane], 140.0, 10.0)  # 10 m before the end of an exit (no successor)
+    world.ever_cbv.add(bv.vehicle_id)
+    from rift_env.cbv.selection import CBVSelection
+    from rift_env.sim.world import CBVState
+
+    world.cbvs[bv.vehicle_id] = CBVState(bv.vehicle_id, CBVSelection(bv.vehicle_id, bv.position, exit_lane, 140.0,
+                                                                      0.0, 0.0, 0.0, 0.0, (exit_lane,)), 0)
+    bv.role = "cbv"
+    for _ in range(30):
+        events = world.advance({bv.vehicle_id: (0.0, 0.0)} if bv.vehicle_id in world.cbvs else {})
+        if bv.vehicle_id in events.released:
+            assert bv.vehicle_id in world.vehicles  # not removed before its agent's last look
+            break
+    else:
+        raise AssertionError("the CBV was never released")
+    world.advance({})
+    world.advance({})
+    assert bv.vehicle_id not in world.vehicles  # then it leaves the road like any BV

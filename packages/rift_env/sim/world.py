@@ -261,7 +261,7 @@ class World:
             self._record(v)
         self._handle_collisions(events)
         self._release_cbvs(events)
-        self._maintain_traffic()
+        self._maintain_traffic(events)
         road.refresh_index()
         self._check_end(events)
         if (self.step_count % cfg.cbv_selection_interval == 0 and self.time_s >= cfg.cbv_warmup_s - 1e-9
@@ -327,9 +327,11 @@ class World:
                 del self.cbvs[vid]
                 self._remove(vid, deferred=True)
 
-    def _maintain_traffic(self) -> None:
+    def _maintain_traffic(self, events: StepEvents) -> None:
         for v in list(self.road.vehicles):
             if v.role != "bv" or v.vehicle_id in self._to_remove:
+                continue
+            if v.vehicle_id in events.released:  # released this step: its agent still reads it
                 continue
             if v.route_remaining() < ROUTE_EXTENSION and self.graph.successors(v.route[-1]):
                 v.route = self.graph.extend_route(v.route, v.s, ROUTE_EXTENSION * 2, self.rng)
