@@ -49,6 +49,8 @@ class Args:
     """share of episodes held out for validation"""
     seed: int = 0
     """seed of the split, the initialisation and the shuffling"""
+    line_weight: float = 0.0
+    """weight of the auxiliary loss keeping every candidate on its reference line (0: off)"""
     threads: int = 2
     """torch CPU threads"""
     output: str = "outputs/pluto_pretrained.pt"
@@ -119,7 +121,8 @@ def main(args: Args) -> dict:
                 group["lr"] = lr_at(step)
             batch, future = to_inputs(train, idx, policy)
             out = policy(batch)
-            losses = imitation_loss(out, make_targets(batch, future, policy.config.n_lon), future)
+            losses = imitation_loss(out, make_targets(batch, future, policy.config.n_lon), future, batch,
+                                    args.line_weight)
             optim.zero_grad()
             losses["loss"].backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)

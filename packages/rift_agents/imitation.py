@@ -66,12 +66,36 @@ def make_targets(batch: PlannerBatch, future: torch.Tensor, n_lon: int, top_spee
     return Targets(line=line, mode=mode, index=line * n_lon + mode)
 
 
-def imitation_loss(output: PlannerOutput, targets: Targets, future: torch.Tensor) -> dict[str, torch.Tensor]:
-    """``{"loss", "regression", "classification"}``: smooth-L1 on the target candidate + CE of scores."""
+def line_keeping(output: PlannerOutput, batch: PlannerBatch, time_stride: int = 8, point_stride: int = 2) -> torch.Tensor:
+    """Mean distance of every valid candidate's points (every ``time_stride``-th) to its own reference
+    line (every ``point_stride``-th point), smooth-L1 shaped: keeps non-target modes on their line."""
+    traj = output.trajectories[:, :, :, ::time_stride, :2]  # [B, R, M, T', 2]
+    pts = batch.reference_lines[:, :, ::point_stride, :2]  # [B, R, N', 2]
+    valid = batch.reference_line_points_mask[:, :, ::point_stride]  # [B, R, N']
+    d = torch.linalg.norm(traj[:, :, :, :, None, :] - pts[:, :, None, None, :, :], dim=-1)  # [B, R, M, T', N']
+    d = d.masked_fill(~valid[:, :, None, None, :], float("inf")).min(dim=-1).values  # [B, R, M, T']
+    line_ok = batch.reference_lines_mask & valid.any(-1)  # [B, R]
+    d = torch.where(line_ok[:, :, None, None], d, torch.zeros_like(d))
+    # beyond the line's end the distance grows with progress, not with lateral error: half a point
+    # spacing is the resolution of this term
+    shaped = F.smooth_l1_loss(d, torch.zeros_like(d), beta=1.0, reduction="none")
+    count = line_ok[:, :, None, None].expand_as(d).sum().clamp(min=1)
+    return shaped.sum() / count
+
+
+def imitation_loss(output: PlannerOutput, targets: Targets, future: torch.Tensor, batch: PlannerBatch | None = None,
+                   line_weight: float = 0.0) -> dict[str, torch.Tensor]:
+    """``{"loss", "regression", "classification"[, "line_keeping"]}``: smooth-L1 on the target candidate
+    + CE of scores (+ ``line_weight`` x :func:`line_keeping` when ``batch`` is given)."""
     chosen = PlutoPolicy.gather(output, targets.index)  # [B, T, 6]
     regression = F.smooth_l1_loss(chosen, future, beta=1.0)
     classification = F.cross_entropy(output.logits, targets.index)
-    return {"loss": regression + classification, "regression": regression, "classification": classification}
+    out = {"loss": regression + classification, "regression": regression, "classification": classification}
+    if batch is not None and line_weight > 0:
+        keep = line_keeping(output, batch)
+        out["line_keeping"] = keep
+        out["loss"] = out["loss"] + line_weight * keep
+    return out
 
 
 def quality(output: PlannerOutput, targets: Targets, future: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -110,3 +110,23 @@ def test_loss_and_quality_on_planner_outputs(demos):
     losses["loss"].backward()
     q = quality(out, targets, future)
     assert torch.all(q["best_fde"] <= q["fde"] + 1e-4)
+
+
+def test_line_keeping_is_zero_on_the_line_and_grows_off_it():
+    from types import SimpleNamespace
+
+    from rift_agents.imitation import line_keeping
+
+    x = np.arange(120, dtype=np.float32)
+    lines, valid = line_batch([np.stack([x, np.zeros(120)], 1)])
+    batch = SimpleNamespace(reference_lines=lines, reference_line_points_mask=valid,
+                            reference_lines_mask=valid.any(-1))
+    traj = torch.zeros(1, 4, 12, 80, 6)
+    traj[..., 0] = torch.linspace(0.0, 100.0, 80).round()  # on line points (every 2nd is kept: even x)
+    traj[..., 0] = (traj[..., 0] / 2).round() * 2
+    out = SimpleNamespace(trajectories=traj)
+    assert float(line_keeping(out, batch)) == pytest.approx(0.0, abs=1e-6)
+    traj[..., 1] = 1.0  # 1 m to the side: smooth-L1(1) = 0.5
+    assert float(line_keeping(out, batch)) == pytest.approx(0.5, abs=1e-6)
+    traj[:, 1:] = 50.0  # padded lines do not count
+    assert float(line_keeping(out, batch)) == pytest.approx(0.5, abs=1e-6)
