@@ -47,24 +47,26 @@ def action_space(cfg: EnvConfig, action_type: str | None = None) -> spaces.Space
     raise ValueError(f"action_type must be 'trajectory', 'candidates' or 'continuous', got {action_type!r}")
 
 
-def validate_trajectory(agent: str, action, length: int) -> np.ndarray:
-    """Check a trajectory action and return it as ``float64 (T, 2 | 6)``."""
+def validate_trajectory(agent: str, action, length: int, batched: bool = False) -> np.ndarray:
+    """Check a trajectory action ``(T, 2 | 6)`` (or, with ``batched``, a stack ``(G, T, 2 | 6)`` of
+    them) and return it as float64."""
+    what = f"trajectories of {agent}" if batched else f"action of {agent}"
+    expected = f"(G, {length}, 2 | 6)" if batched else f"({length}, 2) or ({length}, 6)"
     try:
         arr = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"action of {agent} must be a numeric array of shape ({length}, 2) or ({length}, 6): "
-                         f"{exc}") from None
-    if arr.shape not in ((length, 2), (length, 6)):
-        raise ValueError(f"action of {agent} must have shape ({length}, 2) or ({length}, 6), got {arr.shape}")
+        raise ValueError(f"{what} must be a numeric array of shape {expected}: {exc}") from None
+    if arr.ndim != (3 if batched else 2) or arr.shape[-2:] not in ((length, 2), (length, 6)):
+        raise ValueError(f"{what} must have shape {expected}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"action of {agent} contains NaN or inf")
-    if np.any(np.abs(arr[:, :2]) > TRAJECTORY_POSITION_BOUND):
-        raise ValueError(f"action of {agent} has points beyond +-{TRAJECTORY_POSITION_BOUND} m")
-    if arr.shape[1] == 6:
-        if np.any(np.abs(arr[:, 2:4]) > 1.0):
-            raise ValueError(f"action of {agent}: channels 2-3 (cos, sin of the heading) must lie in [-1, 1]")
-        if np.any(np.abs(arr[:, 4:6]) > TRAJECTORY_SPEED_BOUND):
-            raise ValueError(f"action of {agent} has velocities beyond +-{TRAJECTORY_SPEED_BOUND} m/s")
+        raise ValueError(f"{what} contains NaN or inf")
+    if np.any(np.abs(arr[..., :2]) > TRAJECTORY_POSITION_BOUND):
+        raise ValueError(f"{what} has points beyond +-{TRAJECTORY_POSITION_BOUND} m")
+    if arr.shape[-1] == 6:
+        if np.any(np.abs(arr[..., 2:4]) > 1.0):
+            raise ValueError(f"{what}: channels 2-3 (cos, sin of the heading) must lie in [-1, 1]")
+        if np.any(np.abs(arr[..., 4:6]) > TRAJECTORY_SPEED_BOUND):
+            raise ValueError(f"{what} has velocities beyond +-{TRAJECTORY_SPEED_BOUND} m/s")
     return arr
 
 
@@ -95,13 +97,13 @@ def validate_candidate_index(agent: str, action, count: int) -> int:
 
 
 def trajectory_to_world(traj: np.ndarray, position: np.ndarray, heading: float) -> np.ndarray:
-    """A vehicle-frame trajectory ``(T, C)`` in the world frame (positions, headings and velocities)."""
+    """Vehicle-frame trajectories ``(..., T, C)`` in the world frame (positions, headings and velocities)."""
     c, s = np.cos(heading), np.sin(heading)
     rot = np.array([[c, -s], [s, c]])
     out = traj.copy()
-    out[:, :2] = traj[:, :2] @ rot.T + position
-    if traj.shape[1] >= 4:
-        out[:, 2:4] = traj[:, 2:4] @ rot.T
-    if traj.shape[1] >= 6:
-        out[:, 4:6] = traj[:, 4:6] @ rot.T
+    out[..., :2] = traj[..., :2] @ rot.T + position
+    if traj.shape[-1] >= 4:
+        out[..., 2:4] = traj[..., 2:4] @ rot.T
+    if traj.shape[-1] >= 6:
+        out[..., 4:6] = traj[..., 4:6] @ rot.T
     return out

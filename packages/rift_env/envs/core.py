@@ -253,12 +253,10 @@ class RiftSimulation:
                          inflation: float = 1.1, line_of=None, agent: str = "the vehicle") -> RolloutResult:
         """Roll out vehicle-frame candidate trajectories ``(G, T, 2 | 6)`` of a vehicle (SPEC section 7)."""
         cfg, v = self.config, self.world.vehicle(vehicle_id)
-        arr = np.asarray(trajectories, dtype=np.float64)
-        if arr.ndim != 3:
-            raise ValueError(f"trajectories of {agent} must have shape (G, T, 2 | 6), got {arr.shape}")
-        world_traj = np.stack([trajectory_to_world(validate_trajectory(f"{agent} (candidate {k})", arr[k],
-                                                                       arr.shape[1]), v.position, v.heading)
-                               for k in range(arr.shape[0])])
+        shape = np.shape(trajectories)
+        length = shape[1] if len(shape) == 3 else cfg.trajectory_length
+        world_traj = trajectory_to_world(validate_trajectory(agent, trajectories, length, batched=True),
+                                         v.position, v.heading)
         lines = self.reference_lines(vehicle_id)
         return forward_simulate(self.snapshot(vehicle_id), world_traj, lines.points, lines.point_mask, lines.mask,
                                 self.drivable, self.reward_model,
