@@ -200,11 +200,9 @@ class World:
         background = sum(1 for v in self.vehicles.values() if v.role != "av")
         if background >= self.config.num_vehicles:
             return
-        free = []
-        for lane in self.scenario.entrance_lanes:
-            occupants = [v for v in self.road.vehicles if v.lane_index == lane and v.s < self.config.spawn_min_gap]
-            if not occupants:
-                free.append(lane)
+        entrances = self.scenario.entrance_lanes
+        taken = {v.lane_index for v in self.road.vehicles if v.s < self.config.spawn_min_gap}
+        free = [lane for lane in entrances if lane not in taken]
         if not free:
             return
         lane = free[int(self.rng.integers(len(free)))]
