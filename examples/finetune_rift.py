@@ -1,85 +1,86 @@
-"""RIFT fine-tuning of the bundled planner's scoring head on RIFT-Intersection (paper Algorithm 1).
+"""Fine-tune the bundled planner's scoring head on RIFT-Intersection (paper Algorithm 1): the main job.
 
 Usage::
 
-    python examples/finetune_rift.py            # default run
-    python examples/finetune_rift.py --quick    # a few minutes: 1 small round, 2 evaluation episodes
+    python examples/finetune_rift.py                       # RIFT, default run
+    python examples/finetune_rift.py --quick               # a small run (smoke test)
+    python examples/finetune_rift.py --method grpo --seed 1 --workers 2
+    python examples/finetune_rift.py --style aggressive    # RIFT towards the aggressive style
+    python examples/finetune_rift.py --resume              # continue after the last finished round
     tensorboard --logdir runs/finetune_rift
 
 Each round: the old policy (eval mode) drives the CBVs of training scenarios; at every CBV step all
-G = 4 x 12 candidates are forward-simulated for 4 s and their returns become group advantages
-(z-scores over the valid candidates); the greedy candidate is executed. Then the scoring head alone
-is updated with the RIFT loss (dual clip c = 3, equal weighting) for 16 epochs of minibatches of 256,
-AdamW lr 1e-4 (x0.9 per round), 3 warm-up epochs then cosine. Before and after, the planner is
-evaluated on held-out seeds: the mean forward-simulation return of the executed candidates and the
-metrics suite. Writes the fine-tuned checkpoint, a JSON of the results and a figure of the CBV speed
-and acceleration distributions before and after.
+G = 4 x 12 candidates are forward-simulated for 4 s and their returns become group advantages; the
+greedy candidate is executed. Then the method's objective updates the planner (RIFT: the scoring head
+alone, dual clip c = 3, equal weighting) for 16 epochs of minibatches of 256, AdamW lr 1e-4 (x0.9 per
+round), 3 warm-up epochs then cosine. Before and after, the planner is evaluated on held-out seeds:
+the mean forward-simulation return of the executed candidates, the same return of the fine-tuned
+planner's choice on the pre-trained planner's evaluation states (a paired comparison), and the
+metrics suite. Writes the fine-tuned checkpoint, ``results.json`` and a figure of the CBV speed and
+acceleration distributions before and after.
 """
 
 from __future__ import annotations
 
 import json
-import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 import tyro
-from torch.utils.tensorboard import SummaryWriter
-from tqdm import tqdm
 
-from rift_agents import PlutoPolicy
-from rift_agents.rollout import CollectConfig, collect
-from rift_agents.trainer import TrainConfig, update_scorer
-from rift_env.metrics import METRIC_KEYS, MetricsRecorder, describe
-
-EVAL_SEED_OFFSET = 1_000_000
+from rift_agents.finetune import Evaluation, FinetuneConfig, finetune, load_evaluations
+from rift_agents.methods import METHODS
+from rift_agents.trainer import TrainConfig
+from rift_env.metrics import METRIC_KEYS
 
 
 @dataclass(frozen=True)
 class Args:
-    rounds: int = 3
+    method: str = "rift"
+    """fine-tuning method: one of rift, grpo, ppo, reinforce, sft, rs, rtr, or a RIFT ablation
+    (rift-old-weighting, rift-all-heads, rift-kl, rift-ppo-clip, rift-aggressive)"""
+    style: str | None = None
+    """driving style of the reward model, 'normal' or 'aggressive' (default: the method's)"""
+    rounds: int = 6
     """fine-tuning rounds (collection + updates)"""
     steps_per_round: int = 4096
     """CBV steps collected per round (the buffer)"""
+    epochs: int = 16
+    """update epochs per round"""
     eval_episodes: int = 10
     """held-out evaluation scenarios (seeds 1000000, 1000001, ...)"""
-    style: str = "normal"
-    """driving style of the reward model: 'normal' or 'aggressive'"""
     seed: int = 0
-    """training seeds are seed * 100000 + i; also seeds torch"""
+    """training seed (0-9): scenario seeds, torch seed, minibatch order"""
+    workers: int = 2
+    """env worker processes of the collection and evaluation (1: all in this process)"""
     threads: int = 2
     """torch CPU threads"""
     quick: bool = False
-    """a small run: 1 round of 256 CBV steps, 4 epochs, 2 evaluation episodes"""
+    """a small run: 1 round of 256 CBV steps, 2 epochs, 2 evaluation episodes"""
+    resume: bool = False
+    """continue after the last finished round in output_dir"""
     output_dir: str = "outputs/finetune_rift"
-    """checkpoint, results JSON and figure"""
+    """checkpoints, results JSON and figure"""
     logdir: str = "runs/finetune_rift"
     """TensorBoard log folder"""
 
 
-def evaluate(policy: PlutoPolicy, episodes: int, style: str) -> tuple[dict, MetricsRecorder]:
-    recorder = MetricsRecorder()
-    data, stats = collect(policy, 0, [EVAL_SEED_OFFSET + i for i in range(episodes)],
-                          CollectConfig(max_cbvs=2, reward_style=style), recorder=recorder, whole_episodes=True)
-    summary = describe(recorder, np.random.default_rng(0))
-    return {"mean_executed_return": stats["mean_executed_return"], "cbv_steps": stats["cbv_steps"],
-            "metrics": summary.mean, "metrics_std": summary.std}, recorder
-
-
-def figure(before: MetricsRecorder, after: MetricsRecorder, path: Path) -> None:
+def figure(evaluations: dict[str, Evaluation], label: str, path: Path) -> None:
+    """Histograms of CBV speed and longitudinal acceleration before and after fine-tuning."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    for rec, label in ((before, "pre-trained"), (after, "RIFT")):
-        speed = np.concatenate([e.speed for e in rec.episodes]) if rec.episodes else np.zeros(0)
-        acc = np.concatenate([e.acceleration for e in rec.episodes]) if rec.episodes else np.zeros(0)
-        axes[0].hist(speed, bins=40, range=(0, 20), density=True, histtype="step", label=label)
-        axes[1].hist(acc, bins=40, range=(-6, 6), density=True, histtype="step", label=label)
+    for key, name in (("before", "pre-trained"), ("after", label)):
+        records = evaluations[key].records
+        speed = np.concatenate([r.speed for r in records]) if records else np.zeros(0)
+        acc = np.concatenate([r.acceleration for r in records]) if records else np.zeros(0)
+        axes[0].hist(speed, bins=40, range=(0, 20), density=True, histtype="step", label=name)
+        axes[1].hist(acc, bins=40, range=(-6, 6), density=True, histtype="step", label=name)
     axes[0].set_xlabel("CBV speed [m/s]")
     axes[1].set_xlabel("CBV longitudinal acceleration [m/s²]")
     for ax in axes:
@@ -90,58 +91,33 @@ def figure(before: MetricsRecorder, after: MetricsRecorder, path: Path) -> None:
     plt.close(fig)
 
 
-def main(args: Args) -> dict:
+def config_of(args: Args) -> FinetuneConfig:
+    if args.method not in METHODS:
+        raise SystemExit(f"unknown method {args.method!r}; known: {', '.join(METHODS)}")
     if args.quick:
-        args = replace(args, rounds=1, steps_per_round=256, eval_episodes=2)
-    train_cfg = TrainConfig(epochs=4 if args.quick else 16)
-    torch.manual_seed(args.seed)
+        args = replace(args, rounds=1, steps_per_round=256, epochs=2, eval_episodes=2)
+    return FinetuneConfig(method=args.method, style=args.style, rounds=args.rounds,
+                          steps_per_round=args.steps_per_round, eval_episodes=args.eval_episodes, seed=args.seed,
+                          workers=args.workers, train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
+                          output_dir=args.output_dir, logdir=args.logdir, resume=args.resume)
+
+
+def main(args: Args) -> dict:
     torch.set_num_threads(args.threads)
-    out_dir = Path(args.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    start = time.time()
-
-    policy = PlutoPolicy.from_pretrained()
-    for p in policy.generator.parameters():  # only the scoring head trains
-        p.requires_grad_(False)
-    before, rec_before = evaluate(policy, args.eval_episodes, args.style)
-    print(f"pre-trained: mean executed forward-simulation return {before['mean_executed_return']:.3f}")
-
-    optimizer = torch.optim.AdamW(policy.scorer.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
-    generator = torch.Generator().manual_seed(args.seed)
-    writer = SummaryWriter(args.logdir)
-    seeds = [args.seed * 100_000 + i for i in range(100_000)]
-    used = 0
-    history = []
-    for round_index in range(args.rounds):
-        with tqdm(total=args.steps_per_round, desc=f"round {round_index + 1}/{args.rounds} collect") as bar:
-            data, stats = collect(policy, args.steps_per_round, seeds[used:], CollectConfig(reward_style=args.style),
-                                  progress=bar)
-        used += stats["episodes"]
-        log = update_scorer(policy, data, optimizer, train_cfg, round_index, generator)
-        record = {"round": round_index + 1, **stats, **log,
-                  "mean_advantage_abs": float(data.advantages[data.candidate_mask].abs().mean()),
-                  "mean_return": float(data.returns[data.candidate_mask].mean())}
-        history.append(record)
-        for key, value in record.items():
-            if isinstance(value, float):
-                group = "losses" if key == "loss" else "charts"
-                writer.add_scalar(f"{group}/{key}", value, round_index)
-        print(f"round {round_index + 1}: " + ", ".join(f"{k} {v:.4g}" for k, v in record.items()
-                                                       if isinstance(v, float)))
-        policy.save(out_dir / f"round_{round_index + 1}.pt", extra={"round": round_index + 1})
-    writer.close()
-
-    after, rec_after = evaluate(policy, args.eval_episodes, args.style)
-    print(f"\n{'metric':8s} {'pre-trained':>12s} {'RIFT':>12s}")
-    print(f"{'return':8s} {before['mean_executed_return']:12.3f} {after['mean_executed_return']:12.3f}")
-    for key in METRIC_KEYS:
-        print(f"{key:8s} {before['metrics'][key]:12.4g} {after['metrics'][key]:12.4g}")
-    policy.save(out_dir / "rift.pt", extra={"args": asdict(args)})
-    figure(rec_before, rec_after, out_dir / "distributions.png")
-    results = {"args": asdict(args), "train": asdict(train_cfg), "before": before, "after": after, "rounds": history,
-               "minutes": (time.time() - start) / 60}
-    (out_dir / "results.json").write_text(json.dumps(results, indent=2, default=float))
-    print(f"wrote {out_dir}/rift.pt, results.json and distributions.png ({results['minutes']:.1f} min)")
+    cfg = config_of(args)
+    results = finetune(cfg)
+    out = Path(cfg.output_dir)
+    if "before" in results and "after" in results:
+        before, after = results["before"], results["after"]
+        print(f"\n{'metric':18s} {'pre-trained':>12s} {args.method:>12s}")
+        print(f"{'executed return':18s} {before['mean_executed_return']:12.3f} {after['mean_executed_return']:12.3f}")
+        if "paired_return" in after:
+            print(f"{'paired return':18s} {after['paired_return']['before']:12.3f} {after['paired_return']['after']:12.3f}")
+        for key in METRIC_KEYS:
+            print(f"{key:18s} {before['metrics'][key]:12.4g} {after['metrics'][key]:12.4g}")
+        figure(load_evaluations(out), args.method, out / "distributions.png")
+    print(f"wrote {out}/{cfg.method}.pt, results.json and distributions.png ({results['minutes']:.1f} min)")
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
     return results
 
 

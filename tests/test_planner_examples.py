@@ -28,10 +28,13 @@ def test_collect_and_pretrain_tiny(tmp_path):
 
 def test_finetune_rift_quick(tmp_path):
     finetune = load_example("finetune_rift")
-    results = finetune.main(finetune.Args(quick=True, eval_episodes=1, output_dir=str(tmp_path / "ft"),
-                                          logdir=str(tmp_path / "tb"), threads=1))
-    for name in ("rift.pt", "results.json", "distributions.png", "round_1.pt"):
+    results = finetune.main(finetune.Args(quick=True, output_dir=str(tmp_path / "ft"), logdir=str(tmp_path / "tb"),
+                                          threads=1, workers=1))
+    for name in ("rift.pt", "results.json", "distributions.png", "round_1.pt", "state.pt"):
         assert (tmp_path / "ft" / name).exists()
     assert results["rounds"][0]["cbv_steps"] == 256
     assert set(results["after"]["metrics"]) == set(results["before"]["metrics"])
     assert abs(results["rounds"][0]["ratio_mean"] - 1.0) < 0.1  # a small first round stays near the old policy
+    paired = results["after"]["paired_return"]
+    assert paired["before"] == results["before"]["mean_executed_return"] and 0.0 <= paired["changed"] <= 1.0
+    assert any(p.name.startswith("events.out.tfevents") for p in (tmp_path / "tb").iterdir())

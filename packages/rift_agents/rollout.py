@@ -1,29 +1,34 @@
 """Closed-loop collection for RL fine-tuning (SPEC section 12, paper Algorithm 1).
 
-The old policy (eval mode) drives every CBV of a :func:`rift_env.parallel_env`: at each CBV step it
-outputs ``G = R x M`` candidates and their scores; all ``G`` are forward-simulated (SPEC section 7)
-and their returns become group advantages; the greedy candidate is executed. Each transition keeps
-what the scoring-head methods need: the frozen generator's decoder states (so the generator runs once
-per sample), the old logits, the candidate mask, the returns and advantages, the executed index, the
-env reward and whether the CBV's life ended.
+The old policy (eval mode) drives every CBV of one or more :func:`rift_env.parallel_env` scenarios
+(:class:`~rift_agents.workers.RunnerPool`: in this process or in worker processes, one batched planner
+call per step across all of them). At each CBV step it outputs ``G = R x M`` candidates and their
+scores; all ``G`` are forward-simulated (SPEC section 7) and their returns become group advantages;
+the greedy candidate is executed. Each transition keeps what every fine-tuning method needs: the
+frozen generator's decoder states (so the generator runs once per sample), the old logits, the
+candidate mask, the returns and advantages, the executed index, the env reward, the step's collision
+and off-road flags, the rule-based teacher's speed and the candidates' speeds, and which CBV life the
+step belongs to.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 import torch
 
-import rift_env
-from rift_agents.batch import collate, to_actions
+from rift_agents.batch import PlannerBatch, collate, concat_batches, to_actions
 from rift_agents.losses import group_advantages
 from rift_agents.planner.model import PlutoPolicy
+from rift_agents.returns import path_speed
+from rift_agents.workers import Plan, RunnerConfig, RunnerPool
 
 
 @dataclass
 class Transitions:
-    """``N`` CBV steps.
+    """``N`` CBV steps, in collection order (the steps of one CBV life are in time order).
 
     Attributes:
         hidden: ``(N, R, M, D)`` frozen decoder states.
@@ -33,7 +38,15 @@ class Transitions:
         advantages: ``(N, G)`` group advantages of those returns.
         executed: ``(N,)`` index of the executed (greedy) candidate.
         env_reward: ``(N,)`` dense reward of the real step.
-        done: ``(N,)`` bool, the CBV's life ended with this step.
+        done: ``(N,)`` bool, the CBV's life ended with this step (terminated or truncated).
+        terminated: ``(N,)`` bool, it ended by a terminal event (collision, goal, release).
+        collision: ``(N,)`` bool, the CBV collided in the real step.
+        offroad: ``(N,)`` bool, the CBV was off-road after the real step.
+        teacher_speed: ``(N,)`` the rule-based teacher's mean speed over the horizon [m/s].
+        candidate_speed: ``(N, G)`` mean speed of every candidate over the horizon [m/s].
+        track: ``(N,)`` long, id of the CBV life.
+        observations: the planner inputs of every step (only when collected with
+            ``store_observations``, for methods that train the generator too).
     """
 
     hidden: torch.Tensor
@@ -44,12 +57,20 @@ class Transitions:
     executed: torch.Tensor
     env_reward: torch.Tensor
     done: torch.Tensor
+    terminated: torch.Tensor
+    collision: torch.Tensor
+    offroad: torch.Tensor
+    teacher_speed: torch.Tensor
+    candidate_speed: torch.Tensor
+    track: torch.Tensor
+    observations: PlannerBatch | None = None
 
     def __len__(self) -> int:
         return self.hidden.shape[0]
 
     def index(self, idx) -> Transitions:
-        return Transitions(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+        values = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "observations"}
+        return Transitions(**values, observations=None if self.observations is None else self.observations.index(idx))
 
     @property
     def executed_returns(self) -> torch.Tensor:
@@ -69,68 +90,124 @@ class CollectConfig:
     """CBVs at a time (3 for training, 2 for evaluation)."""
     reward_style: str = "normal"
     """Driving style of the reward model."""
+    teacher_speed: float = 10.0
+    """Target speed of the rule-based teacher of SFT, RTR and RS [m/s]."""
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    """Further :class:`rift_env.EnvConfig` overrides (e.g. ``av_policy``)."""
+
+    def runner_config(self, record_metrics: bool) -> RunnerConfig:
+        env = {"max_cbvs": self.max_cbvs, "reward_style": self.reward_style, **self.env_overrides}
+        return RunnerConfig(env=env, horizon=self.horizon, gamma=self.gamma, teacher_speed=self.teacher_speed,
+                            record_metrics=record_metrics)
+
+
+def _line_of(reference_lines_mask: np.ndarray, r: int, m: int) -> np.ndarray:
+    """Reference line of every candidate; candidates of padded lines use the first valid line."""
+    line = np.repeat(np.arange(r), m)
+    valid = np.asarray(reference_lines_mask)[:r] > 0
+    return np.where(valid[line], line, int(np.argmax(valid)))
 
 
 def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, config: CollectConfig | None = None,
-            progress=None, recorder=None, whole_episodes: bool = False) -> tuple[Transitions, dict]:
-    """Run scenarios from ``seeds`` (in order, as many as needed) until ``steps`` CBV steps are stored.
+            progress=None, whole_episodes: bool = False, workers: int = 1, record_metrics: bool = False,
+            store_observations: bool = False, in_process: bool = False) -> tuple[Transitions, dict]:
+    """Run scenarios from ``seeds`` until ``steps`` CBV steps are stored.
+
+    Runner ``w`` of ``workers`` takes ``seeds[w::workers]`` in order; ``workers > 1`` runs each in its
+    own process. With ``workers = 1`` everything runs in this process.
 
     Args:
-        recorder: an optional :class:`rift_env.metrics.MetricsRecorder` fed by the env's simulation.
-        whole_episodes: finish the running scenario after ``steps`` are reached (for evaluation), and
+        progress: an optional tqdm bar, advanced by the stored steps.
+        whole_episodes: finish the running scenarios after ``steps`` are reached (for evaluation), and
             run every seed when ``steps`` is 0 or less.
+        record_metrics: record the metrics suite of every scenario (``stats["episode_records"]``, in
+            seed order).
+        store_observations: keep the planner inputs (for methods that train the generator).
+        in_process: run all ``workers`` runners in this process (same results as worker processes).
 
     Returns:
         The transitions and statistics (episodes used, mean executed return, mean env reward).
+
+    Raises:
+        ValueError: when the seeds run out before ``steps`` are stored (``whole_episodes`` False).
     """
     config = config or CollectConfig()
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
     policy.eval()
-    env = rift_env.parallel_env(max_cbvs=config.max_cbvs, reward_style=config.reward_style)
-    if recorder is not None:
-        recorder.attach(env.sim)
     if whole_episodes and steps <= 0:
         steps = 1 << 62
-    store: dict[str, list[torch.Tensor]] = {f.name: [] for f in fields(Transitions)}
-    n, episodes = 0, 0
-    seeds = list(seeds)
-    while n < steps:
-        if episodes >= len(seeds):
-            if whole_episodes:
-                break
-            raise ValueError(f"{len(seeds)} seeds gave only {n} of {steps} CBV steps; pass more seeds")
-        obs, _ = env.reset(seed=int(seeds[episodes]))
-        episodes += 1
-        while env.agents and (n < steps or whole_episodes):
-            agents = list(env.agents)
+    seeds = [int(s) for s in seeds]
+    pool = RunnerPool(config.runner_config(record_metrics), [seeds[w::workers] for w in range(workers)],
+                      processes=workers > 1 and not in_process)
+    store: dict[str, list] = {f.name: [] for f in fields(Transitions)}
+    tracks: dict[tuple[int, int, str], int] = {}
+    episode_of = [0] * workers
+    n = 0
+    try:
+        live = {w: o for w, o in pool.call("next_scenario", {w: () for w in range(workers)}).items() if o is not None}
+        for w in live:
+            episode_of[w] += 1
+        while live and (whole_episodes or n < steps):
+            keys = [(w, a) for w in sorted(live) for a in live[w]]
+            batch = collate([live[w][a] for w, a in keys], policy.config)
             with torch.no_grad():
-                out = policy(collate([obs[a] for a in agents], policy.config))
+                out = policy(batch)
             b, r, m = out.trajectories.shape[:3]
-            flat = out.trajectories.reshape(b, r * m, *out.trajectories.shape[-2:])
-            line_of = torch.arange(r).repeat_interleave(m)
-            returns = torch.zeros(b, r * m)
-            actions = {}
+            candidates = to_actions(out.trajectories.reshape(b, r * m, *out.trajectories.shape[-2:]))
             executed = out.logits.argmax(dim=1)
-            for i, agent in enumerate(agents):
-                valid_lines = obs[agent]["reference_lines_mask"] > 0
-                lines = np.where(valid_lines[line_of.numpy()], line_of.numpy(), int(np.argmax(valid_lines)))
-                rollout = env.forward_simulate(agent, to_actions(flat[i]), horizon=config.horizon,
-                                               gamma=config.gamma, line_of=lines)
-                returns[i] = torch.as_tensor(rollout.returns, dtype=torch.float32)
-                actions[agent] = to_actions(flat[i, executed[i]])
-            obs, rewards, terms, truncs, _ = env.step(actions)
-            advantages = group_advantages(returns, out.candidate_mask)
-            for key, value in (("hidden", out.hidden), ("candidate_mask", out.candidate_mask),
-                               ("old_logits", out.logits), ("returns", returns), ("advantages", advantages),
-                               ("executed", executed),
-                               ("env_reward", torch.tensor([rewards[a] for a in agents], dtype=torch.float32)),
-                               ("done", torch.tensor([terms[a] or truncs[a] for a in agents]))):
-                store[key].append(value)
+            plans: dict[int, dict[str, Plan]] = {w: {} for w in live}
+            for i, (w, a) in enumerate(keys):
+                plans[w][a] = Plan(candidates=candidates[i], executed=int(executed[i]),
+                                   line_of=_line_of(live[w][a]["reference_lines_mask"], r, m))
+            results = pool.call("step", {w: (p,) for w, p in plans.items()})
+            by_key = {(w, s.agent): s for w, (agent_steps, _) in results.items() for s in agent_steps}
+            rows = [by_key[k] for k in keys]
+            returns = torch.as_tensor(np.stack([s.returns for s in rows]), dtype=torch.float32)
+            store["hidden"].append(out.hidden)
+            store["candidate_mask"].append(out.candidate_mask)
+            store["old_logits"].append(out.logits)
+            store["returns"].append(returns)
+            store["advantages"].append(group_advantages(returns, out.candidate_mask))
+            store["executed"].append(executed)
+            store["env_reward"].append(torch.tensor([s.reward for s in rows], dtype=torch.float32))
+            store["done"].append(torch.tensor([s.terminated or s.truncated for s in rows]))
+            store["terminated"].append(torch.tensor([s.terminated for s in rows]))
+            store["collision"].append(torch.tensor([s.collision for s in rows]))
+            store["offroad"].append(torch.tensor([s.offroad for s in rows]))
+            store["teacher_speed"].append(torch.tensor([s.teacher_speed for s in rows], dtype=torch.float32))
+            store["candidate_speed"].append(torch.as_tensor(path_speed(candidates, max(config.horizon, 1)),
+                                                            dtype=torch.float32))
+            store["track"].append(torch.tensor([tracks.setdefault((w, episode_of[w], a), len(tracks))
+                                                for w, a in keys], dtype=torch.long))
+            if store_observations:
+                store["observations"].append(batch)
             n += b
             if progress is not None:
-                progress.update(b)
+                progress.update(min(b, max(steps - (n - b), 0)))
+            live = {w: o for w, (_, o) in results.items() if o is not None}
+            finished = [w for w, (_, o) in results.items() if o is None]
+            if finished and n < steps:  # new scenarios only while steps are missing
+                restarted = pool.call("next_scenario", {w: () for w in finished})
+                for w, o in restarted.items():
+                    if o is not None:
+                        live[w] = o
+                        episode_of[w] += 1
+        if n < steps and not whole_episodes:
+            raise ValueError(f"{len(seeds)} seeds gave only {n} of {steps} CBV steps; pass more seeds")
+        records = [rec for recs in pool.call("episode_records", {w: () for w in range(workers)}).values()
+                   for rec in recs] if record_metrics else []
+    finally:
+        pool.close()
+    if n == 0:
+        raise ValueError(f"the {len(seeds)} seeds gave no CBV step")
     keep = n if whole_episodes else steps
-    data = Transitions(**{k: torch.cat(v)[:keep] for k, v in store.items()})
-    stats = {"episodes": episodes, "cbv_steps": len(data),
-             "mean_executed_return": float(data.executed_returns.mean()),
-             "mean_env_reward": float(data.env_reward.mean())}
+    observations = store.pop("observations")
+    obs = concat_batches(observations).index(slice(0, keep)) if store_observations else None
+    data = Transitions(**{k: torch.cat(v)[:keep] for k, v in store.items()}, observations=obs)
+    stats = {"episodes": sum(episode_of), "cbv_steps": len(data),
+             "mean_executed_return": float(data.executed_returns.mean()) if len(data) else float("nan"),
+             "mean_env_reward": float(data.env_reward.mean()) if len(data) else float("nan")}
+    if record_metrics:
+        stats["episode_records"] = [rec for _, rec in sorted(records, key=lambda sr: sr[0])]
     return data, stats

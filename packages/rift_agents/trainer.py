@@ -1,19 +1,40 @@
-"""Updates of the scoring head on collected transitions (SPEC section 12).
+"""Updates of the planner on one round's transitions, for every method (SPEC section 12).
 
-Only the scoring head trains (the generator's states are cached in the transitions), with AdamW,
-gradient-norm clipping, minibatches that visit every sample once per epoch, warm-up epochs then a
-cosine schedule, and a round's starting learning rate decayed by ``lr_decay`` per round.
+:func:`prepare_targets` turns a round's :class:`~rift_agents.rollout.Transitions` into what the method's
+objective needs (old log-probabilities, the pre-trained policy's log-probabilities, GAE advantages
+and value targets, returns-to-go, teacher labels); :func:`update` then runs ``epochs`` passes of
+shuffled minibatches with AdamW, gradient-norm clipping, warm-up epochs then a cosine schedule, and a
+round's starting learning rate decayed by ``lr_decay`` per round.
+
+Only the scoring head trains unless the method trains the generator too: then the planner runs on
+the stored observations each minibatch; otherwise the cached decoder states are reused for all
+epochs. The frozen parts always run in eval mode, so the ratios start at exactly 1.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from torch import nn
 
-from rift_agents.losses import rift_loss
-from rift_agents.planner.model import PlutoPolicy
+from rift_agents.losses import (
+    entropy,
+    grpo_loss,
+    kl_to_reference,
+    ppo_loss,
+    reinforce_loss,
+    rift_loss,
+    rtr_loss,
+    sft_loss,
+    speed_shaping,
+)
+from rift_agents.methods import MethodConfig
+from rift_agents.planner.model import PlutoPolicy, ScoringHead
+from rift_agents.returns import discounted_returns, gae, sparse_reward, successor_index, teacher_labels
 from rift_agents.rollout import Transitions
 
 
@@ -37,12 +58,6 @@ class TrainConfig:
     """Gradient-norm clip."""
     warmup_epochs: int = 3
     """Linear warm-up epochs, then cosine decay."""
-    clip_eps: float = 0.2
-    """PPO clip range."""
-    dual_clip: float | None = 3.0
-    """Dual-clip constant ``c`` (None: PPO clipping only)."""
-    weighting: str = "equal"
-    """"equal" or "old" weighting of the candidates."""
 
 
 def round_lr(config: TrainConfig, round_index: int) -> float:
@@ -57,41 +72,210 @@ def schedule(base: float, epoch_progress: float, config: TrainConfig) -> float:
     return base * 0.5 * (1.0 + math.cos(math.pi * min(rest, 1.0)))
 
 
-def update_scorer(policy: PlutoPolicy, data: Transitions, optimizer: torch.optim.Optimizer, config: TrainConfig,
-                  round_index: int, generator: torch.Generator) -> dict[str, float]:
-    """RIFT updates of ``policy.scorer`` on one round's transitions.
+class ValueHead(nn.Module):
+    """State value from the planner's decoder states (mean over the valid candidates), an MLP."""
 
-    Returns:
-        Means over the round: loss, clip fraction, ratio mean/max, learning rate.
+    def __init__(self, dim: int, hidden: tuple[int, ...] = (256, 256)) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        for width in hidden:
+            layers += [nn.Linear(dim, width), nn.ReLU()]
+            dim = width
+        self.mlp = nn.Sequential(*layers, nn.Linear(dim, 1))
+
+    def forward(self, hidden: torch.Tensor, candidate_mask: torch.Tensor) -> torch.Tensor:
+        """``(B, R, M, D)``, ``(B, R*M)`` -> ``(B,)``."""
+        flat = hidden.flatten(1, 2)
+        w = candidate_mask.to(flat.dtype)
+        w = torch.where(candidate_mask.any(dim=1, keepdim=True), w, torch.ones_like(w))
+        pooled = (flat * w[..., None]).sum(1) / w.sum(1, keepdim=True)
+        return self.mlp(pooled).squeeze(-1)
+
+
+def trainable_parameters(policy: PlutoPolicy, method: MethodConfig, value_head: ValueHead | None) -> list[nn.Parameter]:
+    """The parameters a method trains; the others are frozen (``requires_grad`` False)."""
+    for p in policy.generator.parameters():
+        p.requires_grad_(method.train_generator)
+    params = list(policy.scorer.parameters()) + (list(policy.generator.parameters()) if method.train_generator else [])
+    if method.uses_value_head:
+        if value_head is None:
+            raise ValueError(f"objective {method.objective!r} needs a value head")
+        params += list(value_head.parameters())
+    return params
+
+
+@dataclass
+class RoundTargets:
+    """Per-sample targets of one round, computed once before the epochs (``None`` where unused)."""
+
+    logp_old: torch.Tensor
+    """``(N, G)`` log-probabilities of the collecting policy."""
+    logp_ref: torch.Tensor | None = None
+    """``(N, G)`` the pre-trained policy's (GRPO, KL)."""
+    action_advantages: torch.Tensor | None = None
+    """``(N,)`` GAE advantages of the executed candidate (PPO, RTR)."""
+    value_targets: torch.Tensor | None = None
+    """``(N,)`` value targets (PPO, RTR)."""
+    action_returns: torch.Tensor | None = None
+    """``(N,)`` discounted return-to-go of the executed candidate (REINFORCE, RS)."""
+    labels: torch.Tensor | None = None
+    """``(N,)`` teacher labels (SFT, RTR)."""
+
+    def index(self, idx) -> RoundTargets:
+        return RoundTargets(**{k: None if v is None else v[idx] for k, v in vars(self).items()})
+
+
+def _executed_speed(data: Transitions) -> np.ndarray:
+    return data.candidate_speed.gather(1, data.executed[:, None]).squeeze(1).numpy()
+
+
+@torch.no_grad()
+def prepare_targets(data: Transitions, method: MethodConfig, value_head: ValueHead | None = None,
+                    reference: ScoringHead | None = None) -> RoundTargets:
+    """What ``method``'s objective needs from one round's transitions.
+
+    * PPO: GAE (``gamma``, ``gae_lambda``) of the env's dense reward with the value head's estimates;
+    * RTR: the same on the sparse reward, plus the SFT labels;
+    * REINFORCE: discounted return-to-go of the dense reward; RS: of the sparse reward plus the
+      speed shaping of the executed candidate;
+    * SFT: labels from :func:`~rift_agents.returns.teacher_labels`;
+    * GRPO and KL: the reference scoring head's log-probabilities (the generator is frozen, so its
+      cached states are the reference's too).
     """
-    policy.eval()  # the frozen parts run in eval mode; the scoring head has no dropout
-    base = round_lr(config, round_index)
-    logp_old = torch.log_softmax(data.old_logits, dim=1)
-    n = len(data)
-    steps_per_epoch = math.ceil(n / config.batch_size)
-    log = {"loss": [], "clip_fraction": [], "ratio_mean": [], "ratio_max": [], "lr": []}
+    targets = RoundTargets(logp_old=torch.log_softmax(data.old_logits, dim=1))
+    successor = successor_index(data.track.numpy())
+    terminated = data.terminated.numpy()
+    sparse = sparse_reward(data.collision.numpy(), data.offroad.numpy(), method.collision_penalty,
+                           method.offroad_penalty)
+    if method.uses_value_head:
+        rewards = data.env_reward.numpy() if method.objective == "ppo" else sparse
+        values = value_head(data.hidden, data.candidate_mask).numpy()
+        adv, value_targets = gae(rewards, values, successor, terminated, method.gamma, method.gae_lambda)
+        targets.action_advantages = torch.as_tensor(adv, dtype=torch.float32)
+        targets.value_targets = torch.as_tensor(value_targets, dtype=torch.float32)
+    if method.objective in ("reinforce", "rs"):
+        if method.objective == "reinforce":
+            rewards = data.env_reward.numpy()
+        else:
+            shaping = speed_shaping(data.teacher_speed, torch.as_tensor(_executed_speed(data)),
+                                    method.rs_shaping_weight).numpy()
+            rewards = sparse + shaping
+        targets.action_returns = torch.as_tensor(discounted_returns(rewards, successor, method.gamma),
+                                                 dtype=torch.float32)
+    if method.objective in ("sft", "rtr"):
+        m = data.hidden.shape[2]
+        labels = teacher_labels(data.old_logits.numpy(), data.candidate_speed.numpy(), data.teacher_speed.numpy(), m)
+        targets.labels = torch.as_tensor(labels, dtype=torch.long)
+    if method.uses_reference:
+        if reference is None:
+            raise ValueError(f"method with objective {method.objective!r} and kl_beta {method.kl_beta} needs the "
+                             "pre-trained scoring head as reference")
+        targets.logp_ref = torch.log_softmax(reference(data.hidden, data.candidate_mask), dim=1)
+    return targets
+
+
+def objective(method: MethodConfig, logits: torch.Tensor, values: torch.Tensor | None, batch: Transitions,
+              targets: RoundTargets) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The method's loss on a minibatch and the statistics to log (ratios over the candidates that
+    the objective weighs: all valid ones for RIFT/GRPO, the executed one otherwise)."""
+    logp = torch.log_softmax(logits, dim=1)
+    mask = batch.candidate_mask
+    stats: dict[str, torch.Tensor] = {"entropy": entropy(logp)}
+    kind = method.objective
+    if kind in ("rift", "grpo"):
+        kl = kl_to_reference(logp, targets.logp_ref, mask) if targets.logp_ref is not None else None
+        if kind == "grpo":
+            loss = grpo_loss(logp, targets.logp_old, batch.advantages, targets.logp_ref, mask,
+                             clip_eps=method.clip_eps, beta=method.kl_beta, weighting=method.weighting)
+        else:
+            loss = rift_loss(logp, targets.logp_old, batch.advantages, mask, clip_eps=method.clip_eps,
+                             dual_clip=method.dual_clip, weighting=method.weighting)
+            if method.kl_beta > 0:
+                loss = loss + method.kl_beta * kl
+        if kl is not None:
+            stats["kl_to_pretrained"] = kl
+        log_ratio = torch.where(mask, logp - targets.logp_old, torch.zeros_like(logp))[mask]
+    else:
+        action = batch.executed
+        logp_old_action = targets.logp_old.gather(1, action[:, None]).squeeze(1)
+        log_ratio = logp.gather(1, action[:, None]).squeeze(1) - logp_old_action
+        if kind in ("ppo", "rtr"):
+            ppo = ppo_loss(logp, logp_old_action, action, targets.action_advantages, values, targets.value_targets,
+                           clip_eps=method.clip_eps, value_coef=method.value_coef, entropy_coef=method.entropy_coef)
+            stats["value_loss"] = torch.nn.functional.mse_loss(values, targets.value_targets)
+            loss = ppo if kind == "ppo" else rtr_loss(ppo, sft_loss(logits, targets.labels), method.rtr_ppo_weight)
+        elif kind in ("reinforce", "rs"):
+            loss = reinforce_loss(logp, action, targets.action_returns)
+        else:  # sft
+            loss = sft_loss(logits, targets.labels)
+        if targets.labels is not None:
+            stats["teacher_accuracy"] = (logits.argmax(dim=1) == targets.labels).float().mean()
+    ratio = log_ratio.exp()
+    stats["ratio_mean"] = ratio.mean()
+    stats["ratio_max"] = ratio.max()
+    stats["clip_fraction"] = ((ratio - 1.0).abs() > method.clip_eps).float().mean()
+    stats["approx_kl_old"] = ((ratio - 1.0) - log_ratio).mean()
+    return loss, stats
+
+
+def _minibatches(n: int, config: TrainConfig, generator: torch.Generator) -> Iterator[tuple[int, int, torch.Tensor]]:
+    steps = math.ceil(n / config.batch_size)
     for epoch in range(config.epochs):
         order = torch.randperm(n, generator=generator)
-        for k in range(steps_per_epoch):
-            idx = order[k * config.batch_size:(k + 1) * config.batch_size]
-            lr = schedule(base, epoch + k / steps_per_epoch, config)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            batch = data.index(idx)
-            logp = torch.log_softmax(policy.score(batch.hidden, batch.candidate_mask), dim=1)
-            loss = rift_loss(logp, logp_old[idx], batch.advantages, batch.candidate_mask, clip_eps=config.clip_eps,
-                             dual_clip=config.dual_clip, weighting=config.weighting)
-            optimizer.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(policy.scorer.parameters(), config.max_grad_norm)
-            optimizer.step()
-            with torch.no_grad():
-                ratio = torch.exp(torch.where(batch.candidate_mask, logp - logp_old[idx], torch.zeros_like(logp)))
-                valid = batch.candidate_mask
-                clipped = ((ratio - 1.0).abs() > config.clip_eps) & valid
-                log["loss"].append(float(loss))
-                log["clip_fraction"].append(float(clipped.sum() / valid.sum()))
-                log["ratio_mean"].append(float(ratio[valid].mean()))
-                log["ratio_max"].append(float(ratio[valid].max()))
-                log["lr"].append(lr)
-    return {k: (max(v) if k == "ratio_max" else sum(v) / len(v)) for k, v in log.items()}
+        for k in range(steps):
+            yield epoch, k, order[k * config.batch_size:(k + 1) * config.batch_size]
+
+
+def update(policy: PlutoPolicy, data: Transitions, optimizer: torch.optim.Optimizer, config: TrainConfig,
+           method: MethodConfig, round_index: int, generator: torch.Generator, value_head: ValueHead | None = None,
+           reference: ScoringHead | None = None, progress=None) -> dict[str, float]:
+    """``config.epochs`` passes of ``method``'s objective over one round's transitions.
+
+    Args:
+        optimizer: over :func:`trainable_parameters` (its learning rate is set here each step).
+        generator: the torch generator of the minibatch order.
+        value_head: for PPO and RTR. reference: the pre-trained scoring head (GRPO, KL).
+        progress: an optional tqdm bar, advanced per minibatch.
+
+    Returns:
+        Means over the round of the loss and the statistics of :func:`objective` (``ratio_max``: the
+        maximum), the learning rate and the gradient norm.
+    """
+    if method.train_generator and data.observations is None:
+        raise ValueError("training the generator needs transitions collected with store_observations=True")
+    policy.eval()  # the frozen parts run in eval mode; the scoring head has no dropout
+    targets = prepare_targets(data, method, value_head, reference)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    base = round_lr(config, round_index)
+    steps_per_epoch = math.ceil(len(data) / config.batch_size)
+    sums: dict[str, float] = {}
+    ratio_max, count = 0.0, 0
+    for epoch, k, idx in _minibatches(len(data), config, generator):
+        lr = schedule(base, epoch + k / steps_per_epoch, config)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        batch, batch_targets = data.index(idx), targets.index(idx)
+        if method.train_generator:
+            out = policy(batch.observations)
+            logits, hidden = out.logits, out.hidden
+        else:
+            logits, hidden = policy.score(batch.hidden, batch.candidate_mask), batch.hidden
+        values = value_head(hidden.detach(), batch.candidate_mask) if method.uses_value_head else None
+        loss, stats = objective(method, logits, values, batch, batch_targets)
+        optimizer.zero_grad()
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+        optimizer.step()
+        stats = {"loss": loss.detach(), "grad_norm": grad_norm, **{k: v.detach() for k, v in stats.items()}}
+        for key, value in stats.items():
+            if key != "ratio_max":
+                sums[key] = sums.get(key, 0.0) + float(value)
+        ratio_max = max(ratio_max, float(stats["ratio_max"]))
+        sums["lr"] = sums.get("lr", 0.0) + lr
+        count += 1
+        if progress is not None:
+            progress.update(1)
+    log = {key: value / max(count, 1) for key, value in sums.items()}
+    log["ratio_max"] = ratio_max
+    return log
+

@@ -1,41 +1,157 @@
-"""Collection with forward-simulated candidates and RIFT updates of the scoring head."""
+"""Collection with forward-simulated candidates, the updates of every method, and resume."""
 
+import dataclasses
+
+import pytest
 import torch
 
 from rift_agents import PlannerConfig, PlutoPolicy
+from rift_agents.finetune import FinetuneConfig, finetune, training_seeds
 from rift_agents.losses import rift_loss
+from rift_agents.methods import METHODS, MethodConfig, get_method
 from rift_agents.rollout import collect
-from rift_agents.trainer import TrainConfig, round_lr, schedule, update_scorer
+from rift_agents.trainer import TrainConfig, ValueHead, round_lr, schedule, trainable_parameters, update
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
 
 
-def test_collect_and_update_only_the_scoring_head():
+@pytest.fixture(scope="module")
+def collected():
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
-    data, stats = collect(policy, 24, seeds=[3, 4, 5])
-    assert len(data) == 24 and stats["cbv_steps"] == 24
+    data, stats = collect(policy, 48, seeds=[3, 4, 5, 6], store_observations=True)
+    return policy, data, stats
+
+
+def _state(module):
+    return {k: v.clone() for k, v in module.state_dict().items()}
+
+
+def _changed(before, module):
+    return any(not torch.equal(v, module.state_dict()[k]) for k, v in before.items())
+
+
+def test_collect_stores_what_every_method_needs(collected):
+    policy, data, stats = collected
+    assert len(data) == 48 and stats["cbv_steps"] == 48
     g = SMALL.num_candidates
-    assert data.hidden.shape == (24, 4, 12, 32) and data.returns.shape == (24, g)
+    assert data.hidden.shape == (48, 4, 12, 32) and data.returns.shape == (48, g)
+    assert data.candidate_speed.shape == (48, g) and data.teacher_speed.shape == (48,)
+    assert len(data.observations) == 48
     assert torch.all(torch.isfinite(data.returns[data.candidate_mask]))
     assert torch.all(data.advantages[~data.candidate_mask] == 0)
     torch.testing.assert_close(data.executed, data.old_logits.argmax(dim=1))
+    assert torch.all(data.teacher_speed >= 0) and torch.all(data.teacher_speed < 30)
+    # a life's rows are in time order and only its last row can be done
+    for t in data.track.unique():
+        done = data.done[data.track == t]
+        assert not done[:-1].any()
     # the old logits are what the cached states give now: ratios start at exactly 1
     logp = torch.log_softmax(policy.score(data.hidden, data.candidate_mask), dim=1)
     logp_old = torch.log_softmax(data.old_logits, dim=1)
     assert torch.allclose(logp[data.candidate_mask], logp_old[data.candidate_mask], atol=1e-6)
-    start = -float(rift_loss(logp, logp_old, data.advantages, data.candidate_mask))
-    generator_before = {k: v.clone() for k, v in policy.generator.state_dict().items()}
-    scorer_before = {k: v.clone() for k, v in policy.scorer.state_dict().items()}
-    optimizer = torch.optim.AdamW(policy.scorer.parameters(), lr=1e-2)
-    cfg = TrainConfig(epochs=4, batch_size=8, lr=1e-2, warmup_epochs=1)
-    log = update_scorer(policy, data, optimizer, cfg, 0, torch.Generator().manual_seed(0))
-    assert all(torch.isfinite(torch.tensor(v)) for v in log.values())
-    assert all(torch.equal(v, policy.generator.state_dict()[k]) for k, v in generator_before.items())
-    assert any(not torch.equal(v, policy.scorer.state_dict()[k]) for k, v in scorer_before.items())
-    logp = torch.log_softmax(policy.score(data.hidden, data.candidate_mask), dim=1)
-    assert -float(rift_loss(logp, logp_old, data.advantages, data.candidate_mask)) > start  # J improved
+    # and the stored observations give the cached states again
+    with torch.no_grad():
+        out = policy(data.observations.index(slice(0, 8)))
+    torch.testing.assert_close(out.hidden, data.hidden[:8], atol=1e-5, rtol=1e-5)
+
+
+def test_worker_processes_give_what_the_same_runners_give_in_process():
+    torch.manual_seed(0)
+    policy = PlutoPolicy(SMALL)
+    seeds = [3, 4, 5, 6]
+    a, sa = collect(policy, 40, seeds, workers=2)
+    b, sb = collect(policy, 40, seeds, workers=2, in_process=True)
+    for field in dataclasses.fields(a):
+        if field.name != "observations":
+            torch.testing.assert_close(getattr(a, field.name), getattr(b, field.name))
+    assert sa["episodes"] == sb["episodes"]
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_every_method_updates_its_parameters_only(collected, name):
+    policy0, data, _ = collected
+    policy = PlutoPolicy(SMALL)
+    policy.load_state_dict(policy0.state_dict())
+    method = get_method(name)
+    torch.manual_seed(1)
+    value_head = ValueHead(SMALL.dim, (16, 16)) if method.uses_value_head else None
+    reference = PlutoPolicy(SMALL).scorer if method.uses_reference else None
+    if reference is not None:
+        reference.load_state_dict(policy0.scorer.state_dict())
+    optimizer = torch.optim.AdamW(trainable_parameters(policy, method, value_head), lr=1e-3)
+    gen_before, scorer_before = _state(policy.generator), _state(policy.scorer)
+    value_before = None if value_head is None else _state(value_head)
+    log = update(policy, data, optimizer, TrainConfig(epochs=2, batch_size=16, lr=1e-3, warmup_epochs=1), method, 0,
+                 torch.Generator().manual_seed(0), value_head, reference)
+    assert all(torch.isfinite(torch.tensor(v)) for v in log.values()), log
+    assert _changed(scorer_before, policy.scorer)
+    assert _changed(gen_before, policy.generator) == method.train_generator
+    if value_head is not None:
+        assert _changed(value_before, value_head) and "value_loss" in log
+    if method.uses_reference:
+        assert log["kl_to_pretrained"] >= -1e-6
+
+
+def test_rift_update_improves_its_objective(collected):
+    policy0, data, _ = collected
+    policy = PlutoPolicy(SMALL)
+    policy.load_state_dict(policy0.state_dict())
+    logp_old = torch.log_softmax(data.old_logits, dim=1)
+    optimizer = torch.optim.AdamW(trainable_parameters(policy, MethodConfig(), None), lr=1e-2)
+    update(policy, data, optimizer, TrainConfig(epochs=4, batch_size=8, lr=1e-2, warmup_epochs=1), MethodConfig(), 0,
+           torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        logp = torch.log_softmax(policy.score(data.hidden, data.candidate_mask), dim=1)
+    assert -float(rift_loss(logp, logp_old, data.advantages, data.candidate_mask)) > 0.0  # J was 0 at rho = 1
+
+
+def test_sft_update_moves_towards_the_teacher(collected):
+    policy0, data, _ = collected
+    policy = PlutoPolicy(SMALL)
+    policy.load_state_dict(policy0.state_dict())
+    method = get_method("sft")
+    optimizer = torch.optim.AdamW(trainable_parameters(policy, method, None), lr=1e-2)
+    cfg = TrainConfig(epochs=8, batch_size=16, lr=1e-2, warmup_epochs=1, max_grad_norm=10.0)
+    first = update(policy, data, optimizer, cfg, method, 0, torch.Generator().manual_seed(0))
+    second = update(policy, data, optimizer, cfg, method, 0, torch.Generator().manual_seed(0))
+    assert second["teacher_accuracy"] > first["teacher_accuracy"] - 1e-9 and second["loss"] < first["loss"]
+
+
+def test_unknown_method_and_bad_constants():
+    with pytest.raises(ValueError, match="unknown method"):
+        get_method("dqn")
+    with pytest.raises(ValueError, match="objective"):
+        MethodConfig(objective="a2c")
+    with pytest.raises(ValueError, match="dual_clip"):
+        MethodConfig(dual_clip=0.5)
+
+
+def test_training_seeds_are_disjoint_per_round_and_from_evaluation():
+    assert set(training_seeds(0, 0)).isdisjoint(training_seeds(0, 1))
+    assert set(training_seeds(1, 0)).isdisjoint(training_seeds(0, 99))
+    assert max(training_seeds(9, 99)) < 1_000_000
+
+
+@pytest.mark.parametrize("name", ["rift", "ppo"])
+def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(tmp_path, name):
+    torch.manual_seed(0)
+    PlutoPolicy(SMALL).save(tmp_path / "start.pt")
+    base = FinetuneConfig(method=name, rounds=2, steps_per_round=24, eval_episodes=0,
+                          train=TrainConfig(epochs=2, batch_size=8, warmup_epochs=1, lr=1e-3),
+                          checkpoint=str(tmp_path / "start.pt"), logdir=None, progress=False)
+    full = finetune(dataclasses.replace(base, output_dir=str(tmp_path / "full")))
+    finetune(dataclasses.replace(base, rounds=1, output_dir=str(tmp_path / "cut")))
+    resumed = finetune(dataclasses.replace(base, output_dir=str(tmp_path / "cut"), resume=True))
+    a = torch.load(tmp_path / "full" / "state.pt", weights_only=False)
+    b = torch.load(tmp_path / "cut" / "state.pt", weights_only=False)
+    for key in a["policy"]:
+        assert torch.equal(a["policy"][key], b["policy"][key]), key
+    if name == "ppo":
+        for key in a["value_head"]:
+            assert torch.equal(a["value_head"][key], b["value_head"][key]), key
+    assert [r["loss"] for r in full["rounds"]] == [r["loss"] for r in resumed["rounds"]]
 
 
 def test_learning_rate_schedule():

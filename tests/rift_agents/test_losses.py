@@ -109,3 +109,16 @@ def test_single_candidate_losses():
     assert float(losses.sft_loss(torch.tensor([[0.0, 0.0]]), torch.tensor([1]))) == pytest.approx(math.log(2))
     assert float(losses.rtr_loss(torch.tensor(1.0), torch.tensor(2.0))) == 7.0
     assert float(losses.speed_shaping(torch.tensor(10.0), torch.tensor(7.0))) == pytest.approx(-0.6)
+
+
+def test_entropy_by_hand_and_finite_gradient_with_masked_candidates():
+    from rift_agents.losses import entropy
+
+    logits = torch.tensor([[0.0, 0.0, float("-inf")], [0.0, math.log(3.0), float("-inf")]],
+                          requires_grad=True)
+    logp = torch.log_softmax(logits, dim=1)
+    h = entropy(logp)
+    expected = (math.log(2.0) + -(0.25 * math.log(0.25) + 0.75 * math.log(0.75))) / 2
+    assert abs(float(h) - expected) < 1e-6
+    h.backward()
+    assert torch.all(torch.isfinite(logits.grad))

@@ -14,8 +14,9 @@ from rift_agents.losses.group import clipped_surrogate
 
 def entropy(logp_all: torch.Tensor) -> torch.Tensor:
     """Mean entropy of the candidate distributions (masked entries ignored)."""
-    p = logp_all.exp()
-    return -(torch.where(p > 0, p * logp_all, torch.zeros_like(p))).sum(dim=1).mean()
+    finite = torch.isfinite(logp_all)
+    safe = torch.where(finite, logp_all, torch.zeros_like(logp_all))  # no 0 * -inf in the backward pass
+    return -(torch.where(finite, safe.exp() * safe, torch.zeros_like(safe))).sum(dim=1).mean()
 
 
 def ppo_loss(logp_all: torch.Tensor, logp_old: torch.Tensor, action: torch.Tensor, advantages: torch.Tensor,

@@ -1,0 +1,112 @@
+"""The fine-tuning methods of the paper's tables and the RIFT ablations, as configs (SPEC section 12).
+
+Every method fine-tunes the same pre-trained planner from the same collected data
+(:class:`~rift_agents.rollout.Transitions`); a :class:`MethodConfig` says which objective it optimises,
+with which constants, and which parameters train. :data:`METHODS` names them; :func:`get_method`
+looks one up with a clear error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+OBJECTIVES = ("rift", "grpo", "ppo", "reinforce", "sft", "rtr", "rs")
+"""Objectives: group-relative over all candidates (rift, grpo) or on the executed candidate."""
+
+
+@dataclass(frozen=True)
+class MethodConfig:
+    """One fine-tuning method.
+
+    Attributes:
+        objective: one of :data:`OBJECTIVES`.
+        weighting: candidate weighting of the group objectives, "equal" (RIFT) or "old" (GRPO).
+        clip_eps: PPO clip range.
+        dual_clip: dual-clip constant on negative advantages (None: PPO clipping only).
+        kl_beta: weight of ``KL(pi_theta || pi_pretrained)`` over the candidate set (0: none).
+        train_generator: train every head (the trajectory generator too), not only the scoring head.
+        reward_style: driving style of the reward model ("normal" or "aggressive").
+        gamma: discount of the executed-action returns (PPO, REINFORCE, RTR, RS).
+        gae_lambda: GAE lambda (PPO, RTR).
+        value_coef: weight of the value loss (PPO, RTR).
+        entropy_coef: weight of the entropy bonus (PPO, RTR).
+        value_hidden: hidden sizes of the value head on the planner's decoder states.
+        collision_penalty: sparse reward of a collision step (RTR, RS).
+        offroad_penalty: sparse reward of an off-road step (RTR, RS).
+        rtr_ppo_weight: RTR's weight of the PPO loss against the SFT loss.
+        rs_shaping_weight: RS's weight of ``-|teacher speed - candidate speed|``.
+        teacher_speed: target speed of the rule-based teacher (SFT, RTR, RS) [m/s].
+    """
+
+    objective: str = "rift"
+    weighting: str = "equal"
+    clip_eps: float = 0.2
+    dual_clip: float | None = 3.0
+    kl_beta: float = 0.0
+    train_generator: bool = False
+    reward_style: str = "normal"
+    gamma: float = 0.98
+    gae_lambda: float = 0.98
+    value_coef: float = 0.5
+    entropy_coef: float = 0.01
+    value_hidden: tuple[int, ...] = (256, 256)
+    collision_penalty: float = -15.0
+    offroad_penalty: float = -15.0
+    rtr_ppo_weight: float = 5.0
+    rs_shaping_weight: float = 0.2
+    teacher_speed: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {self.objective!r}")
+        if self.weighting not in ("equal", "old"):
+            raise ValueError(f"weighting must be 'equal' or 'old', got {self.weighting!r}")
+        if self.reward_style not in ("normal", "aggressive"):
+            raise ValueError(f"reward_style must be 'normal' or 'aggressive', got {self.reward_style!r}")
+        if self.clip_eps <= 0 or (self.dual_clip is not None and self.dual_clip <= 1.0) or self.kl_beta < 0:
+            raise ValueError("need clip_eps > 0, dual_clip > 1 (or None) and kl_beta >= 0")
+
+    @property
+    def uses_value_head(self) -> bool:
+        return self.objective in ("ppo", "rtr")
+
+    @property
+    def uses_reference(self) -> bool:
+        return self.objective == "grpo" or self.kl_beta > 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+_RIFT = MethodConfig()
+METHODS: dict[str, MethodConfig] = {
+    "rift": _RIFT,
+    "grpo": MethodConfig(objective="grpo", weighting="old", dual_clip=None, kl_beta=0.2),
+    "ppo": MethodConfig(objective="ppo", dual_clip=None),
+    "reinforce": MethodConfig(objective="reinforce"),
+    "sft": MethodConfig(objective="sft"),
+    "rtr": MethodConfig(objective="rtr", dual_clip=None),
+    "rs": MethodConfig(objective="rs"),
+    # ablations of RIFT
+    "rift-old-weighting": replace(_RIFT, weighting="old"),
+    "rift-all-heads": replace(_RIFT, train_generator=True),
+    "rift-kl": replace(_RIFT, kl_beta=0.2),
+    "rift-ppo-clip": replace(_RIFT, dual_clip=None),
+    "rift-aggressive": replace(_RIFT, reward_style="aggressive"),
+}
+"""Methods of the paper's Table 1 (lower case) and RIFT's ablations (``rift-...``)."""
+
+BASELINES = ("ppo", "reinforce", "grpo", "sft", "rs", "rtr", "rift")
+ABLATIONS = ("rift", "rift-old-weighting", "rift-all-heads", "rift-kl", "rift-ppo-clip", "rift-aggressive")
+
+
+def get_method(name: str) -> MethodConfig:
+    """The config of a named method.
+
+    Raises:
+        ValueError: for an unknown name (the message lists the known ones).
+    """
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise ValueError(f"unknown method {name!r}; known: {sorted(METHODS)}") from None

@@ -1,0 +1,198 @@
+"""Scenario runners for collection: the env side of a step, in this process or in worker processes.
+
+A :class:`ScenarioRunner` owns one :func:`rift_env.parallel_env` and a list of seeds. Given a *plan*
+per acting CBV (all ``G`` candidate trajectories, the executed index and each candidate's reference
+line) it forward-simulates the candidates, computes the rule-based teacher's speed, steps the env and
+reports one :class:`AgentStep` per CBV. The planner stays in the main process: :func:`collect
+<rift_agents.rollout.collect>` gathers the observations of every runner and calls it once per step.
+
+:class:`RunnerPool` runs ``W`` runners either in this process (``W = 1``) or in ``W`` worker processes
+(``spawn``), one pipe each, in lock step, so a collection is deterministic for a given ``W``. Nothing on
+the env side needs torch.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import rift_env
+from rift_agents.returns import path_speed
+from rift_env.metrics import EpisodeRecord, MetricsRecorder
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """What every runner of a collection shares.
+
+    Attributes:
+        env: keyword overrides of :func:`rift_env.parallel_env` (picklable values).
+        horizon: forward-simulation steps of each candidate (0: no forward simulation).
+        gamma: discount of the forward-simulation returns.
+        teacher_speed: target speed of the rule-based teacher (SFT, RTR, RS) [m/s].
+        record_metrics: attach a :class:`~rift_env.metrics.MetricsRecorder` to the simulation.
+    """
+
+    env: dict[str, Any] = field(default_factory=dict)
+    horizon: int = 40
+    gamma: float = 0.98
+    teacher_speed: float = 10.0
+    record_metrics: bool = False
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The planner's output for one CBV: ``candidates`` ``(G, T, 2)`` (vehicle frame), ``executed``
+    index, and ``line_of`` ``(G,)`` reference line of each candidate."""
+
+    candidates: np.ndarray
+    executed: int
+    line_of: np.ndarray
+
+
+@dataclass(frozen=True)
+class AgentStep:
+    """What one env step gave one CBV."""
+
+    agent: str
+    returns: np.ndarray
+    """``(G,)`` forward-simulation returns (empty without forward simulation)."""
+    teacher_speed: float
+    """Mean speed of the teacher's plan over the forward-simulation horizon [m/s]."""
+    reward: float
+    collision: bool
+    offroad: bool
+    terminated: bool
+    truncated: bool
+
+
+class ScenarioRunner:
+    """One env and its seeds (see the module docstring)."""
+
+    def __init__(self, config: RunnerConfig, seeds: list[int]) -> None:
+        self.config = config
+        self.seeds = [int(s) for s in seeds]
+        self.env = rift_env.parallel_env(**config.env)
+        self.recorder = MetricsRecorder() if config.record_metrics else None
+        if self.recorder is not None:
+            self.recorder.attach(self.env.sim)
+        self.teacher = rift_env.ReferenceLineFollower(target_speed=config.teacher_speed,
+                                                      horizon=max(config.horizon, 1))
+        self.next_seed = 0
+        self.current_seed: int | None = None
+        self.records: list[tuple[int, EpisodeRecord]] = []
+        self.obs: dict[str, dict] = {}
+
+    def next_scenario(self) -> dict[str, dict] | None:
+        """Reset with the next seed that selects a CBV; the acting CBVs' observations, or None when
+        the seeds are used up."""
+        while self.next_seed < len(self.seeds):
+            self.current_seed = self.seeds[self.next_seed]
+            self.next_seed += 1
+            self.obs, _ = self.env.reset(seed=self.current_seed)
+            if self.env.agents:
+                return {a: self.obs[a] for a in self.env.agents}
+        return None
+
+    def step(self, plans: dict[str, Plan]) -> tuple[list[AgentStep], dict[str, dict] | None]:
+        """Forward-simulate every plan's candidates, execute the chosen ones and step the env.
+
+        Returns:
+            One :class:`AgentStep` per planned CBV, and the next observations of the acting CBVs
+            (None when the scenario is over).
+        """
+        cfg = self.config
+        returns, teacher, actions = {}, {}, {}
+        for agent, plan in plans.items():
+            if cfg.horizon > 0:
+                rollout = self.env.forward_simulate(agent, plan.candidates, horizon=cfg.horizon, gamma=cfg.gamma,
+                                                    line_of=plan.line_of)
+                returns[agent] = np.asarray(rollout.returns, dtype=np.float32)
+                teacher[agent] = float(path_speed(self.teacher(self.obs[agent]), cfg.horizon))
+            else:
+                returns[agent], teacher[agent] = np.zeros(0, dtype=np.float32), 0.0
+            actions[agent] = plan.candidates[plan.executed]
+        obs, rewards, terms, truncs, infos = self.env.step(actions)
+        steps = [AgentStep(agent=a, returns=returns[a], teacher_speed=teacher[a], reward=float(rewards[a]),
+                           collision=bool(infos[a].get("collision", False)), offroad=bool(infos[a].get("offroad", False)),
+                           terminated=bool(terms[a]), truncated=bool(truncs[a])) for a in plans]
+        self.obs = obs
+        if not self.env.agents:
+            if self.recorder is not None and self.recorder.episodes:
+                self.records.append((self.current_seed, self.recorder.episodes[-1]))
+                self.recorder.clear()
+            return steps, None
+        return steps, {a: obs[a] for a in self.env.agents}
+
+    def episode_records(self) -> list[tuple[int, EpisodeRecord]]:
+        """``(seed, record)`` of every finished scenario (with ``record_metrics``)."""
+        return list(self.records)
+
+
+def _serve(conn, config: RunnerConfig, seeds: list[int]) -> None:
+    runner = ScenarioRunner(config, seeds)
+    try:
+        while True:
+            command, payload = conn.recv()
+            if command == "close":
+                break
+            conn.send(getattr(runner, command)(*payload))
+    except (EOFError, KeyboardInterrupt):
+        pass
+    finally:
+        conn.close()
+
+
+class RunnerPool:
+    """``W`` scenario runners, in this process when ``processes`` is False, else one process each.
+
+    Args:
+        config: shared runner settings.
+        seeds: one seed list per runner.
+        processes: run each runner in its own ``spawn`` worker process.
+    """
+
+    def __init__(self, config: RunnerConfig, seeds: list[list[int]], processes: bool) -> None:
+        self.size = len(seeds)
+        self.processes = processes
+        if processes:
+            ctx = mp.get_context("spawn")
+            self._pipes, self._procs = [], []
+            for seed_list in seeds:
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_serve, args=(child, config, list(seed_list)), daemon=True)
+                proc.start()
+                child.close()
+                self._pipes.append(parent)
+                self._procs.append(proc)
+        else:
+            self._runners = [ScenarioRunner(config, list(s)) for s in seeds]
+
+    def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
+        """Run ``command(*payload)`` on the runners named in ``payloads`` (in parallel across processes)."""
+        if not self.processes:
+            return {w: getattr(self._runners[w], command)(*p) for w, p in payloads.items()}
+        for w, p in payloads.items():
+            self._pipes[w].send((command, p))
+        return {w: self._pipes[w].recv() for w in payloads}
+
+    def close(self) -> None:
+        if self.processes:
+            for pipe in self._pipes:
+                try:
+                    pipe.send(("close", ()))
+                except (BrokenPipeError, OSError):
+                    pass
+            for proc in self._procs:
+                proc.join(timeout=10)
+                if proc.is_alive():
+                    proc.terminate()
+
+    def __enter__(self) -> RunnerPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
