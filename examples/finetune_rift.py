@@ -26,12 +26,12 @@ import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import numpy as np
 import torch
 import tyro
 
-from rift_agents.finetune import Evaluation, FinetuneConfig, finetune, load_evaluations
+from rift_agents.finetune import FinetuneConfig, finetune, load_evaluations
 from rift_agents.methods import METHODS
+from rift_agents.plots import distribution_figure
 from rift_agents.trainer import TrainConfig
 from rift_env.metrics import METRIC_KEYS
 
@@ -67,30 +67,6 @@ class Args:
     """TensorBoard log folder"""
 
 
-def figure(evaluations: dict[str, Evaluation], label: str, path: Path) -> None:
-    """Histograms of CBV speed and longitudinal acceleration before and after fine-tuning."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    for key, name in (("before", "pre-trained"), ("after", label)):
-        records = evaluations[key].records
-        speed = np.concatenate([r.speed for r in records]) if records else np.zeros(0)
-        acc = np.concatenate([r.acceleration for r in records]) if records else np.zeros(0)
-        axes[0].hist(speed, bins=40, range=(0, 20), density=True, histtype="step", label=name)
-        axes[1].hist(acc, bins=40, range=(-6, 6), density=True, histtype="step", label=name)
-    axes[0].set_xlabel("CBV speed [m/s]")
-    axes[1].set_xlabel("CBV longitudinal acceleration [m/s²]")
-    for ax in axes:
-        ax.set_ylabel("density")
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def config_of(args: Args) -> FinetuneConfig:
     if args.method not in METHODS:
         raise SystemExit(f"unknown method {args.method!r}; known: {', '.join(METHODS)}")
@@ -115,7 +91,9 @@ def main(args: Args) -> dict:
             print(f"{'paired return':18s} {after['paired_return']['before']:12.3f} {after['paired_return']['after']:12.3f}")
         for key in METRIC_KEYS:
             print(f"{key:18s} {before['metrics'][key]:12.4g} {after['metrics'][key]:12.4g}")
-        figure(load_evaluations(out), args.method, out / "distributions.png")
+        evaluations = load_evaluations(out)
+        distribution_figure({"pre-trained": evaluations["before"].records, args.method: evaluations["after"].records},
+                            out / "distributions.png")
     print(f"wrote {out}/{cfg.method}.pt, results.json and distributions.png ({results['minutes']:.1f} min)")
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
     return results

@@ -38,3 +38,15 @@ def test_finetune_rift_quick(tmp_path):
     paired = results["after"]["paired_return"]
     assert paired["before"] == results["before"]["mean_executed_return"] and 0.0 <= paired["changed"] <= 1.0
     assert any(p.name.startswith("events.out.tfevents") for p in (tmp_path / "tb").iterdir())
+
+
+def test_compare_methods_quick_writes_the_report(tmp_path):
+    compare = load_example("compare_methods")
+    report = tmp_path / "docs" / "results.md"
+    compare.main(compare.Args(quick=True, output_dir=str(tmp_path / "runs"), results=str(report), workers=1,
+                              threads=1))
+    text = report.read_text()
+    for label in ("Pluto (pre-trained)", "RIFT-Pluto", "PPO-Pluto", "PPO (SB3, pure RL)"):
+        assert f"| {label} | 1 |" in text
+    assert "## Table 2" in text and (tmp_path / "docs" / "images" / "compare_distributions.png").exists()
+    assert (tmp_path / "runs" / "rift" / "seed0" / "rift.pt").exists()

@@ -26,6 +26,7 @@ from rift_agents.methods import MethodConfig, get_method
 from rift_agents.planner.model import PlutoPolicy
 from rift_agents.rollout import CollectConfig, Transitions, collect
 from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
+from rift_agents.workers import RunnerPool
 from rift_env.metrics import EpisodeRecord, describe
 
 EVAL_SEED_OFFSET = 1_000_000
@@ -66,17 +67,18 @@ class Evaluation:
 
 
 def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers: int = 1, max_cbvs: int = 2,
-             env_overrides: dict | None = None, horizon: int = 40) -> Evaluation:
+             env_overrides: dict | None = None, horizon: int = 40, pool: RunnerPool | None = None) -> Evaluation:
     """The planner drives the CBVs of the evaluation seeds (greedy, whole scenarios).
 
     Args:
         style: driving style of the reward model behind the forward-simulation returns.
         env_overrides: further env settings (e.g. ``av_policy`` to evaluate another AV).
         horizon: forward-simulation steps (0: metrics only, no returns).
+        pool: env workers to reuse (see :func:`~rift_agents.rollout.collect`).
     """
     config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style, env_overrides=env_overrides or {})
     data, stats = collect(policy, 0, evaluation_seeds(episodes), config, whole_episodes=True, workers=workers,
-                          record_metrics=True)
+                          record_metrics=True, pool=pool)
     summary = describe(stats["episode_records"], np.random.default_rng(0))
     ret = stats["mean_executed_return"] if horizon > 0 else float("nan")
     return Evaluation(mean_executed_return=ret, cbv_steps=len(data), metrics=summary.mean, metrics_std=summary.std,
@@ -151,6 +153,17 @@ def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
     Writes to ``cfg.output_dir``: ``round_N.pt``, ``state.pt``, ``<method>.pt`` (the fine-tuned planner),
     ``results.json`` and ``evaluation.pkl`` (the per-episode records before and after).
     """
+    pool = None
+    if cfg.workers > 1:  # the worker processes start once and serve every collection of the run
+        pool = RunnerPool(cfg.collect.runner_config(False), [[] for _ in range(cfg.workers)], processes=True)
+    try:
+        return _finetune(cfg, before, pool)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool | None) -> dict:
     method = cfg.method_config()
     torch.manual_seed(cfg.seed)
     out = Path(cfg.output_dir)
@@ -181,7 +194,7 @@ def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
     elif before is not None:
         evaluations["before"] = before
     if "before" not in evaluations and cfg.eval_episodes > 0:
-        evaluations["before"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers)
+        evaluations["before"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool)
         print(f"pre-trained: mean executed forward-simulation return "
               f"{evaluations['before'].mean_executed_return:.3f}")
     (out / "evaluation.pkl").write_bytes(pickle.dumps(evaluations))
@@ -196,7 +209,8 @@ def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
         tag = f"{cfg.method} round {round_index + 1}/{cfg.rounds}"
         with tqdm(total=cfg.steps_per_round, desc=f"{tag} collect", disable=not cfg.progress) as bar:
             data, stats = collect(policy, cfg.steps_per_round, training_seeds(cfg.seed, round_index), collect_cfg,
-                                  progress=bar, workers=cfg.workers, store_observations=method.train_generator)
+                                  progress=bar, workers=cfg.workers, store_observations=method.train_generator,
+                                  pool=pool)
         with tqdm(total=cfg.train.epochs * steps_per_epoch, desc=f"{tag} update", disable=not cfg.progress) as bar:
             log = update(policy, data, optimizer, cfg.train, method, round_index, generator, value_head, reference,
                          progress=bar)
@@ -217,7 +231,7 @@ def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
         writer.close()
 
     if cfg.eval_episodes > 0:
-        evaluations["after"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers)
+        evaluations["after"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool)
         (out / "evaluation.pkl").write_bytes(pickle.dumps(evaluations))
     paired = None
     if "before" in evaluations and evaluations["before"].data is not None and not method.train_generator:

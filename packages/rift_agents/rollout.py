@@ -110,7 +110,8 @@ def _line_of(reference_lines_mask: np.ndarray, r: int, m: int) -> np.ndarray:
 
 def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, config: CollectConfig | None = None,
             progress=None, whole_episodes: bool = False, workers: int = 1, record_metrics: bool = False,
-            store_observations: bool = False, in_process: bool = False) -> tuple[Transitions, dict]:
+            store_observations: bool = False, in_process: bool = False,
+            pool: RunnerPool | None = None) -> tuple[Transitions, dict]:
     """Run scenarios from ``seeds`` until ``steps`` CBV steps are stored.
 
     Runner ``w`` of ``workers`` takes ``seeds[w::workers]`` in order; ``workers > 1`` runs each in its
@@ -124,6 +125,8 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
             seed order).
         store_observations: keep the planner inputs (for methods that train the generator).
         in_process: run all ``workers`` runners in this process (same results as worker processes).
+        pool: a :class:`~rift_agents.workers.RunnerPool` of ``workers`` runners to reuse (it stays
+            open); by default a pool is made for this call and closed after it.
 
     Returns:
         The transitions and statistics (episodes used, mean executed return, mean env reward).
@@ -138,8 +141,12 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
     if whole_episodes and steps <= 0:
         steps = 1 << 62
     seeds = [int(s) for s in seeds]
-    pool = RunnerPool(config.runner_config(record_metrics), [seeds[w::workers] for w in range(workers)],
-                      processes=workers > 1 and not in_process)
+    seed_lists = [seeds[w::workers] for w in range(workers)]
+    own_pool = pool is None
+    if own_pool:
+        pool = RunnerPool(config.runner_config(record_metrics), seed_lists, processes=workers > 1 and not in_process)
+    else:
+        pool.configure(config.runner_config(record_metrics), seed_lists)
     store: dict[str, list] = {f.name: [] for f in fields(Transitions)}
     tracks: dict[tuple[int, int, str], int] = {}
     episode_of = [0] * workers
@@ -198,7 +205,8 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
         records = [rec for recs in pool.call("episode_records", {w: () for w in range(workers)}).values()
                    for rec in recs] if record_metrics else []
     finally:
-        pool.close()
+        if own_pool:
+            pool.close()
     if n == 0:
         raise ValueError(f"the {len(seeds)} seeds gave no CBV step")
     keep = n if whole_episodes else steps

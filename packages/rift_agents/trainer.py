@@ -58,6 +58,9 @@ class TrainConfig:
     """Gradient-norm clip."""
     warmup_epochs: int = 3
     """Linear warm-up epochs, then cosine decay."""
+    cache_features: bool = True
+    """Reuse the decoder states cached at collection when the generator is frozen (False: run the
+    frozen generator on the stored observations every minibatch; for benchmarks)."""
 
 
 def round_lr(config: TrainConfig, round_index: int) -> float:
@@ -241,8 +244,9 @@ def update(policy: PlutoPolicy, data: Transitions, optimizer: torch.optim.Optimi
         Means over the round of the loss and the statistics of :func:`objective` (``ratio_max``: the
         maximum), the learning rate and the gradient norm.
     """
-    if method.train_generator and data.observations is None:
-        raise ValueError("training the generator needs transitions collected with store_observations=True")
+    if (method.train_generator or not config.cache_features) and data.observations is None:
+        raise ValueError("training the generator, or updates without the feature cache, need transitions "
+                         "collected with store_observations=True")
     policy.eval()  # the frozen parts run in eval mode; the scoring head has no dropout
     targets = prepare_targets(data, method, value_head, reference)
     params = [p for group in optimizer.param_groups for p in group["params"]]
@@ -258,6 +262,10 @@ def update(policy: PlutoPolicy, data: Transitions, optimizer: torch.optim.Optimi
         if method.train_generator:
             out = policy(batch.observations)
             logits, hidden = out.logits, out.hidden
+        elif not config.cache_features:
+            with torch.no_grad():
+                hidden = policy.generator(batch.observations)[0]
+            logits = policy.score(hidden, batch.candidate_mask)
         else:
             logits, hidden = policy.score(batch.hidden, batch.candidate_mask), batch.hidden
         values = value_head(hidden.detach(), batch.candidate_mask) if method.uses_value_head else None

@@ -7,8 +7,9 @@ reports one :class:`AgentStep` per CBV. The planner stays in the main process: :
 <rift_agents.rollout.collect>` gathers the observations of every runner and calls it once per step.
 
 :class:`RunnerPool` runs ``W`` runners either in this process (``W = 1``) or in ``W`` worker processes
-(``spawn``), one pipe each, in lock step, so a collection is deterministic for a given ``W``. Nothing on
-the env side needs torch.
+(``spawn``), one pipe each, in lock step, so a collection is deterministic for a given ``W``. A pool
+can serve many collections (:meth:`RunnerPool.configure`), so the processes start once per run.
+Nothing on the env side needs torch.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ class RunnerConfig:
 
     Attributes:
         env: keyword overrides of :func:`rift_env.parallel_env` (picklable values).
-        horizon: forward-simulation steps of each candidate (0: no forward simulation).
+        horizon: forward-simulation steps of each candidate (0: no forward simulation, returns and
+            teacher speeds are 0).
         gamma: discount of the forward-simulation returns.
         teacher_speed: target speed of the rule-based teacher (SFT, RTR, RS) [m/s].
         record_metrics: attach a :class:`~rift_env.metrics.MetricsRecorder` to the simulation.
@@ -59,7 +61,7 @@ class AgentStep:
 
     agent: str
     returns: np.ndarray
-    """``(G,)`` forward-simulation returns (empty without forward simulation)."""
+    """``(G,)`` forward-simulation returns (zeros without forward simulation)."""
     teacher_speed: float
     """Mean speed of the teacher's plan over the forward-simulation horizon [m/s]."""
     reward: float
@@ -73,12 +75,19 @@ class ScenarioRunner:
     """One env and its seeds (see the module docstring)."""
 
     def __init__(self, config: RunnerConfig, seeds: list[int]) -> None:
+        self.config: RunnerConfig | None = None
+        self.configure(config, seeds)
+
+    def configure(self, config: RunnerConfig, seeds: list[int]) -> None:
+        """New settings and seeds; the env is rebuilt only when its settings change (a seeded reset
+        fully determines a scenario, so reusing the env changes nothing)."""
+        if self.config is None or config.env != self.config.env or config.record_metrics != self.config.record_metrics:
+            self.env = rift_env.parallel_env(**config.env)
+            self.recorder = MetricsRecorder() if config.record_metrics else None
+            if self.recorder is not None:
+                self.recorder.attach(self.env.sim)
         self.config = config
         self.seeds = [int(s) for s in seeds]
-        self.env = rift_env.parallel_env(**config.env)
-        self.recorder = MetricsRecorder() if config.record_metrics else None
-        if self.recorder is not None:
-            self.recorder.attach(self.env.sim)
         self.teacher = rift_env.ReferenceLineFollower(target_speed=config.teacher_speed,
                                                       horizon=max(config.horizon, 1))
         self.next_seed = 0
@@ -113,7 +122,7 @@ class ScenarioRunner:
                 returns[agent] = np.asarray(rollout.returns, dtype=np.float32)
                 teacher[agent] = float(path_speed(self.teacher(self.obs[agent]), cfg.horizon))
             else:
-                returns[agent], teacher[agent] = np.zeros(0, dtype=np.float32), 0.0
+                returns[agent], teacher[agent] = np.zeros(len(plan.candidates), dtype=np.float32), 0.0
             actions[agent] = plan.candidates[plan.executed]
         obs, rewards, terms, truncs, infos = self.env.step(actions)
         steps = [AgentStep(agent=a, returns=returns[a], teacher_speed=teacher[a], reward=float(rewards[a]),
@@ -170,6 +179,12 @@ class RunnerPool:
                 self._procs.append(proc)
         else:
             self._runners = [ScenarioRunner(config, list(s)) for s in seeds]
+
+    def configure(self, config: RunnerConfig, seeds: list[list[int]]) -> None:
+        """Give every runner new settings and seeds (the worker processes stay)."""
+        if len(seeds) != self.size:
+            raise ValueError(f"{len(seeds)} seed lists for a pool of {self.size} runners")
+        self.call("configure", {w: (config, list(s)) for w, s in enumerate(seeds)})
 
     def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
         """Run ``command(*payload)`` on the runners named in ``payloads`` (in parallel across processes)."""

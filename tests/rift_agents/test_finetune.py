@@ -159,3 +159,17 @@ def test_learning_rate_schedule():
     assert round_lr(cfg, 0) == 1e-4 and round_lr(cfg, 2) == 1e-4 * 0.81 and round_lr(cfg, 1000) == 1e-6
     assert schedule(1.0, 0.0, cfg) < schedule(1.0, 2.0, cfg) < 1.0  # warm-up over 3 epochs
     assert schedule(1.0, 3.0, cfg) == 1.0 and abs(schedule(1.0, 16.0, cfg)) < 1e-12  # cosine to 0
+
+
+def test_a_reused_pool_gives_what_a_fresh_one_gives():
+    from rift_agents.rollout import CollectConfig
+    from rift_agents.workers import RunnerPool
+
+    torch.manual_seed(0)
+    policy = PlutoPolicy(SMALL)
+    fresh, _ = collect(policy, 30, [7, 8], workers=2, in_process=True)
+    with RunnerPool(CollectConfig(max_cbvs=2).runner_config(True), [[], []], processes=True) as pool:
+        collect(policy, 10, [3, 4], workers=2, pool=pool, record_metrics=True)  # other settings first
+        reused, _ = collect(policy, 30, [7, 8], workers=2, pool=pool)
+    torch.testing.assert_close(reused.returns, fresh.returns)
+    torch.testing.assert_close(reused.old_logits, fresh.old_logits)

@@ -1,0 +1,89 @@
+"""Fine-tuning throughput: collection with 1 and 2 env workers, and update rounds with and without
+the frozen-feature cache.
+
+Usage::
+
+    python benchmarks/bench_finetune.py                  # 1024 collection steps per setting
+    python benchmarks/bench_finetune.py --steps 256      # quicker
+
+Collection (the bundled planner drives the CBVs; every CBV step forward-simulates all 48 candidates
+for 40 steps and steps the env) is timed on the same training seeds with ``workers=1`` (in this
+process) and ``workers=2`` (two env worker processes, one batched planner call per step in this
+process), each on a pool of runners that is already running, as in a fine-tuning run. Updates are 16 epochs of minibatches of 256 with the RIFT loss on the collected steps:
+with the cache (the scoring head reads the decoder states stored at collection) and without it
+(the frozen generator runs on the stored observations every minibatch). A round of ``--round-steps``
+CBV steps is then estimated from the measured rates (both scale linearly with the steps). Every
+figure comes from this run; ratios compare settings measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from rift_agents import PlutoPolicy
+from rift_agents.finetune import training_seeds
+from rift_agents.methods import MethodConfig
+from rift_agents.rollout import CollectConfig, collect
+from rift_agents.trainer import TrainConfig, trainable_parameters, update
+from rift_agents.workers import RunnerPool
+
+
+def collection_rate(policy: PlutoPolicy, steps: int, workers: int, store: bool = False):
+    """CBV steps/s on a pool that is already running (as in a fine-tuning run), and the pool's start time."""
+    start = time.perf_counter()
+    pool = RunnerPool(CollectConfig().runner_config(False), [[] for _ in range(workers)], processes=workers > 1)
+    collect(policy, 16, training_seeds(9, 1), workers=workers, pool=pool)  # warm-up: imports, compiled kernels
+    started = time.perf_counter() - start
+    try:
+        start = time.perf_counter()
+        data, _ = collect(policy, steps, training_seeds(9, 0), workers=workers, store_observations=store, pool=pool)
+        seconds = time.perf_counter() - start
+    finally:
+        pool.close()
+    return steps / seconds, data, started
+
+
+def update_seconds(policy: PlutoPolicy, data, cache: bool, epochs: int) -> float:
+    fresh = PlutoPolicy(policy.config)
+    fresh.load_state_dict(policy.state_dict())
+    method = MethodConfig()
+    optimizer = torch.optim.AdamW(trainable_parameters(fresh, method, None), lr=1e-4)
+    cfg = TrainConfig(epochs=epochs, cache_features=cache)
+    start = time.perf_counter()
+    update(fresh, data, optimizer, cfg, method, 0, torch.Generator().manual_seed(0))
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--steps", type=int, default=1024, help="CBV steps collected per setting")
+    parser.add_argument("--round-steps", type=int, default=4096, help="CBV steps of the estimated round")
+    parser.add_argument("--epochs", type=int, default=16)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    policy = PlutoPolicy.from_pretrained()
+    rate_1, data, _ = collection_rate(policy, args.steps, 1, store=True)
+    rate_2, _, started = collection_rate(policy, args.steps, 2)
+    print(f"collection, {args.steps} CBV steps (inference + forward simulation of 48 candidates + env):")
+    print(f"  1 worker (in process): {rate_1:7.1f} CBV steps/s")
+    print(f"  2 worker processes:    {rate_2:7.1f} CBV steps/s   ratio 2/1 workers {rate_2 / rate_1:.2f}x")
+    print(f"  (starting the 2 worker processes, once per run: {started:.1f} s)")
+
+    cached = update_seconds(policy, data, True, args.epochs)
+    uncached = update_seconds(policy, data, False, args.epochs)
+    scale = args.round_steps / args.steps
+    print(f"update, {args.epochs} epochs of batch 256 on {args.steps} steps:")
+    print(f"  with the frozen-feature cache:    {cached:7.2f} s")
+    print(f"  without (generator every batch):  {uncached:7.2f} s   ratio without/with {uncached / cached:.1f}x")
+    collect_round = args.round_steps / rate_2
+    print(f"estimated round of {args.round_steps} CBV steps with 2 workers and the cache: "
+          f"{collect_round:.0f} s collection + {cached * scale:.0f} s updates = {collect_round + cached * scale:.0f} s "
+          f"(without the cache: {collect_round + uncached * scale:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

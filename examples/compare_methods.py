@@ -1,0 +1,379 @@
+"""Fine-tune the planner with every method and ablation on three training seeds; write docs/results.md.
+
+Usage::
+
+    python examples/compare_methods.py                 # everything (about 80 minutes on 2 cores)
+    python examples/compare_methods.py --report-only   # rewrite docs/results.md from finished runs
+    python examples/compare_methods.py --quick         # a tiny smoke run
+
+Every run is :func:`rift_agents.finetune.finetune` with its own output folder
+(``outputs/compare/<method>/seed<k>``); finished runs are skipped, so an interrupted comparison
+continues where it stopped. All methods are evaluated on the same held-out seeds (1000000, ...):
+
+* Table 1: the metrics suite of each CBV method (mean and std over the training seeds), next to the
+  pre-trained planner and a pure-RL PPO policy trained with Stable-Baselines3 on continuous actions;
+* the RIFT ablations;
+* the CBV speed and acceleration distributions (training seed 0);
+* Table 2: the AV under each CBV method: DS and BR of the rule-based AV, and DS and dDS of the
+  pre-trained planner driving the AV (``av_policy``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import pickle
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+import rift_env
+from rift_agents import PlutoPolicy
+from rift_agents.agent import PlannerAgent
+from rift_agents.finetune import (
+    Evaluation,
+    FinetuneConfig,
+    evaluate,
+    evaluation_seeds,
+    finetune,
+    load_evaluations,
+)
+from rift_agents.methods import ABLATIONS, BASELINES
+from rift_agents.plots import distribution_figure
+from rift_agents.trainer import TrainConfig
+from rift_env.metrics import MetricsRecorder, describe
+
+LABELS = {"pluto": "Pluto (pre-trained)", "ppo": "PPO-Pluto", "reinforce": "REINFORCE-Pluto", "grpo": "GRPO-Pluto",
+          "sft": "SFT-Pluto", "rs": "RS-Pluto", "rtr": "RTR-Pluto", "rift": "RIFT-Pluto", "sb3-ppo": "PPO (SB3, pure RL)",
+          "rift-old-weighting": "RIFT, old-policy weighting", "rift-all-heads": "RIFT, all heads trainable",
+          "rift-kl": "RIFT, with KL (beta 0.2)", "rift-ppo-clip": "RIFT, PPO clip only (no dual clip)",
+          "rift-aggressive": "RIFT, aggressive style"}
+TABLE_KEYS = ("S-SW", "S-WD", "A-SW", "CPK", "RP", "2D-TTC", "ACT", "ORR", "UCR")
+
+
+@dataclass(frozen=True)
+class Args:
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """training seeds of every method"""
+    rounds: int = 4
+    """fine-tuning rounds per run"""
+    steps_per_round: int = 1024
+    """CBV steps per round"""
+    epochs: int = 16
+    """update epochs per round"""
+    eval_episodes: int = 10
+    """held-out evaluation scenarios (rule-based AV)"""
+    av_episodes: int = 5
+    """held-out scenarios with the pre-trained planner driving the AV (Table 2)"""
+    sb3_timesteps: int = 20_000
+    """Stable-Baselines3 PPO training steps per seed (0: no SB3 row)"""
+    workers: int = 2
+    """env worker processes"""
+    threads: int = 2
+    """torch CPU threads"""
+    output_dir: str = "outputs/compare"
+    """one folder per run"""
+    results: str = "docs/results.md"
+    """the report"""
+    report_only: bool = False
+    """only rewrite the report from finished runs"""
+    quick: bool = False
+    """a tiny run of two methods (smoke test)"""
+
+
+def methods_of(args: Args) -> list[str]:
+    if args.quick:
+        return ["rift", "ppo"]
+    return list(dict.fromkeys(BASELINES + ABLATIONS))
+
+
+def _planner_av_overrides() -> dict:
+    return {"av_policy": PlannerAgent(PlutoPolicy.from_pretrained())}
+
+
+def _save_eval(path: Path, ev: Evaluation, with_data: bool = False) -> None:
+    """Pickle an evaluation; ``with_data`` also keeps its transitions (for the paired return)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps(ev))
+    if with_data and ev.data is not None:
+        torch.save(ev.data, path.with_suffix(".data.pt"))
+
+
+def _load_eval(path: Path) -> Evaluation | None:
+    if not path.exists():
+        return None
+    ev = pickle.loads(path.read_bytes())
+    if path.with_suffix(".data.pt").exists():
+        ev.data = torch.load(path.with_suffix(".data.pt"), weights_only=False)
+    return ev
+
+
+def evaluate_callable(act, episodes: int, env_overrides: dict) -> Evaluation:
+    """Metrics of a per-observation CBV policy (no forward-simulation returns)."""
+    env = rift_env.parallel_env(max_cbvs=2, **env_overrides)
+    recorder = MetricsRecorder()
+    recorder.attach(env.sim)
+    records = []
+    for seed in evaluation_seeds(episodes):
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            obs, *_ = env.step({a: act(obs[a]) for a in env.agents})
+        records += recorder.episodes
+        recorder.clear()
+    summary = describe(records, np.random.default_rng(0))
+    return Evaluation(float("nan"), 0, summary.mean, summary.std, records)
+
+
+def run_sb3(args: Args, seed: int, out: Path) -> None:
+    """Stable-Baselines3 PPO on the Gymnasium view (continuous actions), then both evaluations."""
+    from stable_baselines3 import PPO
+
+    spec = importlib.util.spec_from_file_location("rift_example_sb3_ppo", Path(__file__).with_name("sb3_ppo.py"))
+    sb3 = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = sb3  # dataclasses resolve the module of Args through sys.modules
+    spec.loader.exec_module(sb3)
+    sb3.main(sb3.Args(total_timesteps=args.sb3_timesteps, seed=seed + 1, eval_episodes=0, output_dir=str(out),
+                      verbose=0))
+    model = PPO.load(out / "ppo_rift_intersection.zip", device="cpu")
+    flat = {"action_type": "continuous", "observation_layout": "flat"}
+
+    def act(o):
+        return model.predict(o, deterministic=True)[0]
+
+    _save_eval(out / "eval.pkl", evaluate_callable(act, args.eval_episodes, flat))
+    _save_eval(out / "eval_planner_av.pkl", evaluate_callable(act, args.av_episodes, {**flat, **_planner_av_overrides()}))
+
+
+def run_all(args: Args) -> None:
+    root = Path(args.output_dir)
+    styles = {"normal", "aggressive"} if any("aggressive" in m for m in methods_of(args)) else {"normal"}
+    pluto = PlutoPolicy.from_pretrained()
+    before: dict[str, Evaluation] = {}
+    for style in sorted(styles):
+        path = root / "pluto" / f"eval_{style}.pkl"
+        ev = _load_eval(path)
+        if ev is None:
+            ev = evaluate(pluto, args.eval_episodes, style, args.workers)
+            _save_eval(path, ev, with_data=True)
+        before[style] = ev
+    if not (root / "pluto" / "eval_planner_av.pkl").exists():
+        _save_eval(root / "pluto" / "eval_planner_av.pkl",
+                   evaluate(pluto, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides()))
+    for seed in args.seeds:
+        for method in methods_of(args):
+            out = root / method / f"seed{seed}"
+            if not (out / "results.json").exists():
+                start = time.time()
+                cfg = FinetuneConfig(method=method, rounds=args.rounds, steps_per_round=args.steps_per_round,
+                                     eval_episodes=args.eval_episodes, seed=seed, workers=args.workers,
+                                     train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
+                                     output_dir=str(out), logdir=str(out / "tensorboard"),
+                                     resume=True, progress=False)
+                style = cfg.method_config().reward_style
+                results = finetune(cfg, before=before[style])
+                print(f"{method} seed {seed}: executed return {results['before']['mean_executed_return']:.3f} -> "
+                      f"{results['after']['mean_executed_return']:.3f}, paired "
+                      f"{results['after'].get('paired_return', {}).get('after', float('nan')):.3f} "
+                      f"({(time.time() - start) / 60:.1f} min)", flush=True)
+            if method in BASELINES and not (out / "eval_planner_av.pkl").exists():
+                policy = PlutoPolicy.load(out / f"{method}.pt")
+                _save_eval(out / "eval_planner_av.pkl",
+                           evaluate(policy, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides()))
+        if args.sb3_timesteps > 0 and not (root / "sb3-ppo" / f"seed{seed}" / "eval_planner_av.pkl").exists():
+            run_sb3(args, seed, root / "sb3-ppo" / f"seed{seed}")
+            print(f"sb3-ppo seed {seed} done", flush=True)
+
+
+# --- the report ---------------------------------------------------------------------------------------
+def _runs(root: Path, method: str) -> list[dict]:
+    """Per finished seed: executed return, paired return, metrics, and both AV evaluations."""
+    runs = []
+    if method == "pluto":
+        ev, av = _load_eval(root / "pluto" / "eval_normal.pkl"), _load_eval(root / "pluto" / "eval_planner_av.pkl")
+        if ev is not None:
+            runs.append({"return": ev.mean_executed_return, "paired": ev.mean_executed_return, "metrics": ev.metrics,
+                         "av": av.metrics if av else None})
+        return runs
+    for folder in sorted((root / method).glob("seed*")):
+        if method == "sb3-ppo":
+            ev, av = _load_eval(folder / "eval.pkl"), _load_eval(folder / "eval_planner_av.pkl")
+            if ev is not None:
+                runs.append({"return": float("nan"), "paired": float("nan"), "metrics": ev.metrics,
+                             "av": av.metrics if av else None})
+            continue
+        if not (folder / "results.json").exists():
+            continue
+        res = json.loads((folder / "results.json").read_text())
+        av = _load_eval(folder / "eval_planner_av.pkl")
+        runs.append({"return": res["after"]["mean_executed_return"],
+                     "paired": res["after"].get("paired_return", {}).get("after", float("nan")),
+                     "before_return": res["before"]["mean_executed_return"],
+                     "metrics": res["after"]["metrics"], "av": av.metrics if av else None,
+                     "minutes": res["minutes"], "rounds": res["rounds"]})
+    return runs
+
+
+def _cell(values: list[float], digits: int = 2) -> str:
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if len(v) == 0:
+        return "–"
+    if len(v) == 1:
+        return f"{v[0]:.{digits}f}"
+    return f"{v.mean():.{digits}f} ± {v.std(ddof=1):.{digits}f}"
+
+
+def _digits(key: str) -> int:
+    return {"RP": 0, "S-SW": 3, "A-SW": 3}.get(key, 2)
+
+
+def _metric_table(root: Path, methods: list[str]) -> list[str]:
+    head = "| CBV method | seeds | executed return | paired return | " + " | ".join(TABLE_KEYS) + " |"
+    lines = [head, "|" + "---|" * (4 + len(TABLE_KEYS))]
+    for method in methods:
+        runs = _runs(root, method)
+        if not runs:
+            continue
+        cells = [_cell([r["return"] for r in runs]), _cell([r["paired"] for r in runs])]
+        cells += [_cell([r["metrics"][k] for r in runs], _digits(k)) for k in TABLE_KEYS]
+        lines.append(f"| {LABELS[method]} | {len(runs)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _av_table(root: Path, methods: list[str]) -> list[str]:
+    lines = ["| CBV method | rule-based AV: DS | rule-based AV: BR | planner AV: DS | planner AV: dDS |",
+             "|---|---|---|---|---|"]
+    for method in methods:
+        runs = [r for r in _runs(root, method) if r["av"] is not None]
+        if not runs:
+            continue
+        ds_rule = [r["metrics"]["DS"] for r in runs]
+        ds_planner = [r["av"]["DS"] for r in runs]
+        lines.append(f"| {LABELS[method]} | {_cell(ds_rule)} | {_cell([r['metrics']['BR'] for r in runs])} | "
+                     f"{_cell(ds_planner)} | {_cell([p - q for p, q in zip(ds_planner, ds_rule, strict=True)])} |")
+    return lines
+
+
+def _figure_records(root: Path, method: str) -> list:
+    if method == "pluto":
+        ev = _load_eval(root / "pluto" / "eval_normal.pkl")
+    elif method == "sb3-ppo":
+        ev = _load_eval(root / method / "seed0" / "eval.pkl")
+    else:
+        folder = root / method / "seed0"
+        ev = load_evaluations(folder).get("after") if (folder / "evaluation.pkl").exists() else None
+    return [] if ev is None else ev.records
+
+
+def _findings(root: Path) -> list[str]:
+    lines = []
+    rift = _runs(root, "rift")
+    pluto = _runs(root, "pluto")
+    if rift and pluto:
+        base = pluto[0]["return"]
+        paired = [r["paired"] for r in rift]
+        closed = [r["return"] for r in rift]
+        lines.append(f"- **RIFT vs the pre-trained planner, executed forward-simulation return** (normal style, "
+                     f"{len(rift)} seeds): pre-trained {base:.3f}; RIFT on the pre-trained planner's evaluation "
+                     f"states (paired) {_cell(paired, 3)}, raised on {sum(p > base for p in paired)} of {len(paired)} "
+                     f"seeds; in its own closed loop {_cell(closed, 3)}, raised on "
+                     f"{sum(c > base for c in closed)} of {len(closed)} seeds.")
+    aggressive, normal = _runs(root, "rift-aggressive"), rift
+    if aggressive and normal:
+        rp_a = [r["metrics"]["RP"] for r in aggressive]
+        rp_n = [r["metrics"]["RP"] for r in normal]
+        verdict = "higher" if np.mean(rp_a) > np.mean(rp_n) else "not higher"
+        lines.append(f"- **Aggressive vs normal style, RP**: aggressive {_cell(rp_a, 0)} m, normal {_cell(rp_n, 0)} m: "
+                     f"{verdict}.")
+    bad = []
+    for method in list(LABELS):
+        for r in _runs(root, method):
+            values = {k: r["metrics"][k] for k in TABLE_KEYS + ("DS", "BR")}
+            values.update({f"planner-AV {k}": r["av"][k] for k in ("DS", "BR")} if r["av"] else {})
+            if method != "sb3-ppo":
+                values["executed return"] = r["return"]
+            if method not in ("sb3-ppo", "rift-all-heads"):
+                values["paired return"] = r["paired"]
+            values.update({f"round {i + 1} {k}": v for i, rec in enumerate(r.get("rounds", []))
+                           for k, v in rec.items() if isinstance(v, float)})
+            bad += [f"{method} {k}" for k, v in values.items() if not math.isfinite(v)]
+    lines.append("- **NaN**: none in the tabulated numbers nor in any round's losses and statistics (cells marked – "
+                 "are undefined by construction: no forward-simulation return for the SB3 policy, which has no "
+                 "candidates, and no paired return for the all-heads ablation)." if not bad else
+                 f"- **NaN or inf** in: {', '.join(bad)}.")
+    return lines
+
+
+def write_report(args: Args) -> None:
+    root = Path(args.output_dir)
+    table1 = ["pluto", "ppo", "reinforce", "grpo", "sft", "rs", "rtr", "rift", "sb3-ppo"]
+    ablations = list(ABLATIONS)
+    shown = ["pluto", "ppo", "grpo", "sft", "rift", "rift-aggressive", "sb3-ppo"]
+    distribution_figure({LABELS[m]: _figure_records(root, m) for m in shown},
+                        Path(args.results).parent / "images" / "compare_distributions.png")
+    minutes = [r.get("minutes", 0.0) for m in methods_of(args) for r in _runs(root, m)]
+    text = [
+        "# Results: fine-tuning methods on RIFT-Intersection",
+        "",
+        "Written by `python examples/compare_methods.py` (this file is generated; rerun it with "
+        "`--report-only` after more runs finish). Every method fine-tunes the bundled planner "
+        f"(`pluto_default.pt`) for {args.rounds} rounds of {args.steps_per_round} CBV steps and {args.epochs} epochs on "
+        f"training seeds `seed * 100000 + round * 1000 + i`, with the SPEC section 12 constants, and is evaluated "
+        f"greedily on the same {args.eval_episodes} held-out scenarios (seeds 1000000-{1000000 + args.eval_episodes - 1}, "
+        "2 CBVs at a time, rule-based AV). Mean ± sample std over the training seeds; a single number where one "
+        f"run exists. Runs took {np.mean(minutes) if minutes else float('nan'):.1f} min on average "
+        "(2 env worker processes, 2 cores).",
+        "",
+        "*Executed return*: the mean 4 s forward-simulation return (normal-style reward; aggressive for the "
+        "aggressive ablation) of the candidates the planner executed in its own closed loop. *Paired return*: the "
+        "same return of the candidate the fine-tuned scoring head picks on the pre-trained planner's evaluation "
+        "states, a comparison free of closed-loop divergence (not defined for the all-heads ablation, whose "
+        "candidates change). Metric definitions: `docs/metrics.md`.",
+        "",
+        "## Findings",
+        "",
+        *_findings(root),
+        "",
+        "## Table 1: CBV methods",
+        "",
+        *_metric_table(root, table1),
+        "",
+        "## RIFT ablations",
+        "",
+        *_metric_table(root, ablations),
+        "",
+        "## CBV speed and acceleration distributions (training seed 0)",
+        "",
+        "![distributions](images/compare_distributions.png)",
+        "",
+        "## Table 2: the AV under each CBV method",
+        "",
+        f"DS and BR of the rule-based AV come from the evaluation above; the planner AV is the pre-trained planner "
+        f"driving the AV (`av_policy=PlannerAgent()`) on the first {args.av_episodes} evaluation scenarios, and dDS "
+        "is its DS minus the rule-based AV's DS under the same CBV method (on different episode counts).",
+        "",
+        *_av_table(root, table1),
+        "",
+    ]
+    Path(args.results).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.results).write_text("\n".join(text))
+    print(f"wrote {args.results}")
+
+
+def main(args: Args) -> None:
+    torch.set_num_threads(args.threads)
+    if args.quick:
+        args = replace(args, seeds=(0,), rounds=1, steps_per_round=64, epochs=1, eval_episodes=1, av_episodes=1,
+                       sb3_timesteps=256)
+    if not args.report_only:
+        run_all(args)
+    write_report(args)
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
