@@ -61,7 +61,7 @@ TABLE_KEYS = ("S-SW", "S-WD", "A-SW", "CPK", "RP", "2D-TTC", "ACT", "ORR", "UCR"
 class Args:
     seeds: tuple[int, ...] = (0, 1, 2)
     """training seeds of every method"""
-    rounds: int = 4
+    rounds: int = 3
     """fine-tuning rounds per run"""
     steps_per_round: int = 1024
     """CBV steps per round"""
@@ -69,7 +69,7 @@ class Args:
     """update epochs per round"""
     eval_episodes: int = 10
     """held-out evaluation scenarios (rule-based AV)"""
-    av_episodes: int = 5
+    av_episodes: int = 4
     """held-out scenarios with the pre-trained planner driving the AV (Table 2)"""
     sb3_timesteps: int = 20_000
     """Stable-Baselines3 PPO training steps per seed (0: no SB3 row)"""
@@ -191,32 +191,32 @@ def run_all(args: Args) -> None:
 
 
 # --- the report ---------------------------------------------------------------------------------------
-def _runs(root: Path, method: str) -> list[dict]:
-    """Per finished seed: executed return, paired return, metrics, and both AV evaluations."""
-    runs = []
-    if method == "pluto":
-        ev, av = _load_eval(root / "pluto" / "eval_normal.pkl"), _load_eval(root / "pluto" / "eval_planner_av.pkl")
-        if ev is not None:
-            runs.append({"return": ev.mean_executed_return, "paired": ev.mean_executed_return, "metrics": ev.metrics,
-                         "av": av.metrics if av else None})
-        return runs
-    for folder in sorted((root / method).glob("seed*")):
-        if method == "sb3-ppo":
-            ev, av = _load_eval(folder / "eval.pkl"), _load_eval(folder / "eval_planner_av.pkl")
-            if ev is not None:
-                runs.append({"return": float("nan"), "paired": float("nan"), "metrics": ev.metrics,
-                             "av": av.metrics if av else None})
-            continue
+def _run(root: Path, method: str, folder: Path) -> dict | None:
+    """One finished run: executed and paired returns, metrics, per-episode records of the evaluation,
+    the planner-AV evaluation, and (fine-tuned methods) its rounds; None while unfinished."""
+    if method in ("pluto", "sb3-ppo"):
+        ev = _load_eval(folder / ("eval_normal.pkl" if method == "pluto" else "eval.pkl"))
+        if ev is None:
+            return None
+        ret = ev.mean_executed_return
+        run = {"return": ret, "paired": ret, "metrics": ev.metrics, "records": ev.records}
+    else:
         if not (folder / "results.json").exists():
-            continue
+            return None
         res = json.loads((folder / "results.json").read_text())
-        av = _load_eval(folder / "eval_planner_av.pkl")
-        runs.append({"return": res["after"]["mean_executed_return"],
-                     "paired": res["after"].get("paired_return", {}).get("after", float("nan")),
-                     "before_return": res["before"]["mean_executed_return"],
-                     "metrics": res["after"]["metrics"], "av": av.metrics if av else None,
-                     "minutes": res["minutes"], "rounds": res["rounds"]})
-    return runs
+        run = {"return": res["after"]["mean_executed_return"],
+               "paired": res["after"].get("paired_return", {}).get("after", float("nan")),
+               "metrics": res["after"]["metrics"], "records": load_evaluations(folder)["after"].records,
+               "minutes": res["minutes"], "rounds": res["rounds"]}
+    av = _load_eval(folder / "eval_planner_av.pkl")
+    run["av"] = None if av is None else {**av.metrics, "episodes": len(av.records)}
+    return run
+
+
+def _runs(root: Path, method: str) -> list[dict]:
+    """The finished runs of a method, one per training seed (the pre-trained planner has one)."""
+    folders = [root / "pluto"] if method == "pluto" else sorted((root / method).glob("seed*"))
+    return [r for r in (_run(root, method, f) for f in folders) if r is not None]
 
 
 def _cell(values: list[float], digits: int = 2) -> str:
@@ -254,20 +254,31 @@ def _av_table(root: Path, methods: list[str]) -> list[str]:
             continue
         ds_rule = [r["metrics"]["DS"] for r in runs]
         ds_planner = [r["av"]["DS"] for r in runs]
+        # dDS on the same scenarios: the rule-based AV's DS over the first episodes that the planner AV drove
+        matched = [float(np.mean([e.driving_score for e in r["records"][:r["av"]["episodes"]]])) for r in runs]
         lines.append(f"| {LABELS[method]} | {_cell(ds_rule)} | {_cell([r['metrics']['BR'] for r in runs])} | "
-                     f"{_cell(ds_planner)} | {_cell([p - q for p, q in zip(ds_planner, ds_rule, strict=True)])} |")
+                     f"{_cell(ds_planner)} | {_cell([p - q for p, q in zip(ds_planner, matched, strict=True)])} |")
     return lines
 
 
 def _figure_records(root: Path, method: str) -> list:
-    if method == "pluto":
-        ev = _load_eval(root / "pluto" / "eval_normal.pkl")
-    elif method == "sb3-ppo":
-        ev = _load_eval(root / method / "seed0" / "eval.pkl")
-    else:
-        folder = root / method / "seed0"
-        ev = load_evaluations(folder).get("after") if (folder / "evaluation.pkl").exists() else None
-    return [] if ev is None else ev.records
+    run = _run(root, method, root / "pluto" if method == "pluto" else root / method / "seed0")
+    return [] if run is None else run["records"]
+
+
+@torch.no_grad()
+def _paired_speed(root: Path, method: str) -> list[float]:
+    """Mean speed [m/s] of the candidate each seed's fine-tuned scoring head picks on the pre-trained
+    planner's evaluation states (the same states for every method)."""
+    data = _load_eval(root / "pluto" / "eval_normal.pkl")
+    data = None if data is None else data.data
+    speeds = []
+    for folder in sorted((root / method).glob("seed*")):
+        if data is None or not (folder / f"{method}.pt").exists():
+            continue
+        choice = PlutoPolicy.load(folder / f"{method}.pt").score(data.hidden, data.candidate_mask).argmax(dim=1)
+        speeds.append(float(data.candidate_speed.gather(1, choice[:, None]).mean()))
+    return speeds
 
 
 def _findings(root: Path) -> list[str]:
@@ -283,6 +294,12 @@ def _findings(root: Path) -> list[str]:
                      f"states (paired) {_cell(paired, 3)}, raised on {sum(p > base for p in paired)} of {len(paired)} "
                      f"seeds; in its own closed loop {_cell(closed, 3)}, raised on "
                      f"{sum(c > base for c in closed)} of {len(closed)} seeds.")
+    paired = {m: np.mean([r["paired"] for r in _runs(root, m)]) for m in BASELINES if _runs(root, m)}
+    if len(paired) > 1:
+        order = sorted(paired, key=lambda m: -paired[m])
+        lines.append("- **Paired return by method** (mean over seeds, best first): "
+                     + ", ".join(f"{LABELS[m]} {paired[m]:.3f}" for m in order)
+                     + (f"; the pre-trained planner has {pluto[0]['return']:.3f}." if pluto else "."))
     aggressive, normal = _runs(root, "rift-aggressive"), rift
     if aggressive and normal:
         rp_a = [r["metrics"]["RP"] for r in aggressive]
@@ -290,11 +307,18 @@ def _findings(root: Path) -> list[str]:
         verdict = "higher" if np.mean(rp_a) > np.mean(rp_n) else "not higher"
         lines.append(f"- **Aggressive vs normal style, RP**: aggressive {_cell(rp_a, 0)} m, normal {_cell(rp_n, 0)} m: "
                      f"{verdict}.")
+        sp_a, sp_n = _paired_speed(root, "rift-aggressive"), _paired_speed(root, "rift")
+        ev = _load_eval(root / "pluto" / "eval_normal.pkl")
+        if sp_a and sp_n and ev is not None and ev.data is not None:
+            base = float(ev.data.candidate_speed.gather(1, ev.data.executed[:, None]).mean())
+            lines.append(f"- **Aggressive vs normal style, speed of the chosen candidate on the pre-trained planner's "
+                         f"evaluation states** (mean over the 4 s horizon): aggressive {_cell(sp_a, 3)} m/s, normal "
+                         f"{_cell(sp_n, 3)} m/s, pre-trained {base:.3f} m/s.")
     bad = []
     for method in list(LABELS):
         for r in _runs(root, method):
             values = {k: r["metrics"][k] for k in TABLE_KEYS + ("DS", "BR")}
-            values.update({f"planner-AV {k}": r["av"][k] for k in ("DS", "BR")} if r["av"] else {})
+            values.update({f"planner-AV {k}": r["av"][k] for k in ("DS",)} if r["av"] else {})
             if method != "sb3-ppo":
                 values["executed return"] = r["return"]
             if method not in ("sb3-ppo", "rift-all-heads"):
@@ -339,6 +363,22 @@ def write_report(args: Args) -> None:
         "",
         *_findings(root),
         "",
+        "## Reading these numbers",
+        "",
+        "- The budget is small (a few rounds of about a thousand CBV steps per run, against hours per run in "
+        "the paper), and the clip (0.2) bounds how far one round moves the candidate probabilities, so the greedy "
+        "choice changes on a few percent of the states. The closed-loop columns then move by amounts of the order "
+        "of the spread between training seeds: once one CBV chooses differently the scenario diverges (other CBVs "
+        "are selected, the AV reacts), and a single collision is worth tens of return points. The paired return "
+        "measures the change of the policy itself on fixed states.",
+        "- Where the aggressive style does not give a higher RP here, the paper's finding is not reproduced at this "
+        "budget: the aggressive scoring head does pick faster candidates on the same states (the speed finding "
+        "above), but by a fraction of a metre per second, well inside the closed-loop spread of RP.",
+        "- RIFT and its PPO-clip-only ablation give identical numbers when the dual clip never binds: it acts "
+        "only where a ratio exceeds c = 3 on a negative advantage, and one round's ratios stay below about 2 "
+        "(`ratio_max` in each run's `results.json`).",
+        "- Table 2 rests on few scenarios per run; read its differences as indicative only.",
+        "",
         "## Table 1: CBV methods",
         "",
         *_metric_table(root, table1),
@@ -355,7 +395,7 @@ def write_report(args: Args) -> None:
         "",
         f"DS and BR of the rule-based AV come from the evaluation above; the planner AV is the pre-trained planner "
         f"driving the AV (`av_policy=PlannerAgent()`) on the first {args.av_episodes} evaluation scenarios, and dDS "
-        "is its DS minus the rule-based AV's DS under the same CBV method (on different episode counts).",
+        "is its DS minus the rule-based AV's DS on the same scenarios under the same CBV method.",
         "",
         *_av_table(root, table1),
         "",

@@ -191,7 +191,7 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool |
         history = state["history"]
         if (out / "evaluation.pkl").exists():
             evaluations = pickle.loads((out / "evaluation.pkl").read_bytes())
-    elif before is not None:
+    if before is not None:  # given in memory, with its transitions (for the paired return)
         evaluations["before"] = before
     if "before" not in evaluations and cfg.eval_episodes > 0:
         evaluations["before"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool)
