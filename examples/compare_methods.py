@@ -378,6 +378,10 @@ def write_report(args: Args) -> None:
         "only where a ratio exceeds c = 3 on a negative advantage, and one round's ratios stay below about 2 "
         "(`ratio_max` in each run's `results.json`).",
         "- Table 2 rests on few scenarios per run; read its differences as indicative only.",
+        "- The pre-trained row is evaluated with every parameter trainable, the fine-tuned rows with a frozen "
+        "generator, and PyTorch then takes a different attention kernel: logits differ by up to 4e-3, enough to "
+        "flip near-ties (the pre-trained planner scores 1.535 one way and 1.517 the other on these seeds). The "
+        "paired return is not affected: it rescores the stored states.",
         "",
         "## Table 1: CBV methods",
         "",
