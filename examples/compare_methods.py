@@ -20,6 +20,7 @@ continues where it stopped. All methods are evaluated on the same held-out seeds
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import math
@@ -213,6 +214,7 @@ def _run(root: Path, method: str, folder: Path) -> dict | None:
     return run
 
 
+@functools.cache
 def _runs(root: Path, method: str) -> list[dict]:
     """The finished runs of a method, one per training seed (the pre-trained planner has one)."""
     folders = [root / "pluto"] if method == "pluto" else sorted((root / method).glob("seed*"))
@@ -335,6 +337,7 @@ def _findings(root: Path) -> list[str]:
 
 def write_report(args: Args) -> None:
     root = Path(args.output_dir)
+    _runs.cache_clear()  # read the runs as they are now
     table1 = ["pluto", "ppo", "reinforce", "grpo", "sft", "rs", "rtr", "rift", "sb3-ppo"]
     ablations = list(ABLATIONS)
     shown = ["pluto", "ppo", "grpo", "sft", "rift", "rift-aggressive", "sb3-ppo"]

@@ -22,7 +22,6 @@ acceleration distributions before and after.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -95,7 +94,6 @@ def main(args: Args) -> dict:
         distribution_figure({"pre-trained": evaluations["before"].records, args.method: evaluations["after"].records},
                             out / "distributions.png")
     print(f"wrote {out}/{cfg.method}.pt, results.json and distributions.png ({results['minutes']:.1f} min)")
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
     return results
 
 

@@ -170,9 +170,7 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool |
     out.mkdir(parents=True, exist_ok=True)
     start_time = time.time()
     policy = _load_planner(cfg.checkpoint)
-    reference = _load_planner(cfg.checkpoint).scorer.eval() if method.uses_reference else None
-    for p in [] if reference is None else reference.parameters():
-        p.requires_grad_(False)
+    reference = _load_planner(cfg.checkpoint).scorer.eval().requires_grad_(False) if method.uses_reference else None
     value_head = ValueHead(policy.config.dim, method.value_hidden) if method.uses_value_head else None
     optimizer = torch.optim.AdamW(trainable_parameters(policy, method, value_head), lr=cfg.train.lr,
                                   weight_decay=cfg.train.weight_decay)
