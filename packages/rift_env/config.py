@@ -10,7 +10,9 @@ dataclass that owns it and rejects unknown names with the list of valid ones.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -19,37 +21,82 @@ ACTION_TYPES = ("trajectory", "candidates", "continuous")
 AV_ACTION_TYPES = ("trajectory", "continuous")
 SCENARIOS = ("intersection",)
 OBSERVATION_LAYOUTS = ("nested", "flat")
+TRAJECTORY_CHANNELS = (2, 6)
+REWARD_STYLES = ("normal", "aggressive")
 
 
-def _check_range(name: str, value: float, low: float | None = None, high: float | None = None,
-                 *, low_open: bool = False) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if low is not None and (value < low or (low_open and value == low)):
+def _as_float(name: str, value: Any) -> float:
+    """``value`` as a finite Python float; any real number (``int``, ``float``, numpy scalars) but bool."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a finite real number, got {value!r} ({type(value).__name__})")
+    try:
+        out = float(value)
+    except (OverflowError, ValueError, TypeError):
+        out = math.inf
+    if not math.isfinite(out):
+        shown = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:37]}..."
+        raise ValueError(f"{name} must be a finite real number, got {shown}")
+    return out
+
+
+def _check_range(name: str, value: Any, low: float | None = None, high: float | None = None,
+                 *, low_open: bool = False) -> float:
+    """Check a real number against ``[low, high]`` (``(low, high]`` with ``low_open``); return it as float."""
+    x = _as_float(name, value)
+    if low is not None and (x < low or (low_open and x == low)):
         bound = f"> {low}" if low_open else f">= {low}"
         raise ValueError(f"{name} must be {bound}, got {value!r}")
-    if high is not None and value > high:
+    if high is not None and x > high:
         raise ValueError(f"{name} must be <= {high}, got {value!r}")
+    return x
 
 
-def _check_int(name: str, value: int, low: int, high: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{name} must be an int, got {value!r}")
-    _check_range(name, value, low, high)
+def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
+    """Check an integer (``int`` or a numpy integer, not bool, not a float such as ``2.0``) against
+    ``[low, high]``; return it as a Python int."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+    x = int(value)
+    if x < low or (high is not None and x > high):
+        allowed = f"in [{low}, {high}]" if high is not None else f">= {low}"
+        raise ValueError(f"{name} must be an integer {allowed}, got {x}")
+    return x
 
 
-def _check_interval(name: str, value: tuple[float, float], low: float, high: float | None = None) -> None:
+def _check_interval(name: str, value: Any, low: float, high: float | None = None) -> tuple[float, float]:
+    """Check a ``(low, high)`` pair of real numbers within ``[low, high]``; return it as a tuple of floats."""
     if not (isinstance(value, (tuple, list)) and len(value) == 2):
         raise ValueError(f"{name} must be a (low, high) pair, got {value!r}")
-    _check_range(f"{name}[0]", value[0], low, high)
-    _check_range(f"{name}[1]", value[1], low, high)
-    if value[0] > value[1]:
+    pair = (_check_range(f"{name}[0]", value[0], low, high), _check_range(f"{name}[1]", value[1], low, high))
+    if pair[0] > pair[1]:
         raise ValueError(f"{name} must satisfy low <= high, got {value!r}")
+    return pair
 
 
-def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
+def _check_choice(name: str, value: Any, choices: tuple) -> Any:
+    """Check that ``value`` is one of ``choices`` (same type: ``2.0`` is not the integer choice ``2``)."""
+    for choice in choices:
+        if type(choice) is str and isinstance(value, str) and value == choice:
+            return choice
+        if type(choice) is int and isinstance(value, numbers.Integral) and not isinstance(value, bool) \
+                and int(value) == choice:
+            return choice
+    raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
+
+
+def _check_scenario_name(value: Any) -> None:
+    if not isinstance(value, str):
+        raise ValueError(f"scenario must be a scenario name (str), got {value!r} ({type(value).__name__})")
+
+
+def _check_callable(name: str, value: Any) -> None:
+    if value is not None and not callable(value):
+        raise ValueError(f"{name} must be a callable or None, got {value!r}")
+
+
+def _normalise(obj: Any, name: str, value: Any) -> None:
+    """Store a checked value on a frozen dataclass (plain Python types only)."""
+    object.__setattr__(obj, name, value)
 
 
 @dataclass(frozen=True)
@@ -70,12 +117,14 @@ class IntersectionConfig:
     """Speed limit on the right-turn arcs [m/s]."""
 
     def __post_init__(self) -> None:
-        _check_range("lane_width", self.lane_width, 2.0, 6.0)
-        _check_range("right_turn_radius", self.right_turn_radius, 4.0, 50.0)
-        _check_range("speed_limit", self.speed_limit, 1.0, 40.0)
-        _check_range("left_turn_speed_limit", self.left_turn_speed_limit, 1.0, 40.0)
-        _check_range("right_turn_speed_limit", self.right_turn_speed_limit, 1.0, 40.0)
-        _check_range("approach_length", self.approach_length, 10.0 * self.speed_limit, 2000.0)
+        set_ = functools.partial(_normalise, self)
+        set_("lane_width", _check_range("lane_width", self.lane_width, 2.0, 6.0))
+        set_("right_turn_radius", _check_range("right_turn_radius", self.right_turn_radius, 4.0, 50.0))
+        set_("speed_limit", _check_range("speed_limit", self.speed_limit, 1.0, 40.0))
+        set_("left_turn_speed_limit", _check_range("left_turn_speed_limit", self.left_turn_speed_limit, 1.0, 40.0))
+        set_("right_turn_speed_limit", _check_range("right_turn_speed_limit", self.right_turn_speed_limit, 1.0, 40.0))
+        set_("approach_length", _check_range("approach_length", self.approach_length, 10.0 * self.speed_limit,
+                                             2000.0))
 
 
 @dataclass(frozen=True)
@@ -191,57 +240,57 @@ class EnvConfig:
     """Driving style of the state-wise reward model: "normal" or "aggressive"."""
 
     def __post_init__(self) -> None:
-        _check_choice("scenario", self.scenario, SCENARIOS)
+        set_ = functools.partial(_normalise, self)
+        _check_scenario_name(self.scenario)
+        set_("scenario", _check_choice("scenario", self.scenario, SCENARIOS))
         if not isinstance(self.scenario_config, IntersectionConfig):
             raise ValueError(f"scenario_config must be an IntersectionConfig, got {self.scenario_config!r}")
-        _check_range("dt", self.dt, 0.01, 0.5)
-        _check_range("episode_duration_s", self.episode_duration_s, 1.0, 3600.0)
-        _check_range("blocked_speed", self.blocked_speed, 0.0)
-        _check_range("blocked_duration_s", self.blocked_duration_s, 0.0)
-        _check_int("num_vehicles", self.num_vehicles, 0, 200)
-        _check_interval("av_spawn_range", self.av_spawn_range, 0.0, self.scenario_config.approach_length - 10.0)
-        _check_interval("bv_speed_factor", self.bv_speed_factor, 0.1, 2.0)
-        _check_interval("bv_time_headway", self.bv_time_headway, 0.3, 5.0)
-        _check_interval("bv_politeness", self.bv_politeness, 0.0, 1.0)
-        _check_range("spawn_min_gap", self.spawn_min_gap, 6.0, 200.0)
-        _check_int("max_vehicle_ids", self.max_vehicle_ids, self.num_vehicles + 2, 100_000)
-        _check_int("max_cbvs", self.max_cbvs, 1, 16)
-        _check_int("cbv_selection_interval", self.cbv_selection_interval, 1)
-        _check_range("cbv_warmup_s", self.cbv_warmup_s, 0.0)
-        _check_interval("cbv_distance_range", self.cbv_distance_range, 0.0)
-        _check_range("interaction_horizon", self.interaction_horizon, 1.0)
-        _check_range("interaction_spacing", self.interaction_spacing, 0.1, low_open=False)
-        _check_range("interaction_max_distance", self.interaction_max_distance, 1.0)
-        _check_range("interaction_cone_deg", self.interaction_cone_deg, 0.0, 180.0)
-        _check_range("delta", self.delta, 0.0, low_open=True)
-        _check_range("cbv_route_length", self.cbv_route_length, 10.0)
-        _check_int("max_agents", self.max_agents, 1, 256)
-        _check_int("history_frames", self.history_frames, 1, 200)
-        _check_range("neighbour_radius", self.neighbour_radius, 1.0)
-        _check_int("max_polylines", self.max_polylines, 1, 1024)
-        _check_int("polyline_points", self.polyline_points, 2, 200)
-        _check_range("polyline_length", self.polyline_length, 1.0)
-        _check_range("map_radius", self.map_radius, 1.0)
-        _check_int("max_reference_lines", self.max_reference_lines, 1, 16)
-        _check_int("reference_line_points", self.reference_line_points, 2, 1000)
-        _check_range("reference_line_spacing", self.reference_line_spacing, 0.1, 10.0)
-        _check_range("reference_line_merge_distance", self.reference_line_merge_distance, 0.0)
-        _check_choice("observation_layout", self.observation_layout, OBSERVATION_LAYOUTS)
-        _check_choice("action_type", self.action_type, ACTION_TYPES)
-        _check_int("n_lon", self.n_lon, 1, 64)
-        if self.candidate_generator is not None and not callable(self.candidate_generator):
-            raise ValueError(f"candidate_generator must be a callable or None, got {self.candidate_generator!r}")
-        _check_int("trajectory_length", self.trajectory_length, 2, 400)
-        if self.trajectory_channels not in (2, 6):
-            raise ValueError(f"trajectory_channels must be 2 or 6, got {self.trajectory_channels!r}")
-        _check_range("max_acceleration", self.max_acceleration, 0.1, 20.0)
-        _check_range("max_steering", self.max_steering, 0.01, math.pi / 3)
-        _check_choice("av_action_type", self.av_action_type, AV_ACTION_TYPES)
-        for name in ("av_policy", "background_cbv_policy"):
-            value = getattr(self, name)
-            if value is not None and not callable(value):
-                raise ValueError(f"{name} must be a callable or None, got {value!r}")
-        _check_choice("reward_style", self.reward_style, ("normal", "aggressive"))
+        set_("dt", _check_range("dt", self.dt, 0.01, 0.5))
+        set_("episode_duration_s", _check_range("episode_duration_s", self.episode_duration_s, 1.0, 3600.0))
+        set_("blocked_speed", _check_range("blocked_speed", self.blocked_speed, 0.0))
+        set_("blocked_duration_s", _check_range("blocked_duration_s", self.blocked_duration_s, 0.0))
+        set_("num_vehicles", _check_int("num_vehicles", self.num_vehicles, 0, 200))
+        set_("av_spawn_range", _check_interval("av_spawn_range", self.av_spawn_range, 0.0,
+                                               self.scenario_config.approach_length - 10.0))
+        set_("bv_speed_factor", _check_interval("bv_speed_factor", self.bv_speed_factor, 0.1, 2.0))
+        set_("bv_time_headway", _check_interval("bv_time_headway", self.bv_time_headway, 0.3, 5.0))
+        set_("bv_politeness", _check_interval("bv_politeness", self.bv_politeness, 0.0, 1.0))
+        set_("spawn_min_gap", _check_range("spawn_min_gap", self.spawn_min_gap, 6.0, 200.0))
+        set_("max_vehicle_ids", _check_int("max_vehicle_ids", self.max_vehicle_ids, self.num_vehicles + 2, 100_000))
+        set_("max_cbvs", _check_int("max_cbvs", self.max_cbvs, 1, 16))
+        set_("cbv_selection_interval", _check_int("cbv_selection_interval", self.cbv_selection_interval, 1))
+        set_("cbv_warmup_s", _check_range("cbv_warmup_s", self.cbv_warmup_s, 0.0))
+        set_("cbv_distance_range", _check_interval("cbv_distance_range", self.cbv_distance_range, 0.0))
+        set_("interaction_horizon", _check_range("interaction_horizon", self.interaction_horizon, 1.0))
+        set_("interaction_spacing", _check_range("interaction_spacing", self.interaction_spacing, 0.1))
+        set_("interaction_max_distance", _check_range("interaction_max_distance", self.interaction_max_distance, 1.0))
+        set_("interaction_cone_deg", _check_range("interaction_cone_deg", self.interaction_cone_deg, 0.0, 180.0))
+        set_("delta", _check_range("delta", self.delta, 0.0, low_open=True))
+        set_("cbv_route_length", _check_range("cbv_route_length", self.cbv_route_length, 10.0))
+        set_("max_agents", _check_int("max_agents", self.max_agents, 1, 256))
+        set_("history_frames", _check_int("history_frames", self.history_frames, 1, 200))
+        set_("neighbour_radius", _check_range("neighbour_radius", self.neighbour_radius, 1.0))
+        set_("max_polylines", _check_int("max_polylines", self.max_polylines, 1, 1024))
+        set_("polyline_points", _check_int("polyline_points", self.polyline_points, 2, 200))
+        set_("polyline_length", _check_range("polyline_length", self.polyline_length, 1.0))
+        set_("map_radius", _check_range("map_radius", self.map_radius, 1.0))
+        set_("max_reference_lines", _check_int("max_reference_lines", self.max_reference_lines, 1, 16))
+        set_("reference_line_points", _check_int("reference_line_points", self.reference_line_points, 2, 1000))
+        set_("reference_line_spacing", _check_range("reference_line_spacing", self.reference_line_spacing, 0.1, 10.0))
+        set_("reference_line_merge_distance", _check_range("reference_line_merge_distance",
+                                                           self.reference_line_merge_distance, 0.0))
+        set_("observation_layout", _check_choice("observation_layout", self.observation_layout, OBSERVATION_LAYOUTS))
+        set_("action_type", _check_choice("action_type", self.action_type, ACTION_TYPES))
+        set_("n_lon", _check_int("n_lon", self.n_lon, 1, 64))
+        set_("trajectory_length", _check_int("trajectory_length", self.trajectory_length, 2, 400))
+        set_("trajectory_channels", _check_choice("trajectory_channels", self.trajectory_channels,
+                                                  TRAJECTORY_CHANNELS))
+        set_("max_acceleration", _check_range("max_acceleration", self.max_acceleration, 0.1, 20.0))
+        set_("max_steering", _check_range("max_steering", self.max_steering, 0.01, math.pi / 3))
+        set_("av_action_type", _check_choice("av_action_type", self.av_action_type, AV_ACTION_TYPES))
+        for name in ("candidate_generator", "av_policy", "background_cbv_policy"):
+            _check_callable(name, getattr(self, name))
+        set_("reward_style", _check_choice("reward_style", self.reward_style, REWARD_STYLES))
 
     @property
     def num_candidates(self) -> int:
@@ -252,6 +301,87 @@ class EnvConfig:
     def episode_steps(self) -> int:
         """Number of steps of a full-length scenario."""
         return int(round(self.episode_duration_s / self.dt))
+
+
+def first_selection_step(cfg: EnvConfig) -> int | None:
+    """The first step at which the world runs CBV selection (a multiple of ``cbv_selection_interval``
+    at or after ``cbv_warmup_s``, before the step that ends a full-length scenario), or None."""
+    interval, dt, warmup = cfg.cbv_selection_interval, cfg.dt, cfg.cbv_warmup_s
+    start = interval * max(1, int(warmup / dt / interval) - 1)  # at or before the first candidate step
+    for step in range(start, cfg.episode_steps, interval):
+        if step * dt >= warmup - 1e-9:  # the world's test (sim/world.py)
+            return step
+    return None
+
+
+def cbv_selection_problems(cfg: EnvConfig, road_diameter: float | None = None) -> tuple[str, ...]:
+    """Why a populated episode under ``cfg`` could never select a CBV; empty when it can.
+
+    These settings are valid for rule-based traffic and hand-built scenes (``World``,
+    ``RiftSimulation.reset_traffic``), where no CBV is wanted, so :class:`EnvConfig` accepts them;
+    the environments, whose agents are the CBVs, refuse them when they are built. The conditions
+    follow ``World.cbv_candidates`` / ``World.select_new_cbvs`` and ``cbv.selection``:
+
+    * background vehicles exist (``num_vehicles >= 1``) and a selection step comes before the end of
+      a full-length scenario (``cbv_warmup_s``, ``cbv_selection_interval``, ``episode_duration_s``);
+    * the AV's route holds at least one interaction point (``interaction_horizon >=
+      interaction_spacing``), points can lie in a candidate's cone (``interaction_cone_deg > 0``);
+    * ``delta >= interaction_spacing``: points are ``interaction_spacing`` apart along the AV's route,
+      so ``|D_bv - D_av|`` is resolved no finer than that and a smaller ``delta`` is met only by the
+      luck of the sampling grid;
+    * the candidate band ``cbv_distance_range`` has a width (``low < high``) and its near edge can
+      reach an interaction point: every point lies within ``interaction_horizon`` of the AV, so a
+      candidate ``low`` metres away is at least ``low - interaction_horizon`` from every point, which
+      must be within ``interaction_max_distance`` and (being a lower bound of ``D_bv``) below
+      ``interaction_horizon + delta``; with ``road_diameter`` (the largest distance between two points
+      of the road [m]), ``low`` must not exceed it.
+
+    Args:
+        cfg: the configuration.
+        road_diameter: the scenario road's diameter [m], or None to skip that test.
+
+    Returns:
+        One sentence per problem, naming the fields.
+    """
+    problems = []
+    low, high = cfg.cbv_distance_range
+    horizon, spacing = cfg.interaction_horizon, cfg.interaction_spacing
+    if cfg.num_vehicles < 1:
+        problems.append("num_vehicles is 0: there is no background vehicle to select")
+    if first_selection_step(cfg) is None:
+        problems.append(f"no selection step before the end of the episode: selection runs every "
+                        f"cbv_selection_interval={cfg.cbv_selection_interval} steps from cbv_warmup_s="
+                        f"{cfg.cbv_warmup_s} s, and the episode ends at episode_duration_s={cfg.episode_duration_s} s")
+    if horizon < spacing:
+        problems.append(f"interaction_horizon ({horizon} m) < interaction_spacing ({spacing} m): the AV's route "
+                        "holds no interaction point")
+    if cfg.interaction_cone_deg <= 0.0:
+        problems.append("interaction_cone_deg is 0: no interaction point lies inside a candidate's cone; use > 0")
+    if cfg.delta < spacing:
+        problems.append(f"delta ({cfg.delta} m) < interaction_spacing ({spacing} m): interaction points are "
+                        "interaction_spacing apart, so |D_bv - D_av| is resolved no finer than that; use "
+                        "delta >= interaction_spacing")
+    if not low < high:
+        problems.append(f"cbv_distance_range {cfg.cbv_distance_range} is empty: use low < high")
+    if low > horizon + cfg.interaction_max_distance:
+        problems.append(f"cbv_distance_range[0] ({low} m) > interaction_horizon + interaction_max_distance "
+                        f"({horizon + cfg.interaction_max_distance} m): every candidate is farther than "
+                        "interaction_max_distance from every interaction point")
+    elif low >= 2.0 * horizon + cfg.delta:
+        problems.append(f"cbv_distance_range[0] ({low} m) >= 2 * interaction_horizon + delta "
+                        f"({2.0 * horizon + cfg.delta} m): every candidate's D_bv exceeds D_av + delta")
+    if road_diameter is not None and low > road_diameter:
+        problems.append(f"cbv_distance_range[0] ({low} m) exceeds the road's diameter ({road_diameter:.1f} m): "
+                        "no vehicle is that far from the AV")
+    return tuple(problems)
+
+
+def check_cbv_selection(cfg: EnvConfig, road_diameter: float | None = None) -> None:
+    """Raise :class:`ValueError` listing :func:`cbv_selection_problems`, if any."""
+    problems = cbv_selection_problems(cfg, road_diameter)
+    if problems:
+        raise ValueError("this configuration can never select a CBV (an environment needs CBVs as its agents): "
+                         + "; ".join(problems))
 
 
 _ENV_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
@@ -270,6 +400,7 @@ def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
     base = config if config is not None else EnvConfig()
     if not isinstance(base, EnvConfig):
         raise ValueError(f"config must be an EnvConfig, got {base!r}")
+    _check_scenario_name(overrides.get("scenario", base.scenario))
     unknown = sorted(set(overrides) - _ENV_FIELDS - _SCENARIO_FIELDS)
     if unknown:
         valid = sorted(_ENV_FIELDS | _SCENARIO_FIELDS)

@@ -8,7 +8,7 @@ import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 import rift_env
-from rift_env.envs.core import agent_name
+from rift_env.envs.core import RiftSimulation, agent_name
 
 
 def test_parallel_api_test():
@@ -215,8 +215,8 @@ def test_unknown_config_field_lists_valid_fields():
 
 # --- traffic --------------------------------------------------------------------------------------
 def test_number_of_vehicles_is_reached_and_drivers_differ():
-    env = rift_env.parallel_env(num_vehicles=40, delta=1e-6)  # no CBVs: pure traffic
-    world = env.sim.world
+    # No CBVs: pure traffic. The envs refuse a config that can never select a CBV; the simulation takes it.
+    world = RiftSimulation(rift_env.make_config(num_vehicles=40, delta=1e-6)).world
     world.reset(0)
     counts = []
     for _ in range(200):

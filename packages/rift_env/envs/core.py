@@ -6,21 +6,27 @@ agents' names or of either API's conventions.
 
 from __future__ import annotations
 
+import numbers
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from rift_env.candidates import LatticeGenerator
-from rift_env.config import EnvConfig, IntersectionConfig
+from rift_env.config import EnvConfig, IntersectionConfig, check_cbv_selection
 from rift_env.envs.actions import (
     trajectory_to_world,
     validate_candidate_index,
+    validate_candidates,
     validate_continuous,
+    validate_line_of,
     validate_trajectory,
 )
 from rift_env.features.observation import MapPolylines, flatten_layout, observe
 from rift_env.rewards import RewardModel, StepFeatures
 from rift_env.road.drivable import DrivableArea
+from rift_env.road.geometry import lane_positions
+from rift_env.road.lane_graph import LaneGraph
 from rift_env.road.reference_lines import ReferenceLines, reference_lines
 from rift_env.scenario.intersection import IntersectionScenario
 from rift_env.sim.forward import ForwardConfig, RolloutResult, SceneSnapshot, forward_simulate
@@ -28,6 +34,8 @@ from rift_env.sim.tracking import TrackingGains, TrackingState, track
 from rift_env.sim.world import AV_ID, StepEvents, World
 
 MAX_RESET_ATTEMPTS = 20
+SEED_BOUND = 2**63
+"""Seeds are integers in ``[0, SEED_BOUND)`` (they fit an int64 in logs and arrays)."""
 AGENT_PREFIX = "cbv_"
 
 
@@ -64,6 +72,58 @@ def wrap_angle(x: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
 
 
+def check_seed(seed, name: str = "seed") -> int:
+    """A seed as a Python int: an integer (Python or numpy, not bool) in ``[0, SEED_BOUND)``.
+
+    Raises:
+        ValueError: naming ``name`` and the allowed values.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= int(seed) < SEED_BOUND:
+        raise ValueError(f"{name} must be None or an integer in [0, 2**63), got {seed!r}")
+    return int(seed)
+
+
+def road_diameter(graph: LaneGraph, margin: float = 10.0) -> float:
+    """An upper bound of the largest distance between two vehicles on the road [m]: the diagonal of the
+    bounding box of every lane's centre line, widened by ``margin`` on each side."""
+    pts = np.concatenate([lane_positions(graph.lanes[idx], np.linspace(0.0, graph.lengths[idx], 9))
+                          for idx in graph.lane_indices])
+    return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)) + 2.0 * margin)
+
+
+@dataclass(frozen=True)
+class PlannedControl:
+    """A validated action of one vehicle, converted but not yet applied (see
+    :meth:`RiftSimulation.plan_control`).
+
+    Attributes:
+        vehicle_id: the vehicle.
+        acceleration: [m/s2].
+        steering: [rad].
+        trajectory: the planned trajectory in the world frame ``(T, C)``, or None for a continuous action.
+        tracking: the tracking controller's memory after this step, or None to keep it (continuous).
+    """
+
+    vehicle_id: int
+    acceleration: float
+    steering: float
+    trajectory: np.ndarray | None
+    tracking: TrackingState | None
+
+    @property
+    def control(self) -> tuple[float, float]:
+        return self.acceleration, self.steering
+
+
+@dataclass(frozen=True)
+class AVPlan:
+    """The AV's controls for the next step: from ``av_policy`` (with the tracking memory after it), or
+    ``control=None`` for the rule-based planner."""
+
+    control: tuple[float, float] | None
+    tracking: TrackingState | None = None
+
+
 class RiftSimulation:
     """World + observation, action conversion, reward and info of the CBVs."""
 
@@ -86,6 +146,13 @@ class RiftSimulation:
         self.reset_attempts = 0
         self.observers: list = []
         """Objects with ``on_world_reset(sim)`` and ``on_advance(sim, events)`` (e.g. a metrics recorder)."""
+        self.road_diameter = road_diameter(self.graph)
+        """Upper bound of the distance between two vehicles on this road [m]."""
+
+    def check_cbv_selection(self) -> None:
+        """Raise :class:`ValueError` when the config can never select a CBV on this road (see
+        :func:`rift_env.config.cbv_selection_problems`); the environments call it when built."""
+        check_cbv_selection(self.config, self.road_diameter)
 
     def add_observer(self, observer) -> None:
         """Call ``observer.on_world_reset(self)`` after every world reset and
@@ -115,8 +182,12 @@ class RiftSimulation:
             The ids of the first CBVs.
 
         Raises:
+            ValueError: for a seed that is not an integer in ``[0, 2**63)`` or a config that can never
+                select a CBV.
             NoCBVSelectedError: when no attempt selected a CBV.
         """
+        seed = check_seed(seed)
+        self.check_cbv_selection()
         for attempt in range(MAX_RESET_ATTEMPTS):
             scenario_seed = int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
             self._world_reset(scenario_seed if attempt else seed)
@@ -131,14 +202,30 @@ class RiftSimulation:
     def reset_traffic(self, seed: int) -> None:
         """Build a scenario from ``seed`` without advancing it (rule-based traffic only, e.g. for
         recording demonstrations)."""
-        self._world_reset(seed)
+        self._world_reset(check_seed(seed))
 
-    def advance(self, controls: dict[int, tuple[float, float]]) -> StepEvents:
-        """One world step with the AV driven by ``av_policy`` when configured."""
-        events = self.world.advance(controls, av_control=self.av_control())
+    def advance(self, controls: dict[int, tuple[float, float]], av_plan: AVPlan | None = None) -> StepEvents:
+        """One world step with the AV driven by ``av_policy`` when configured.
+
+        Args:
+            controls: acceleration [m/s2] and steering [rad] of every CBV (already applied plans, see
+                :meth:`apply`).
+            av_plan: the AV's validated plan from :meth:`plan_av`; None plans it here (before anything
+                changes, so an invalid ``av_policy`` output leaves the simulation as it was).
+        """
+        av_plan = av_plan if av_plan is not None else self.plan_av()
+        events = self.world.advance(controls, av_control=av_plan.control)
+        if av_plan.tracking is not None:
+            self.av_tracking = av_plan.tracking
         for observer in self.observers:
             observer.on_advance(self, events)
         return events
+
+    def apply(self, plans: list[PlannedControl], av_plan: AVPlan | None = None) -> StepEvents:
+        """Commit validated plans (every CBV's) and advance one step: the transactional step of both
+        APIs. Nothing is changed before this call, so a rejected action anywhere leaves the episode as
+        it was."""
+        return self.advance(self.commit_controls(plans), av_plan)
 
     # --- reference lines and observations ------------------------------------------------------
     def reference_lines(self, vehicle_id: int) -> ReferenceLines:
@@ -174,53 +261,91 @@ class RiftSimulation:
             return cached[1], cached[2]
         cfg = self.config
         obs = obs if obs is not None else self.observe(vehicle_id)
-        trajectories, mask = self.candidate_generator(obs)
-        trajectories = np.asarray(trajectories, dtype=np.float64)
-        mask = np.asarray(mask, dtype=np.float32)
-        g, t = cfg.num_candidates, cfg.trajectory_length
-        if trajectories.shape not in ((g, t, 2), (g, t, 6)) or mask.shape != (g,):
-            raise ValueError(f"candidate_generator must return trajectories of shape ({g}, {t}, 2 | 6) and a "
-                             f"mask of shape ({g},), got {trajectories.shape} and {mask.shape}")
-        if not np.all(np.isfinite(trajectories)) or np.any(np.abs(trajectories[..., :2]) > 400.0):
-            raise ValueError("candidate_generator returned NaN, inf or points beyond +-400 m")
+        source = ("candidate_generator" if cfg.candidate_generator is not None
+                  else "the built-in LatticeGenerator (candidate_generator=None)")
+        out = self.candidate_generator(obs)
+        if not (isinstance(out, (tuple, list)) and len(out) == 2):
+            raise ValueError(f"{source} must return a (trajectories, mask) pair, got {type(out).__name__}")
+        trajectories, mask = validate_candidates(out[0], out[1], cfg.num_candidates, cfg.trajectory_length,
+                                                 source=f"{source} (vehicle {vehicle_id})")
         self._candidates[vehicle_id] = (self.world.step_count, trajectories, mask)
         return trajectories, mask
 
     # --- actions -------------------------------------------------------------------------------
-    def control(self, vehicle_id: int, action, action_type: str, agent: str) -> tuple[float, float]:
-        """Validate an action of a CBV and turn it into (acceleration, steering)."""
+    def plan_control(self, vehicle_id: int, action, action_type: str, agent: str, what: str | None = None
+                     ) -> PlannedControl:
+        """Validate an action of a CBV and convert it into controls, changing nothing.
+
+        The tracking controller is a pure function of the current state and its memory, so the memory
+        after the step is computed here and stored only by :meth:`commit_controls`.
+
+        Args:
+            vehicle_id: a current CBV.
+            action: its action in the ``action_type`` format.
+            action_type: "trajectory", "candidates" or "continuous".
+            agent: who acts, for error messages.
+            what: the subject of error messages (e.g. naming the policy that produced the action).
+
+        Raises:
+            ValueError: for an invalid action (nothing is changed).
+        """
         cfg, v = self.config, self.world.vehicle(vehicle_id)
         state = self.world.cbvs[vehicle_id]
         if action_type == "continuous":
-            u = validate_continuous(agent, action)
-            state.trajectory = None
-            return float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering)
+            u = validate_continuous(agent, action, what=what)
+            return PlannedControl(vehicle_id, float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering),
+                                  None, None)
         if action_type == "candidates":
             index = validate_candidate_index(agent, action, cfg.num_candidates)
             action = self.candidates(vehicle_id)[0][index]
-        traj = trajectory_to_world(validate_trajectory(agent, action, cfg.trajectory_length), v.position, v.heading)
-        state.trajectory = traj
-        acc, steer, state.tracking = track(np.array([v.position[0]]), np.array([v.position[1]]),
-                                           np.array([v.heading]), np.array([v.speed]), traj[None], state.tracking,
-                                           cfg.dt, self.gains)
-        return float(acc[0]), float(steer[0])
+        elif action_type != "trajectory":
+            raise ValueError(f"action_type must be 'trajectory', 'candidates' or 'continuous', got {action_type!r}")
+        traj = trajectory_to_world(validate_trajectory(agent, action, cfg.trajectory_length, what=what),
+                                   v.position, v.heading)
+        acc, steer, tracking = track(np.array([v.position[0]]), np.array([v.position[1]]), np.array([v.heading]),
+                                     np.array([v.speed]), traj[None], state.tracking, cfg.dt, self.gains)
+        return PlannedControl(vehicle_id, float(acc[0]), float(steer[0]), traj, tracking)
 
-    def av_control(self) -> tuple[float, float] | None:
-        """The AV's controls from ``av_policy``, or None for the rule-based planner."""
+    def commit_controls(self, plans: list[PlannedControl]) -> dict[int, tuple[float, float]]:
+        """Store the plans' trajectories and tracking memories on their CBVs; return the controls."""
+        controls = {}
+        for plan in plans:
+            state = self.world.cbvs[plan.vehicle_id]
+            state.trajectory = plan.trajectory
+            if plan.tracking is not None:
+                state.tracking = plan.tracking
+            controls[plan.vehicle_id] = plan.control
+        return controls
+
+    def control(self, vehicle_id: int, action, action_type: str, agent: str) -> tuple[float, float]:
+        """Validate an action of one CBV, store its plan and return (acceleration, steering).
+
+        Not transactional over several vehicles: a step validates every action with
+        :meth:`plan_control` first and then calls :meth:`apply`.
+        """
+        return self.commit_controls([self.plan_control(vehicle_id, action, action_type, agent)])[vehicle_id]
+
+    def plan_av(self) -> AVPlan:
+        """The AV's validated controls from ``av_policy`` for the next step, changing nothing; the
+        rule-based planner (``control=None``) without ``av_policy``.
+
+        Raises:
+            ValueError: for an invalid ``av_policy`` output, naming ``av_policy``.
+        """
         cfg = self.config
         if cfg.av_policy is None or self.world.scenario_over:
-            return None
+            return AVPlan(None)
         action = cfg.av_policy(self.observe(AV_ID))
         av = self.world.av
+        what = f"av_policy's {cfg.av_action_type} action for the AV"
         if cfg.av_action_type == "continuous":
-            u = validate_continuous("the AV (av_policy)", action)
-            return float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering)
-        traj = trajectory_to_world(validate_trajectory("the AV (av_policy)", action, cfg.trajectory_length),
+            u = validate_continuous("the AV", action, what=what)
+            return AVPlan((float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering)))
+        traj = trajectory_to_world(validate_trajectory("the AV", action, cfg.trajectory_length, what=what),
                                    av.position, av.heading)
-        acc, steer, self.av_tracking = track(np.array([av.position[0]]), np.array([av.position[1]]),
-                                             np.array([av.heading]), np.array([av.speed]), traj[None],
-                                             self.av_tracking, cfg.dt, self.gains)
-        return float(acc[0]), float(steer[0])
+        acc, steer, tracking = track(np.array([av.position[0]]), np.array([av.position[1]]), np.array([av.heading]),
+                                     np.array([av.speed]), traj[None], self.av_tracking, cfg.dt, self.gains)
+        return AVPlan((float(acc[0]), float(steer[0])), tracking)
 
     # --- features, rewards, infos --------------------------------------------------------------
     def yaw_rate(self, vehicle_id: int, lag: int = 0) -> float:
@@ -253,16 +378,27 @@ class RiftSimulation:
                          inflation: float = 1.1, line_of=None, agent: str = "the vehicle") -> RolloutResult:
         """Roll out vehicle-frame candidate trajectories ``(G, T, 2 | 6)`` of a vehicle (SPEC section 7)."""
         cfg, v = self.config, self.world.vehicle(vehicle_id)
-        shape = np.shape(trajectories)
-        length = shape[1] if len(shape) == 3 else cfg.trajectory_length
-        world_traj = trajectory_to_world(validate_trajectory(agent, trajectories, length, batched=True),
-                                         v.position, v.heading)
+        try:
+            arr = np.asarray(trajectories, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"trajectories of {agent} must be a numeric array of shape (G, T, 2 | 6): {exc}") from None
+        length = arr.shape[1] if arr.ndim == 3 else cfg.trajectory_length
+        local = validate_trajectory(agent, arr, length, batched=True)
+        if isinstance(horizon, numbers.Integral) and not isinstance(horizon, bool):
+            horizon = int(horizon)
+        for name, value in (("gamma", gamma), ("inflation", inflation)):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise ValueError(f"{name} must be a real number, got {value!r}")
+        forward = ForwardConfig(horizon=horizon, gamma=float(gamma), inflation=float(inflation),
+                                neighbour_radius=cfg.neighbour_radius)
+        if local.shape[1] < forward.horizon:
+            raise ValueError(f"trajectories of {agent} have {local.shape[1]} points, fewer than horizon={forward.horizon}")
         lines = self.reference_lines(vehicle_id)
+        if line_of is not None:
+            line_of = validate_line_of(agent, line_of, local.shape[0], lines.mask)
+        world_traj = trajectory_to_world(local, v.position, v.heading)
         return forward_simulate(self.snapshot(vehicle_id), world_traj, lines.points, lines.point_mask, lines.mask,
-                                self.drivable, self.reward_model,
-                                ForwardConfig(horizon=horizon, gamma=gamma, inflation=inflation,
-                                              neighbour_radius=cfg.neighbour_radius),
-                                self.gains, line_of=line_of)
+                                self.drivable, self.reward_model, forward, self.gains, line_of=line_of)
 
     def step_features(self, vehicle_id: int, collided: bool) -> StepFeatures:
         """Features of the real step of a CBV against its nearest reference line."""

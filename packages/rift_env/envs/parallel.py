@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -10,7 +11,7 @@ from pettingzoo import ParallelEnv
 
 from rift_env.config import EnvConfig, make_config
 from rift_env.envs.actions import action_space
-from rift_env.envs.core import RiftSimulation, agent_name, vehicle_of
+from rift_env.envs.core import RiftSimulation, agent_name, check_seed, vehicle_of
 from rift_env.features.observation import observation_space
 from rift_env.render.renderer import RenderingMixin
 from rift_env.sim.forward import RolloutResult
@@ -45,9 +46,17 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
     ## Rewards
     The state-wise reward model of SPEC section 8 on the real step (``reward_style``).
 
+    ## Errors
+    ``step()`` is transactional: every agent's action and the ``av_policy`` output are validated
+    before anything changes, so a :class:`ValueError` (naming the agent or callable) leaves the
+    episode exactly as it was and the step can be retried. An error raised after the simulation has
+    advanced (e.g. by ``candidate_generator`` while building the new observations) ends the episode:
+    the next ``step()`` raises until ``reset()``.
+
     ## Arguments
     ``config`` (an :class:`~rift_env.config.EnvConfig`) and/or keyword overrides of its fields;
-    ``render_mode`` "human" or "rgb_array".
+    ``render_mode`` "human" or "rgb_array". A config that can never select a CBV (no agents, ever) is
+    refused with the reason (:func:`rift_env.config.cbv_selection_problems`).
 
     ## Version History
     * v0: Intersection scenario.
@@ -62,6 +71,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         self.config = make_config(config, **overrides)
         self.render_mode = render_mode
         self.sim = RiftSimulation(self.config)
+        self.sim.check_cbv_selection()
         self.possible_agents = [agent_name(i) for i in range(1, self.config.max_vehicle_ids)]
         self.agents: list[str] = []
         self._observation_space = observation_space(self.config)
@@ -70,6 +80,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         self._seed_rng = np.random.default_rng()
         self._renderer = None
         self.episode_seed: int | None = None
+        self._failure: str | None = None
         self.fast_forward_frames: list[np.ndarray] = []
         """In "rgb_array" mode, the frames of the steps the last ``reset``/``step`` advanced on its own
         (no CBV yet), oldest first; ``render()`` gives the frame after them."""
@@ -89,12 +100,16 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
 
     # --- episode ---------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Start an episode; ``seed``: None or an integer in ``[0, 2**63)`` (ValueError otherwise)."""
         if seed is not None:
+            seed = check_seed(seed)
             self._seed_rng = np.random.default_rng(seed)
-            self.episode_seed = int(seed)
+            self.episode_seed = seed
         else:
             self.episode_seed = int(self._seed_rng.integers(2**31 - 1))
         self.fast_forward_frames = []
+        self._failure = None
+        self.agents = []
         ids = self.sim.reset(self.episode_seed)
         self.agents = [agent_name(i) for i in ids]
         observations = {agent_name(i): self.sim.agent_observation(i) for i in ids}
@@ -108,19 +123,37 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
                 "selection": self.sim.world.cbvs[vehicle_id].selection.as_info()}
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Advance one step with an action for every agent in :attr:`agents` (see "Errors" above)."""
+        if self._failure is not None:
+            raise RuntimeError(f"the episode ended when a step failed after the simulation had advanced "
+                               f"({self._failure}); call reset()")
         if not self.agents:
             raise RuntimeError("the episode is over (no agents); call reset()")
-        unknown = sorted(set(actions) - set(self.agents))
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"actions must be a dict from agent name to action, got {type(actions).__name__}; "
+                             f"acting agents: {self.agents}")
+        acting = set(self.agents)
+        unknown = [a for a in actions if a not in acting]
         if unknown:
             raise ValueError(f"actions given for agents that are not acting: {unknown}; acting agents: {self.agents}")
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"no action given for agent(s) {missing}")
+        sim = self.sim
+        # Validate and convert everything first; nothing changes until sim.apply.
+        plans = [sim.plan_control(vehicle_of(a), actions[a], self.config.action_type, a) for a in self.agents]
+        av_plan = sim.plan_av()
+        try:
+            return self._advance(plans, av_plan)
+        except BaseException as exc:
+            self._failure = f"{type(exc).__name__}: {exc}"
+            self.agents = []
+            raise
+
+    def _advance(self, plans: list, av_plan) -> tuple[dict, dict, dict, dict, dict]:
         sim, world = self.sim, self.sim.world
         self.fast_forward_frames = []
-        controls = {vehicle_of(a): sim.control(vehicle_of(a), actions[a], self.config.action_type, a)
-                    for a in self.agents}
-        events = sim.advance(controls)
+        events = sim.apply(plans, av_plan)
         crashed = {i for pair in events.collisions for i in pair}
         obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
         for agent in self.agents:

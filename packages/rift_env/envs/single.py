@@ -8,7 +8,7 @@ import gymnasium as gym
 
 from rift_env.config import EnvConfig, make_config
 from rift_env.envs.actions import action_space
-from rift_env.envs.core import RiftSimulation
+from rift_env.envs.core import RiftSimulation, check_seed
 from rift_env.features.observation import observation_space
 from rift_env.policies import ReferenceLineFollower
 from rift_env.render.renderer import RenderingMixin
@@ -42,8 +42,16 @@ class RiftGymEnv(RenderingMixin, gym.Env):
     Terminated when the CBV collides or reaches the end of its route; truncated when the scenario ends
     (40 s, the AV at its goal, the AV collided or blocked for more than 3 s).
 
+    ## Errors
+    ``step()`` is transactional: the agent's action, every background CBV's ``background_cbv_policy``
+    output and the ``av_policy`` output are validated before anything changes, so a
+    :class:`ValueError` (naming the agent or callable) leaves the episode as it was. An error raised
+    after the simulation has advanced ends the episode (the next ``step()`` raises until ``reset()``).
+
     ## Arguments
     ``config`` and/or keyword overrides of :class:`~rift_env.config.EnvConfig` fields, ``render_mode``.
+    A config that can never select a CBV is refused with the reason
+    (:func:`rift_env.config.cbv_selection_problems`).
 
     ## Version History
     * v0: Intersection scenario.
@@ -57,6 +65,7 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         self.config = make_config(config, **overrides)
         self.render_mode = render_mode
         self.sim = RiftSimulation(self.config)
+        self.sim.check_cbv_selection()
         self.observation_space = observation_space(self.config)
         self.action_space = action_space(self.config)
         # Background CBVs act with continuous controls when the agent does, with trajectories otherwise.
@@ -64,8 +73,11 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         self.background_policy = self.config.background_cbv_policy or ReferenceLineFollower(
             action_type=self.background_action_type, horizon=self.config.trajectory_length, dt=self.config.dt,
             max_acceleration=self.config.max_acceleration, max_steering=self.config.max_steering)
+        self.background_source = ("background_cbv_policy" if self.config.background_cbv_policy is not None
+                                  else "the default background policy (background_cbv_policy=None)")
         self.ego: int | None = None
         self._done = True
+        self._failure: str | None = None
         self._renderer = None
 
     def forward_simulate(self, trajectories, horizon: int = 40, gamma: float = 0.98, inflation: float = 1.1,
@@ -78,6 +90,9 @@ class RiftGymEnv(RenderingMixin, gym.Env):
                                          line_of=line_of, agent="the agent's CBV")
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Start an episode; ``seed``: None or an integer in ``[0, 2**63)`` (ValueError otherwise)."""
+        seed = check_seed(seed) if seed is not None else None
+        self._done, self._failure = True, None
         super().reset(seed=seed)
         episode_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31 - 1))
         ids = self.sim.reset(episode_seed)
@@ -90,15 +105,31 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         return self.sim.agent_observation(self.ego), info
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        """Advance one step (see "Errors" above)."""
+        if self._failure is not None:
+            raise RuntimeError(f"the episode ended when a step failed after the simulation had advanced "
+                               f"({self._failure}); call reset()")
         if self._done or self.ego is None:
             raise RuntimeError("the episode is over; call reset()")
         sim, world, cfg = self.sim, self.sim.world, self.config
-        controls = {self.ego: sim.control(self.ego, action, cfg.action_type, "the agent's CBV")}
+        # Validate and convert everything first; nothing changes until sim.apply.
+        plans = [sim.plan_control(self.ego, action, cfg.action_type, "the agent's CBV")]
         for vid in world.cbvs:
             if vid != self.ego:
-                controls[vid] = sim.control(vid, self.background_policy(sim.observe(vid)),
-                                            self.background_action_type, f"background CBV {vid}")
-        events = sim.advance(controls)
+                plans.append(sim.plan_control(
+                    vid, self.background_policy(sim.observe(vid)), self.background_action_type,
+                    f"background CBV {vid}",
+                    what=f"{self.background_source}'s {self.background_action_type} action for background CBV {vid}"))
+        av_plan = sim.plan_av()
+        try:
+            return self._advance(plans, av_plan)
+        except BaseException as exc:
+            self._failure, self._done = f"{type(exc).__name__}: {exc}", True
+            raise
+
+    def _advance(self, plans: list, av_plan) -> tuple[dict, float, bool, bool, dict]:
+        sim, world = self.sim, self.sim.world
+        events = sim.apply(plans, av_plan)
         crashed = {i for pair in events.collisions for i in pair}
         features = sim.step_features(self.ego, self.ego in crashed)
         obs = sim.agent_observation(self.ego)
