@@ -24,7 +24,6 @@ import functools
 import importlib.util
 import json
 import math
-import pickle
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -43,11 +42,14 @@ from rift_agents.finetune import (
     evaluate,
     evaluation_seeds,
     finetune,
+    load_evaluation,
     load_evaluations,
+    save_evaluation,
 )
 from rift_agents.methods import ABLATIONS, BASELINES
 from rift_agents.plots import distribution_figure
 from rift_agents.trainer import TrainConfig
+from rift_env.io import atomic_path, atomic_write_text
 from rift_env.metrics import MetricsRecorder, describe
 
 LABELS = {"pluto": "Pluto (pre-trained)", "ppo": "PPO-Pluto", "reinforce": "REINFORCE-Pluto", "grpo": "GRPO-Pluto",
@@ -99,20 +101,14 @@ def _planner_av_overrides() -> dict:
 
 
 def _save_eval(path: Path, ev: Evaluation, with_data: bool = False) -> None:
-    """Pickle an evaluation; ``with_data`` also keeps its transitions (for the paired return)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(pickle.dumps(ev))
-    if with_data and ev.data is not None:
-        torch.save(ev.data, path.with_suffix(".data.pt"))
+    """Write an evaluation as JSON; ``with_data`` also keeps its transitions (``<name>.data.pt``, for the
+    paired return)."""
+    save_evaluation(path, ev, with_data=with_data)
 
 
 def _load_eval(path: Path) -> Evaluation | None:
-    if not path.exists():
-        return None
-    ev = pickle.loads(path.read_bytes())
-    if path.with_suffix(".data.pt").exists():
-        ev.data = torch.load(path.with_suffix(".data.pt"), weights_only=False)
-    return ev
+    """The evaluation at ``path`` (with its transitions where they were kept); None while missing."""
+    return load_evaluation(path) if path.exists() else None
 
 
 def evaluate_callable(act, episodes: int, env_overrides: dict) -> Evaluation:
@@ -147,8 +143,8 @@ def run_sb3(args: Args, seed: int, out: Path) -> None:
     def act(o):
         return model.predict(o, deterministic=True)[0]
 
-    _save_eval(out / "eval.pkl", evaluate_callable(act, args.eval_episodes, flat))
-    _save_eval(out / "eval_planner_av.pkl", evaluate_callable(act, args.av_episodes, {**flat, **_planner_av_overrides()}))
+    _save_eval(out / "eval.json", evaluate_callable(act, args.eval_episodes, flat))
+    _save_eval(out / "eval_planner_av.json", evaluate_callable(act, args.av_episodes, {**flat, **_planner_av_overrides()}))
 
 
 def run_all(args: Args) -> None:
@@ -157,14 +153,14 @@ def run_all(args: Args) -> None:
     pluto = PlutoPolicy.from_pretrained()
     before: dict[str, Evaluation] = {}
     for style in sorted(styles):
-        path = root / "pluto" / f"eval_{style}.pkl"
+        path = root / "pluto" / f"eval_{style}.json"
         ev = _load_eval(path)
         if ev is None:
             ev = evaluate(pluto, args.eval_episodes, style, args.workers)
             _save_eval(path, ev, with_data=True)
         before[style] = ev
-    if not (root / "pluto" / "eval_planner_av.pkl").exists():
-        _save_eval(root / "pluto" / "eval_planner_av.pkl",
+    if not (root / "pluto" / "eval_planner_av.json").exists():
+        _save_eval(root / "pluto" / "eval_planner_av.json",
                    evaluate(pluto, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides()))
     for seed in args.seeds:
         for method in methods_of(args):
@@ -182,11 +178,11 @@ def run_all(args: Args) -> None:
                       f"{results['after']['mean_executed_return']:.3f}, paired "
                       f"{results['after'].get('paired_return', {}).get('after', float('nan')):.3f} "
                       f"({(time.time() - start) / 60:.1f} min)", flush=True)
-            if method in BASELINES and not (out / "eval_planner_av.pkl").exists():
+            if method in BASELINES and not (out / "eval_planner_av.json").exists():
                 policy = PlutoPolicy.load(out / f"{method}.pt")
-                _save_eval(out / "eval_planner_av.pkl",
+                _save_eval(out / "eval_planner_av.json",
                            evaluate(policy, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides()))
-        if args.sb3_timesteps > 0 and not (root / "sb3-ppo" / f"seed{seed}" / "eval_planner_av.pkl").exists():
+        if args.sb3_timesteps > 0 and not (root / "sb3-ppo" / f"seed{seed}" / "eval_planner_av.json").exists():
             run_sb3(args, seed, root / "sb3-ppo" / f"seed{seed}")
             print(f"sb3-ppo seed {seed} done", flush=True)
 
@@ -196,7 +192,7 @@ def _run(root: Path, method: str, folder: Path) -> dict | None:
     """One finished run: executed and paired returns, metrics, per-episode records of the evaluation,
     the planner-AV evaluation, and (fine-tuned methods) its rounds; None while unfinished."""
     if method in ("pluto", "sb3-ppo"):
-        ev = _load_eval(folder / ("eval_normal.pkl" if method == "pluto" else "eval.pkl"))
+        ev = _load_eval(folder / ("eval_normal.json" if method == "pluto" else "eval.json"))
         if ev is None:
             return None
         ret = ev.mean_executed_return
@@ -209,7 +205,7 @@ def _run(root: Path, method: str, folder: Path) -> dict | None:
                "paired": res["after"].get("paired_return", {}).get("after", float("nan")),
                "metrics": res["after"]["metrics"], "records": load_evaluations(folder)["after"].records,
                "minutes": res["minutes"], "rounds": res["rounds"]}
-    av = _load_eval(folder / "eval_planner_av.pkl")
+    av = _load_eval(folder / "eval_planner_av.json")
     run["av"] = None if av is None else {**av.metrics, "episodes": len(av.records)}
     return run
 
@@ -272,7 +268,7 @@ def _figure_records(root: Path, method: str) -> list:
 def _paired_speed(root: Path, method: str) -> list[float]:
     """Mean speed [m/s] of the candidate each seed's fine-tuned scoring head picks on the pre-trained
     planner's evaluation states (the same states for every method)."""
-    data = _load_eval(root / "pluto" / "eval_normal.pkl")
+    data = _load_eval(root / "pluto" / "eval_normal.json")
     data = None if data is None else data.data
     speeds = []
     for folder in sorted((root / method).glob("seed*")):
@@ -310,7 +306,7 @@ def _findings(root: Path) -> list[str]:
         lines.append(f"- **Aggressive vs normal style, RP**: aggressive {_cell(rp_a, 0)} m, normal {_cell(rp_n, 0)} m: "
                      f"{verdict}.")
         sp_a, sp_n = _paired_speed(root, "rift-aggressive"), _paired_speed(root, "rift")
-        ev = _load_eval(root / "pluto" / "eval_normal.pkl")
+        ev = _load_eval(root / "pluto" / "eval_normal.json")
         if sp_a and sp_n and ev is not None and ev.data is not None:
             base = float(ev.data.candidate_speed.gather(1, ev.data.executed[:, None]).mean())
             lines.append(f"- **Aggressive vs normal style, speed of the chosen candidate on the pre-trained planner's "
@@ -341,8 +337,10 @@ def write_report(args: Args) -> None:
     table1 = ["pluto", "ppo", "reinforce", "grpo", "sft", "rs", "rtr", "rift", "sb3-ppo"]
     ablations = list(ABLATIONS)
     shown = ["pluto", "ppo", "grpo", "sft", "rift", "rift-aggressive", "sb3-ppo"]
-    distribution_figure({LABELS[m]: _figure_records(root, m) for m in shown},
-                        Path(args.results).parent / "images" / "compare_distributions.png")
+    figure = Path(args.results).parent / "images" / "compare_distributions.png"
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(figure) as temporary:
+        distribution_figure({LABELS[m]: _figure_records(root, m) for m in shown}, temporary)
     minutes = [r.get("minutes", 0.0) for m in methods_of(args) for r in _runs(root, m)]
     text = [
         "# Results: fine-tuning methods on RIFT-Intersection",
@@ -408,7 +406,7 @@ def write_report(args: Args) -> None:
         "",
     ]
     Path(args.results).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.results).write_text("\n".join(text))
+    atomic_write_text(args.results, "\n".join(text))
     print(f"wrote {args.results}")
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import json
 import math
 import time
 from collections.abc import Callable
@@ -37,6 +36,7 @@ import numpy as np
 import tyro
 
 import rift_env
+from rift_env.io import atomic_write_json
 from rift_env.metrics import (
     METRIC_DESCRIPTIONS,
     METRIC_KEYS,
@@ -167,10 +167,10 @@ def main(args: Args) -> dict[str, float]:
     if args.output is not None:
         path = Path(args.output)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({"args": dataclasses.asdict(args), "mean": _json_floats(summary.mean),
-                                    "std": _json_floats(summary.std),
-                                    "count": summary.count, "cbv_releases": releases, "episodes": episodes},
-                                   indent=2))
+        atomic_write_json(path, {"args": dataclasses.asdict(args), "mean": _json_floats(summary.mean),
+                                 "std": _json_floats(summary.std),
+                                 "count": summary.count, "cbv_releases": releases, "episodes": episodes},
+                          indent=2)
     return summary.mean
 
 

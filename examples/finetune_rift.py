@@ -32,6 +32,7 @@ from rift_agents.finetune import FinetuneConfig, finetune, load_evaluations
 from rift_agents.methods import METHODS
 from rift_agents.plots import distribution_figure
 from rift_agents.trainer import TrainConfig
+from rift_env.io import atomic_path
 from rift_env.metrics import METRIC_KEYS
 
 
@@ -91,8 +92,9 @@ def main(args: Args) -> dict:
         for key in METRIC_KEYS:
             print(f"{key:18s} {before['metrics'][key]:12.4g} {after['metrics'][key]:12.4g}")
         evaluations = load_evaluations(out)
-        distribution_figure({"pre-trained": evaluations["before"].records, args.method: evaluations["after"].records},
-                            out / "distributions.png")
+        with atomic_path(out / "distributions.png") as temporary:
+            distribution_figure({"pre-trained": evaluations["before"].records,
+                                 args.method: evaluations["after"].records}, temporary)
     print(f"wrote {out}/{cfg.method}.pt, results.json and distributions.png ({results['minutes']:.1f} min)")
     return results
 

@@ -29,6 +29,7 @@ from tqdm import tqdm
 from rift_agents import PRESETS, PlutoPolicy, collate
 from rift_agents.demos import load, split_by_episode
 from rift_agents.imitation import constant_velocity_baseline, imitation_loss, make_targets, quality
+from rift_env.io import atomic_write_json
 
 
 @dataclass(frozen=True)
@@ -144,7 +145,7 @@ def main(args: Args) -> dict:
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     policy.save(args.output, extra={"report": report})
     Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.report).write_text(json.dumps(report, indent=2))
+    atomic_write_json(args.report, report, indent=2)
     print(json.dumps(report["validation"], indent=2))
     print(f"wrote {args.output} and {args.report} ({elapsed / 60:.1f} min)")
     return report

@@ -27,6 +27,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.monitor import Monitor
 
 import rift_env  # noqa: F401  (registers RIFT-Intersection-v0)
+from rift_env.io import atomic_path
 
 ENV_ID = "RIFT-Intersection-v0"
 EVAL_SEED_OFFSET = 10_000
@@ -98,7 +99,8 @@ def main(args: Args) -> dict:
     model.learn(total_timesteps=args.total_timesteps, tb_log_name="ppo")
     train_time = time.time() - start
     model_path = output_dir / "ppo_rift_intersection.zip"
-    model.save(model_path)
+    with atomic_path(model_path) as temporary:
+        model.save(temporary)
     env.close()
     print(f"trained {model.num_timesteps} steps in {train_time:.1f} s; saved {model_path}")
 

@@ -2,21 +2,45 @@
 
 :func:`finetune` loads a pre-trained planner, evaluates it on held-out seeds, then runs ``rounds`` of
 collection (:func:`~rift_agents.rollout.collect`) and updates (:func:`~rift_agents.trainer.update`),
-and evaluates the result. After every round it writes ``round_N.pt`` (the planner) and ``state.pt``
-(everything needed to continue: planner, value head, optimizer, minibatch RNG, history), so a run
-started again with ``resume=True`` continues after the last finished round and ends exactly where the
-uninterrupted run would. Round ``r`` of training seed ``s`` runs the scenarios of
+and evaluates the result. Round ``r`` of training seed ``s`` runs the scenarios of
 :func:`training_seeds`; evaluation runs seeds ``1_000_000 + i`` (disjoint).
+
+Files of ``output_dir`` (every one written atomically, :mod:`rift_env.io`; nothing is ever unpickled):
+
+* ``round_N.pt``: the planner after round ``N``; ``<method>.pt``: the result (planner checkpoints with
+  a SHA-256 checksum, :meth:`~rift_agents.planner.model.PlutoPolicy.save`);
+* ``state.pt``: everything needed to continue after the last finished round (:class:`RunState`:
+  planner, value head, optimizer, the minibatch generator's and torch's RNG states, history, the run's
+  configuration and its elapsed time), a checksummed tensor file (:mod:`rift_agents.run_state`);
+  ``state.prev.pt``: the state of the round before (a copy of the previous ``state.pt``);
+* ``evaluation_before.json`` / ``evaluation_after.json``: the evaluations (metrics, per-episode
+  records; :func:`save_evaluation`), and ``evaluation_before.data.pt``: the transitions of the
+  evaluation before, which the paired return of the result is computed on;
+* ``results.json``: configuration, rounds, evaluations, paired return and minutes.
+
+**Resume** (``resume=True``) continues after the last finished round and ends exactly where the
+uninterrupted run would (weights, losses, paired return; ``minutes`` sums all parts). The stored
+configuration must equal the requested one except :data:`RESUMABLE_FIELDS` (``rounds`` may grow: that
+extends a run); any other difference raises a ``ValueError`` naming the fields. After every round the
+current ``state.pt`` is copied to ``state.prev.pt`` before the new one replaces it, so both files are
+always complete and two states bound the disk use. A ``state.pt`` that is damaged or missing falls
+back, with a warning, to ``state.prev.pt`` (the round after it then runs again, with the same result:
+seeds and RNG states are restored); when neither can be read, resuming raises a ``ValueError`` naming
+the files and saying how to restart. Damaged evaluation files raise likewise. A run without ``resume``
+starts afresh: it first deletes the run state, evaluations and ``results.json`` of an earlier run in
+``output_dir``.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import pickle
+import shutil
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -24,13 +48,23 @@ from tqdm import tqdm
 
 from rift_agents.methods import MethodConfig, get_method
 from rift_agents.planner.model import PlutoPolicy
-from rift_agents.rollout import CollectConfig, Transitions, collect
+from rift_agents.rollout import CollectConfig, Transitions, collect, load_transitions, save_transitions
+from rift_agents.run_state import CorruptFileError, RunState, canonical_json, load_run_state, save_run_state
 from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
 from rift_agents.workers import RunnerPool
+from rift_env.io import atomic_path, atomic_write_json
 from rift_env.metrics import EpisodeRecord, describe
+from rift_env.metrics.recorder import episode_record_from_dict, episode_record_to_dict
 
 EVAL_SEED_OFFSET = 1_000_000
 SEEDS_PER_ROUND = 1000
+STATE_FILE = "state.pt"
+PREVIOUS_STATE_FILE = "state.prev.pt"
+BEFORE_FILE = "evaluation_before.json"
+AFTER_FILE = "evaluation_after.json"
+EVALUATION_FORMAT = "rift-evaluation/1"
+RESUMABLE_FIELDS = frozenset({"rounds", "resume", "progress", "workers", "logdir", "output_dir"})
+"""Configuration fields that may differ between the parts of a resumed run (``rounds``: extend it)."""
 
 
 def training_seeds(seed: int, round_index: int) -> list[int]:
@@ -45,7 +79,7 @@ def evaluation_seeds(episodes: int) -> list[int]:
     return [EVAL_SEED_OFFSET + i for i in range(episodes)]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Evaluation:
     """A planner evaluated on held-out seeds: the mean forward-simulation return of the executed
     candidates, the metrics suite (mean and std) and the per-episode records."""
@@ -56,14 +90,91 @@ class Evaluation:
     metrics_std: dict[str, float]
     records: list[EpisodeRecord] = field(repr=False, default_factory=list)
     data: Transitions | None = field(repr=False, default=None)
-    """The evaluation's transitions (kept in memory only, not pickled)."""
-
-    def __getstate__(self) -> dict:
-        return {**self.__dict__, "data": None}
+    """The evaluation's transitions (saved only where asked: :func:`save_evaluation`)."""
 
     def to_dict(self) -> dict:
         return {"mean_executed_return": self.mean_executed_return, "cbv_steps": self.cbv_steps,
                 "metrics": self.metrics, "metrics_std": self.metrics_std}
+
+
+def _json_float(value: float) -> float | str:
+    """NaN and infinities as ``"NaN"``, ``"Infinity"``, ``"-Infinity"`` (``float()`` reads them back)."""
+    value = float(value)
+    if math.isfinite(value):
+        return value
+    return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+
+
+def data_path(path: str | Path) -> Path:
+    """Where :func:`save_evaluation` puts the transitions of the evaluation file ``path``
+    (``eval.json`` -> ``eval.data.pt``)."""
+    return Path(path).with_suffix(".data.pt")
+
+
+def save_evaluation(path: str | Path, evaluation: Evaluation, with_data: bool = True,
+                    meta: dict[str, Any] | None = None) -> None:
+    """Write an evaluation as strict JSON (summary, metrics, per-episode records and ``meta``), and,
+    with ``with_data`` and transitions, the transitions as a checksummed tensor file at
+    :func:`data_path` (written first, so that a JSON file always finds the data it names)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stored = with_data and evaluation.data is not None
+    if stored:
+        save_transitions(data_path(path), evaluation.data)
+    atomic_write_json(path, {
+        "format": EVALUATION_FORMAT, "mean_executed_return": _json_float(evaluation.mean_executed_return),
+        "cbv_steps": int(evaluation.cbv_steps),
+        "metrics": {k: _json_float(v) for k, v in evaluation.metrics.items()},
+        "metrics_std": {k: _json_float(v) for k, v in evaluation.metrics_std.items()},
+        "records": [episode_record_to_dict(r) for r in evaluation.records],
+        "data": data_path(path).name if stored else None, "meta": meta or {}}, indent=1, allow_nan=False)
+
+
+def read_evaluation(path: str | Path) -> tuple[Evaluation, dict[str, Any]]:
+    """An evaluation written by :func:`save_evaluation` (with its transitions, when stored) and its meta.
+
+    Raises:
+        FileNotFoundError: no such file.
+        CorruptFileError: (a ``ValueError``) the file or its data file is damaged, not an evaluation
+            file of this version, or the data file is missing.
+    """
+    path = Path(path)
+    try:
+        stored = json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as err:
+        raise CorruptFileError(f"{path} is not an evaluation file (not JSON: {type(err).__name__}); "
+                               "delete it to evaluate again") from None
+    if not isinstance(stored, dict) or stored.get("format") != EVALUATION_FORMAT:
+        raise CorruptFileError(f"{path} is not an evaluation file of format {EVALUATION_FORMAT!r}; "
+                               "delete it to evaluate again")
+    try:
+        evaluation = Evaluation(
+            mean_executed_return=float(stored["mean_executed_return"]), cbv_steps=int(stored["cbv_steps"]),
+            metrics={str(k): float(v) for k, v in stored["metrics"].items()},
+            metrics_std={str(k): float(v) for k, v in stored["metrics_std"].items()},
+            records=[episode_record_from_dict(r) for r in stored["records"]])
+        name, meta = stored["data"], dict(stored["meta"])
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
+        raise CorruptFileError(f"{path} is not a complete evaluation file ({type(err).__name__}: {err}); "
+                               "delete it to evaluate again") from None
+    if name is None:
+        return evaluation, meta
+    if not isinstance(name, str) or Path(name).name != name:
+        raise CorruptFileError(f"{path} names an invalid data file {name!r}; delete it to evaluate again")
+    try:
+        data = load_transitions(path.parent / name)
+    except FileNotFoundError:
+        raise CorruptFileError(f"{path} names the data file {name}, which is missing; delete {path.name} "
+                               "to evaluate again") from None
+    if len(data) != evaluation.cbv_steps:
+        raise CorruptFileError(f"{path.parent / name} holds {len(data)} steps, {path.name} says "
+                               f"{evaluation.cbv_steps}; delete both to evaluate again")
+    return replace(evaluation, data=data), meta
+
+
+def load_evaluation(path: str | Path) -> Evaluation:
+    """The evaluation of :func:`read_evaluation` without its meta data."""
+    return read_evaluation(path)[0]
 
 
 def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers: int = 1, max_cbvs: int = 2,
@@ -148,10 +259,15 @@ def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
     """Run (or continue) a fine-tuning run; returns the results (also written to ``results.json``).
 
     Args:
-        before: a precomputed evaluation of the starting planner (same episodes and style), to skip it.
+        before: a precomputed evaluation of the starting planner (same episodes and style), to skip it;
+            its transitions stay with the caller (only its JSON part is written to ``output_dir``).
 
-    Writes to ``cfg.output_dir``: ``round_N.pt``, ``state.pt``, ``<method>.pt`` (the fine-tuned planner),
-    ``results.json`` and ``evaluation.pkl`` (the per-episode records before and after).
+    Writes to ``cfg.output_dir`` the files listed in the module docstring.
+
+    Raises:
+        ValueError: on resume, when the stored configuration differs from ``cfg`` in a field outside
+            :data:`RESUMABLE_FIELDS`, when it holds more rounds than ``cfg.rounds``, or when the run
+            state or an evaluation file is damaged beyond the fallback to ``state.prev.pt``.
     """
     pool = None
     if cfg.workers > 1:  # the worker processes start once and serve every collection of the run
@@ -168,8 +284,26 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool |
     torch.manual_seed(cfg.seed)
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
-    start_time = time.time()
+    start_time = time.monotonic()
+    config = _config_dict(cfg)
+    state, rotate = None, True
+    if cfg.resume:
+        state, rotate = _resume_state(out)
+        if state is not None:
+            check_resumable(state.config, config, out / STATE_FILE)
+            if state.rounds > cfg.rounds:
+                raise ValueError(f"cannot resume {out / STATE_FILE}: it holds {state.rounds} finished rounds, "
+                                 f"more than the {cfg.rounds} requested")
+    elapsed_before = 0.0 if state is None else state.elapsed_s
+
+    def elapsed_s() -> float:
+        return elapsed_before + time.monotonic() - start_time
+
     policy = _load_planner(cfg.checkpoint)
+    if not cfg.resume:  # a fresh run: no file of an earlier run in this folder may be taken for its own
+        for name in (STATE_FILE, PREVIOUS_STATE_FILE, BEFORE_FILE, data_path(BEFORE_FILE).name, AFTER_FILE,
+                     "results.json"):
+            (out / name).unlink(missing_ok=True)
     reference = _load_planner(cfg.checkpoint).scorer.eval().requires_grad_(False) if method.uses_reference else None
     value_head = ValueHead(policy.config.dim, method.value_hidden) if method.uses_value_head else None
     optimizer = torch.optim.AdamW(trainable_parameters(policy, method, value_head), lr=cfg.train.lr,
@@ -177,25 +311,26 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool |
     generator = torch.Generator().manual_seed(cfg.seed)
     collect_cfg = replace(cfg.collect, reward_style=method.reward_style, teacher_speed=method.teacher_speed)
     history: list[dict] = []
-    evaluations: dict[str, Evaluation] = {}
-    state_path = out / "state.pt"
-    if cfg.resume and state_path.exists():
-        state = torch.load(state_path, weights_only=False)
-        policy.load_state_dict(state["policy"])
+    if state is not None:
+        policy.load_state_dict(state.policy)
         if value_head is not None:
-            value_head.load_state_dict(state["value_head"])
-        optimizer.load_state_dict(state["optimizer"])
-        generator.set_state(state["generator"])
-        history = state["history"]
-        if (out / "evaluation.pkl").exists():
-            evaluations = pickle.loads((out / "evaluation.pkl").read_bytes())
+            value_head.load_state_dict(state.value_head)
+        optimizer.load_state_dict(state.optimizer)
+        generator.set_state(state.generator)
+        torch.set_rng_state(state.torch_rng)
+        history = list(state.history)
+    meta = {"run_config": config}
+    evaluations: dict[str, Evaluation] = {}
     if before is not None:  # given in memory, with its transitions (for the paired return)
         evaluations["before"] = before
-    if "before" not in evaluations and cfg.eval_episodes > 0:
-        evaluations["before"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool)
-        print(f"pre-trained: mean executed forward-simulation return "
-              f"{evaluations['before'].mean_executed_return:.3f}")
-    (out / "evaluation.pkl").write_bytes(pickle.dumps(evaluations))
+        save_evaluation(out / BEFORE_FILE, before, with_data=False, meta=meta)
+    elif cfg.eval_episodes > 0:
+        stored = _stored_before(out, config) if cfg.resume else None
+        if stored is None:
+            stored = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool)
+            save_evaluation(out / BEFORE_FILE, stored, meta=meta)
+        evaluations["before"] = stored
+        print(f"pre-trained: mean executed forward-simulation return {stored.mean_executed_return:.3f}")
 
     writer = None
     if cfg.logdir is not None:
@@ -222,33 +357,147 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool |
         _log_round(writer, record, round_index + 1)
         print(f"round {round_index + 1}: " + ", ".join(f"{k} {v:.4g}" for k, v in record.items() if isinstance(v, float)))
         policy.save(out / f"round_{round_index + 1}.pt", extra={"round": round_index + 1, "method": cfg.method})
-        torch.save({"policy": policy.state_dict(), "value_head": None if value_head is None else value_head.state_dict(),
-                    "optimizer": optimizer.state_dict(), "generator": generator.get_state(), "history": history,
-                    "config": _config_dict(cfg)}, state_path)
+        state = RunState(policy=policy.state_dict(),
+                         value_head=None if value_head is None else value_head.state_dict(),
+                         optimizer=optimizer.state_dict(), generator=generator.get_state(),
+                         torch_rng=torch.get_rng_state(), history=history, config=config, elapsed_s=elapsed_s())
+        _write_state(out, state, rotate)
+        rotate = True
     if writer is not None:
         writer.close()
 
     if cfg.eval_episodes > 0:
         evaluations["after"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool)
-        (out / "evaluation.pkl").write_bytes(pickle.dumps(evaluations))
+        save_evaluation(out / AFTER_FILE, evaluations["after"], with_data=False, meta=meta)
     paired = None
     if "before" in evaluations and evaluations["before"].data is not None and not method.train_generator:
         paired = paired_return(policy, evaluations["before"].data)
-    policy.save(out / f"{cfg.method}.pt", extra={"config": _config_dict(cfg)})
-    results = {"config": _config_dict(cfg), "method_config": method.to_dict(), "rounds": history,
-               **{k: v.to_dict() for k, v in evaluations.items()}, "minutes": (time.time() - start_time) / 60}
+    policy.save(out / f"{cfg.method}.pt", extra={"config": config})
+    results = {"config": config, "method_config": method.to_dict(), "rounds": history,
+               **{k: v.to_dict() for k, v in evaluations.items()}, "minutes": elapsed_s() / 60}
     if paired is not None and "after" in results:
         results["after"]["paired_return"] = paired
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
+    atomic_write_json(out / "results.json", results, indent=2, default=float)
     return results
 
 
 def _config_dict(cfg: FinetuneConfig) -> dict:
+    """The configuration as JSON values (``collect.env_overrides`` left out: it may hold objects)."""
     d = asdict(cfg)
     d["collect"].pop("env_overrides", None)
-    return d
+    return json.loads(canonical_json(d))
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """Nested dicts as ``{"train.lr": ...}``."""
+    flat: dict[str, Any] = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def config_differences(stored: dict, requested: dict) -> list[str]:
+    """``"field: stored X, requested Y"`` for every field (dotted for nested ones) that differs between
+    two configuration dicts, leaving out :data:`RESUMABLE_FIELDS`."""
+    a, b = _flatten(stored), _flatten(requested)
+    absent = "<absent>"
+    return [f"{key}: stored {a.get(key, absent)!r}, requested {b.get(key, absent)!r}"
+            for key in sorted(set(a) | set(b))
+            if key.split(".")[0] not in RESUMABLE_FIELDS and a.get(key, absent) != b.get(key, absent)]
+
+
+def check_resumable(stored: Any, requested: dict, source: Path) -> None:
+    """Raise a ``ValueError`` naming every field of ``requested`` that differs from the configuration
+    stored in ``source`` (other than :data:`RESUMABLE_FIELDS`)."""
+    if not isinstance(stored, dict):
+        raise CorruptFileError(f"cannot resume from {source}: it holds no run configuration")
+    differences = config_differences(stored, requested)
+    if differences:
+        raise ValueError(f"cannot resume from {source}: it belongs to a run with another configuration ("
+                         + "; ".join(differences) + "). Resume with the stored values, or use another "
+                         "output_dir (resume=False starts that folder afresh).")
+
+
+def _resume_state(out: Path) -> tuple[RunState | None, bool]:
+    """The run state to continue from (None: nothing to resume) and whether the next state written may
+    first copy the current ``state.pt`` to ``state.prev.pt`` (False after a fallback: that file is damaged).
+
+    A missing or damaged ``state.pt`` falls back to ``state.prev.pt`` with a warning.
+
+    Raises:
+        CorruptFileError: neither state file can be read (the message says how to restart).
+    """
+    current, previous = out / STATE_FILE, out / PREVIOUS_STATE_FILE
+    problem = None
+    if current.exists():
+        try:
+            return load_run_state(current), True
+        except CorruptFileError as err:
+            problem = str(err)
+    if previous.exists():
+        try:
+            state = load_run_state(previous)
+        except CorruptFileError as err:
+            problem = f"{problem or f'{current} is missing'}; {err}"
+        else:
+            warnings.warn(f"{problem or f'{current} is missing'}; resuming from {previous} (after round "
+                          f"{state.rounds}): round {state.rounds + 1} runs again", stacklevel=3)
+            return state, False
+    if problem is None:
+        return None, True
+    last = _last_intact_round(out)
+    hint = "" if last is None else (f", or start a new run in another output_dir from the planner of the last "
+                                    f"intact round (checkpoint='{last}'; the optimizer state is not kept)")
+    damaged = " and ".join(p.name for p in (current, previous) if p.exists())
+    raise CorruptFileError(f"cannot resume in {out}: {problem}. Delete {damaged} (or run without resume) to "
+                           f"restart the run from its first round{hint}.")
+
+
+def _last_intact_round(out: Path) -> Path | None:
+    """The ``round_N.pt`` of the highest ``N`` that loads (checksum verified), or None."""
+    rounds = sorted((p for p in out.glob("round_*.pt") if p.stem[len("round_"):].isdigit()),
+                    key=lambda p: int(p.stem[len("round_"):]), reverse=True)
+    for path in rounds:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                PlutoPolicy.load(path)
+        except ValueError:
+            continue
+        return path
+    return None
+
+
+def _write_state(out: Path, state: RunState, rotate: bool) -> None:
+    """Write ``state.pt`` atomically; with ``rotate``, the current one is first copied (atomically) to
+    ``state.prev.pt``, so that at every moment both files are complete."""
+    current = out / STATE_FILE
+    if rotate and current.exists():
+        with atomic_path(out / PREVIOUS_STATE_FILE) as temporary:
+            shutil.copyfile(current, temporary)
+    save_run_state(current, state)
+
+
+def _stored_before(out: Path, config: dict) -> Evaluation | None:
+    """The evaluation before of an earlier part of this run, when it has its transitions.
+
+    Raises:
+        ValueError: the file belongs to a run with another configuration, or is damaged.
+    """
+    path = out / BEFORE_FILE
+    if not path.exists():
+        return None
+    evaluation, meta = read_evaluation(path)
+    check_resumable(meta.get("run_config"), config, path)
+    return evaluation if evaluation.data is not None else None
 
 
 def load_evaluations(output_dir: str | Path) -> dict[str, Evaluation]:
-    """The ``before`` / ``after`` evaluations a run wrote (with their per-episode records)."""
-    return pickle.loads((Path(output_dir) / "evaluation.pkl").read_bytes())
+    """The ``before`` / ``after`` evaluations a run wrote (with their per-episode records, and the
+    transitions of ``before`` where they were stored)."""
+    out = Path(output_dir)
+    return {key: load_evaluation(out / name) for key, name in (("before", BEFORE_FILE), ("after", AFTER_FILE))
+            if (out / name).exists()}

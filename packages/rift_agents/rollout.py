@@ -14,6 +14,7 @@ step belongs to.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,7 @@ from rift_agents.batch import PlannerBatch, collate, concat_batches, to_actions
 from rift_agents.losses import group_advantages
 from rift_agents.planner.model import PlutoPolicy
 from rift_agents.returns import path_speed
+from rift_agents.run_state import CorruptFileError, load_tensor_file, save_tensor_file
 from rift_agents.workers import Plan, RunnerConfig, RunnerPool
 
 
@@ -76,6 +78,40 @@ class Transitions:
     def executed_returns(self) -> torch.Tensor:
         """``(N,)`` forward-simulation return of the executed candidate."""
         return self.returns.gather(1, self.executed[:, None]).squeeze(1)
+
+
+TRANSITIONS_KIND = "transitions"
+
+
+def save_transitions(path: str | Path, data: Transitions) -> None:
+    """Write ``data`` as a checksummed tensor file (:mod:`rift_agents.run_state`), atomically; the
+    stored observations, when there are any, as ``observations/<field>``."""
+    tensors = {f.name: getattr(data, f.name) for f in fields(Transitions) if f.name != "observations"}
+    if data.observations is not None:
+        tensors.update({f"observations/{f.name}": getattr(data.observations, f.name)
+                        for f in fields(PlannerBatch)})
+    save_tensor_file(path, TRANSITIONS_KIND, {"steps": len(data)}, tensors)
+
+
+def load_transitions(path: str | Path) -> Transitions:
+    """Read transitions written by :func:`save_transitions` (checksum verified, nothing unpickled).
+
+    Raises:
+        FileNotFoundError: no such file.
+        CorruptFileError: (a ``ValueError``) the file is damaged, modified or holds other data.
+    """
+    meta, tensors = load_tensor_file(path, TRANSITIONS_KIND)
+    names = [f.name for f in fields(Transitions) if f.name != "observations"]
+    observation_names = [f"observations/{f.name}" for f in fields(PlannerBatch)]
+    has_observations = any(k.startswith("observations/") for k in tensors)
+    missing = [k for k in names + (observation_names if has_observations else []) if k not in tensors]
+    if missing or any(tensors[k].shape[:1] != (meta.get("steps"),) for k in names if k in tensors):
+        raise CorruptFileError(f"{path} does not hold complete transitions of {meta.get('steps')} steps "
+                               f"(missing {missing})")
+    observations = None
+    if has_observations:
+        observations = PlannerBatch(**{k.removeprefix("observations/"): tensors[k] for k in observation_names})
+    return Transitions(**{k: tensors[k] for k in names}, observations=observations)
 
 
 @dataclass(frozen=True)

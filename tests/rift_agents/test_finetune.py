@@ -10,6 +10,7 @@ from rift_agents.finetune import FinetuneConfig, finetune, training_seeds
 from rift_agents.losses import rift_loss
 from rift_agents.methods import METHODS, MethodConfig, get_method
 from rift_agents.rollout import collect
+from rift_agents.run_state import load_run_state
 from rift_agents.trainer import TrainConfig, ValueHead, round_lr, schedule, trainable_parameters, update
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
@@ -144,13 +145,12 @@ def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(tmp_path, na
     full = finetune(dataclasses.replace(base, output_dir=str(tmp_path / "full")))
     finetune(dataclasses.replace(base, rounds=1, output_dir=str(tmp_path / "cut")))
     resumed = finetune(dataclasses.replace(base, output_dir=str(tmp_path / "cut"), resume=True))
-    a = torch.load(tmp_path / "full" / "state.pt", weights_only=False)
-    b = torch.load(tmp_path / "cut" / "state.pt", weights_only=False)
-    for key in a["policy"]:
-        assert torch.equal(a["policy"][key], b["policy"][key]), key
+    a, b = load_run_state(tmp_path / "full" / "state.pt"), load_run_state(tmp_path / "cut" / "state.pt")
+    for key in a.policy:
+        assert torch.equal(a.policy[key], b.policy[key]), key
     if name == "ppo":
-        for key in a["value_head"]:
-            assert torch.equal(a["value_head"][key], b["value_head"][key]), key
+        for key in a.value_head:
+            assert torch.equal(a.value_head[key], b.value_head[key]), key
     assert [r["loss"] for r in full["rounds"]] == [r["loss"] for r in resumed["rounds"]]
 
 

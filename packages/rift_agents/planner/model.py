@@ -9,6 +9,7 @@ logit per candidate; the policy is the softmax over the valid candidates. Fine-t
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +19,8 @@ from torch import nn
 from rift_agents.batch import PlannerBatch
 from rift_agents.config import PlannerConfig
 from rift_agents.planner.layers import AgentEncoder, DecoderLayer, FourierEmbedding, PointNet
+from rift_agents.run_state import CorruptFileError, canonical_json, read_torch_file, tensors_sha256
+from rift_env.io import atomic_path
 
 MAP_POINT_FEATURES = 9
 LINE_POINT_FEATURES = 6
@@ -47,6 +50,11 @@ class PlannerOutput:
 
 def heading_of(cos_sin: torch.Tensor) -> torch.Tensor:
     return torch.atan2(cos_sin[..., 1], cos_sin[..., 0])
+
+
+def _checkpoint_sha256(config: dict, extra: dict, state_dict: dict[str, torch.Tensor]) -> str:
+    """The checksum of a planner checkpoint (:meth:`PlutoPolicy.save`)."""
+    return tensors_sha256(canonical_json({"config": config, "extra": extra}), state_dict)
 
 
 class Generator(nn.Module):
@@ -181,16 +189,59 @@ class PlutoPolicy(nn.Module):
 
     # --- checkpoints ------------------------------------------------------------------------------
     def save(self, path: str | Path, extra: dict | None = None) -> None:
-        """Save weights and config (and ``extra`` metadata) to ``path``."""
-        torch.save({"config": self.config.to_dict(), "state_dict": self.state_dict(), "extra": extra or {}}, path)
+        """Save weights, config and ``extra`` metadata (JSON values) to ``path``, atomically, with a
+        SHA-256 checksum over the config and ``extra`` (canonical JSON) and every tensor (name, dtype,
+        shape and bytes, in name order) that :meth:`load` verifies.
+
+        Raises:
+            TypeError: ``extra`` holds values that are not JSON values.
+        """
+        config, extra = self.config.to_dict(), dict(extra or {})
+        state_dict = self.state_dict()
+        checkpoint = {"config": config, "state_dict": state_dict, "extra": extra,
+                      "sha256": _checkpoint_sha256(config, extra, state_dict)}
+        with atomic_path(path) as temporary:
+            torch.save(checkpoint, temporary)
 
     @classmethod
     def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> PlutoPolicy:
-        """Build the planner from a checkpoint's own config and load its weights (eval mode)."""
-        data = torch.load(path, map_location=map_location, weights_only=True)
-        policy = cls(PlannerConfig.from_dict(data["config"]))
-        policy.load_state_dict(data["state_dict"])
-        policy.checkpoint_extra = data.get("extra", {})
+        """Build the planner from a checkpoint's own config and load its weights (eval mode).
+
+        A checkpoint without a checksum (written before checksums existed) loads with a warning; save
+        it again to add one.
+
+        Raises:
+            FileNotFoundError: no such file.
+            ValueError: (:class:`~rift_agents.run_state.CorruptFileError`) naming the file, when it is not
+                a checkpoint at all (empty, truncated, random bytes, other objects), lacks keys, fails its
+                checksum (corrupted or modified), holds non-finite weights, or weights that do not fit
+                its config.
+        """
+        data = read_torch_file(path, "planner checkpoint", map_location)
+        missing = [k for k in ("config", "state_dict") if not isinstance(data, dict) or k not in data]
+        if missing:
+            raise CorruptFileError(f"{path} is not a planner checkpoint: it lacks the keys {missing}")
+        config, state_dict, extra = data["config"], data["state_dict"], data.get("extra", {})
+        if not isinstance(config, dict) or not isinstance(extra, dict) or not isinstance(state_dict, dict) \
+                or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state_dict.items()):
+            raise CorruptFileError(f"{path} is not a planner checkpoint: config and extra must be dicts and "
+                                   "state_dict a dict of named tensors")
+        if "sha256" not in data:
+            warnings.warn(f"{path} has no checksum (written by an older version), so its integrity cannot be "
+                          "checked; load and save it again to add one", stacklevel=2)
+        elif data["sha256"] != _checkpoint_sha256(config, extra, state_dict):
+            raise CorruptFileError(f"{path} fails its SHA-256 checksum: the checkpoint is corrupted or modified")
+        bad = [k for k, v in state_dict.items() if (v.is_floating_point() or v.is_complex())
+               and not bool(torch.isfinite(v).all())]
+        if bad:
+            raise CorruptFileError(f"{path} holds non-finite weights (NaN or inf) in {bad[:5]}"
+                                   + (f" and {len(bad) - 5} more tensors" if len(bad) > 5 else ""))
+        try:
+            policy = cls(PlannerConfig.from_dict(config))
+            policy.load_state_dict(state_dict)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise CorruptFileError(f"{path}: its weights do not fit its config ({err})") from None
+        policy.checkpoint_extra = extra
         return policy.eval()
 
     @classmethod

@@ -34,7 +34,7 @@ the recorder through it): see its docstring for the hook the simulation should c
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -486,3 +486,62 @@ def summarize(records: MetricsRecorder | EpisodeRecord | Iterable[MetricsRecorde
         max_samples: cap on the samples of those statistics.
     """
     return describe(records, rng, max_samples).mean
+
+
+# --- JSON codec of episode records -----------------------------------------------------------------
+def _json_float(value: float) -> float | str:
+    """A float as a JSON value; NaN and infinities as the strings ``"NaN"``, ``"Infinity"`` and
+    ``"-Infinity"``, which ``float()`` reads back (strict JSON has no such numbers)."""
+    value = float(value)
+    if np.isfinite(value):
+        return value
+    return "NaN" if np.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+
+
+def _array_to_json(array: np.ndarray) -> dict[str, object]:
+    if array.dtype.kind not in "biuf":
+        raise TypeError(f"cannot encode an array of dtype {array.dtype} as JSON")
+    values = array.ravel().tolist()
+    if array.dtype.kind == "f":
+        values = [_json_float(v) for v in values]
+    return {"dtype": array.dtype.name, "shape": list(array.shape), "values": values}
+
+
+def _array_from_json(data: dict[str, object]) -> np.ndarray:
+    dtype = np.dtype(str(data["dtype"]))
+    values = [float(v) for v in data["values"]] if dtype.kind == "f" else data["values"]
+    return np.array(values, dtype=dtype).reshape([int(n) for n in data["shape"]])
+
+
+_SCALAR_CODECS = {"int": (int, int), "float": (_json_float, float), "bool": (bool, bool), "str": (str, str),
+                  "str | None": (lambda v: v, lambda v: None if v is None else str(v))}
+"""Annotation of an :class:`EpisodeRecord` scalar field -> (encoder, decoder)."""
+
+
+def episode_record_to_dict(record: EpisodeRecord) -> dict[str, object]:
+    """Every field of ``record`` as JSON values: arrays as ``{"dtype", "shape", "values"}``, non-finite
+    floats as strings. :func:`episode_record_from_dict` restores the record exactly (same dtypes,
+    shapes and values, NaN included; numpy scalars become the equal Python scalars)."""
+    out: dict[str, object] = {}
+    for f in fields(EpisodeRecord):
+        value = getattr(record, f.name)
+        out[f.name] = _array_to_json(np.asarray(value)) if f.type == "np.ndarray" else _SCALAR_CODECS[f.type][0](value)
+    return out
+
+
+def episode_record_from_dict(data: dict[str, object]) -> EpisodeRecord:
+    """The record that :func:`episode_record_to_dict` encoded.
+
+    Raises:
+        ValueError: fields are missing or unknown, or a value cannot be decoded.
+    """
+    names = [f.name for f in fields(EpisodeRecord)]
+    missing, unknown = [n for n in names if n not in data], sorted(set(data) - set(names))
+    if missing or unknown:
+        raise ValueError(f"not an episode record: missing fields {missing}, unknown fields {unknown}")
+    try:
+        values = {f.name: _array_from_json(data[f.name]) if f.type == "np.ndarray"
+                  else _SCALAR_CODECS[f.type][1](data[f.name]) for f in fields(EpisodeRecord)}
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"not an episode record: {type(err).__name__}: {err}") from None
+    return EpisodeRecord(**values)
