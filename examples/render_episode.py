@@ -1,4 +1,4 @@
-"""Render one seeded RIFT Intersection episode to a video.
+"""Render one seeded RIFT episode of any scenario to a video.
 
 Every CBV of the PettingZoo env is driven by :class:`rift_env.ReferenceLineFollower`; one frame is
 taken right after ``reset()`` and one after every ``step()``. The AV is red, CBVs purple, BVs blue; a
@@ -11,6 +11,7 @@ so the video shows the stretches of the scenario in which at least one CBV acts.
 Usage::
 
     python examples/render_episode.py --seed 0                      # outputs/episode_seed0.mp4
+    python examples/render_episode.py --scenario merge --seed 1     # outputs/merge_seed1.mp4
     python examples/render_episode.py --seed 3 --output outputs/ep3.gif --frame outputs/ep3.png
 
 Headless rendering works as long as ``SDL_VIDEODRIVER`` is unset (with ``dummy`` frames are black).
@@ -31,10 +32,12 @@ import rift_env
 
 @dataclass(frozen=True)
 class Args:
+    scenario: str = "intersection"
+    """a registered scenario (``rift_env.scenario.SCENARIOS``) or ``highway-env:ENV_ID``"""
     seed: int = 0
     """seed of the episode (``env.reset(seed=...)``)"""
     output: str | None = None
-    """path of the video: ``.mp4`` (imageio-ffmpeg) or ``.gif``; default ``outputs/episode_seed<seed>.mp4``"""
+    """path of the video: ``.mp4`` (imageio-ffmpeg) or ``.gif``; default ``outputs/episode_seed<seed>.mp4`` (``outputs/<scenario>_seed<seed>.mp4`` for other scenarios)"""
     max_steps: int = 400
     """at most this many ``env.step()`` calls"""
     fps: int = 10
@@ -74,13 +77,14 @@ def representative_frame(has_cbv: list[bool]) -> int:
 
 
 def main(args: Args) -> dict:
-    output = Path(args.output if args.output is not None else f"outputs/episode_seed{args.seed}.mp4")
+    prefix = "episode" if args.scenario == "intersection" else args.scenario.replace(":", "_")
+    output = Path(args.output if args.output is not None else f"outputs/{prefix}_seed{args.seed}.mp4")
     if output.suffix.lower() not in (".mp4", ".gif"):
         raise ValueError(f"--output must end in .mp4 or .gif, got {str(output)!r}")
     output.parent.mkdir(parents=True, exist_ok=True)
 
-    env = rift_env.parallel_env(render_mode="rgb_array")
-    policy = rift_env.ReferenceLineFollower()
+    env = rift_env.parallel_env(scenario=args.scenario, render_mode="rgb_array")
+    policy = rift_env.ReferenceLineFollower(target_speed=env.sim.scenario.cruise_speed)
     start = time.time()
     obs, infos = env.reset(seed=args.seed)
     frames, has_cbv = [env.render()], [bool(env.sim.world.cbvs)]

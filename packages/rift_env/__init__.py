@@ -8,12 +8,15 @@ policy. Two views of the same simulation:
   agents are the CBVs;
 * ``gymnasium.make("RIFT-Intersection-v0", **overrides)``: one CBV's life as a Gymnasium episode.
 
+Scenarios (:data:`SCENARIOS`): ``intersection``, ``highway``, ``merge``, any road of highway-env's own
+environments as ``"highway-env:ENV_ID"``, and users' own through :func:`rift_env.scenario.register`.
+
 This package never imports torch.
 """
 
 from __future__ import annotations
 
-from rift_env import metrics  # noqa: E402  (after the envs: the recorder reads RiftSimulation)
+from rift_env import metrics, scenario  # noqa: E402  (after the envs: the recorder reads RiftSimulation)
 from rift_env.config import ACTION_TYPES, SCENARIOS, EnvConfig, IntersectionConfig, make_config
 from rift_env.envs.core import NoCBVSelectedError
 from rift_env.envs.parallel import RiftParallelEnv, parallel_env
@@ -42,4 +45,5 @@ __all__ = [
     "make_config",
     "metrics",
     "parallel_env",
+    "scenario",
 ]

@@ -10,14 +10,11 @@ an executable trajectory; the mask marks them as not distinct.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from rift_env.policies import interpolate_polyline
-
-CandidateGenerator = Callable[[dict], tuple[np.ndarray, np.ndarray]]
 
 
 def speed_profile(v0: float, target: float, steps: int, dt: float, accel: float, decel: float) -> np.ndarray:

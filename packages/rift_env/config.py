@@ -1,10 +1,12 @@
 """Configuration of the RIFT environments.
 
-Two frozen dataclasses: :class:`IntersectionConfig` describes the road geometry of the Intersection
-scenario, :class:`EnvConfig` everything else (traffic, CBV selection, observations, actions, episode
-end). Both validate in ``__post_init__`` and raise :class:`ValueError` naming the field and the allowed
-values. Build them with keyword overrides through :func:`make_config`, which routes each keyword to the
-dataclass that owns it and rejects unknown names with the list of valid ones.
+:class:`EnvConfig` describes everything about a RIFT environment (traffic, CBV selection, observations,
+actions, reward) except the road, which is the chosen scenario's own frozen config
+(``scenario_config``, e.g. :class:`~rift_env.scenario.intersection.IntersectionConfig`; it also holds
+the episode length and the AV's start). Both validate in ``__post_init__`` and raise
+:class:`ValueError` naming the field and the allowed values. Build them with keyword overrides through
+:func:`make_config`, which routes each keyword to the dataclass that owns it for the chosen scenario
+and rejects unknown names with the list of valid ones.
 """
 
 from __future__ import annotations
@@ -12,76 +14,26 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import numbers
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
+
+from rift_env.scenario import SCENARIOS, ScenarioConfig, check_scenario_config, scenario_spec
+from rift_env.scenario.intersection import IntersectionConfig
+from rift_env.validation import (
+    check_callable,
+    check_choice,
+    check_int,
+    check_interval,
+    check_range,
+    store_field,
+)
 
 ACTION_TYPES = ("trajectory", "candidates", "continuous")
 AV_ACTION_TYPES = ("trajectory", "continuous")
-SCENARIOS = ("intersection",)
 OBSERVATION_LAYOUTS = ("nested", "flat")
 TRAJECTORY_CHANNELS = (2, 6)
 REWARD_STYLES = ("normal", "aggressive")
-
-
-def _as_float(name: str, value: Any) -> float:
-    """``value`` as a finite Python float; any real number (``int``, ``float``, numpy scalars) but bool."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a finite real number, got {value!r} ({type(value).__name__})")
-    try:
-        out = float(value)
-    except (OverflowError, ValueError, TypeError):
-        out = math.inf
-    if not math.isfinite(out):
-        shown = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:37]}..."
-        raise ValueError(f"{name} must be a finite real number, got {shown}")
-    return out
-
-
-def _check_range(name: str, value: Any, low: float | None = None, high: float | None = None,
-                 *, low_open: bool = False) -> float:
-    """Check a real number against ``[low, high]`` (``(low, high]`` with ``low_open``); return it as float."""
-    x = _as_float(name, value)
-    if low is not None and (x < low or (low_open and x == low)):
-        bound = f"> {low}" if low_open else f">= {low}"
-        raise ValueError(f"{name} must be {bound}, got {value!r}")
-    if high is not None and x > high:
-        raise ValueError(f"{name} must be <= {high}, got {value!r}")
-    return x
-
-
-def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
-    """Check an integer (``int`` or a numpy integer, not bool, not a float such as ``2.0``) against
-    ``[low, high]``; return it as a Python int."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
-    x = int(value)
-    if x < low or (high is not None and x > high):
-        allowed = f"in [{low}, {high}]" if high is not None else f">= {low}"
-        raise ValueError(f"{name} must be an integer {allowed}, got {x}")
-    return x
-
-
-def _check_interval(name: str, value: Any, low: float, high: float | None = None) -> tuple[float, float]:
-    """Check a ``(low, high)`` pair of real numbers within ``[low, high]``; return it as a tuple of floats."""
-    if not (isinstance(value, (tuple, list)) and len(value) == 2):
-        raise ValueError(f"{name} must be a (low, high) pair, got {value!r}")
-    pair = (_check_range(f"{name}[0]", value[0], low, high), _check_range(f"{name}[1]", value[1], low, high))
-    if pair[0] > pair[1]:
-        raise ValueError(f"{name} must satisfy low <= high, got {value!r}")
-    return pair
-
-
-def _check_choice(name: str, value: Any, choices: tuple) -> Any:
-    """Check that ``value`` is one of ``choices`` (same type: ``2.0`` is not the integer choice ``2``)."""
-    for choice in choices:
-        if type(choice) is str and isinstance(value, str) and value == choice:
-            return choice
-        if type(choice) is int and isinstance(value, numbers.Integral) and not isinstance(value, bool) \
-                and int(value) == choice:
-            return choice
-    raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
 
 
 def _check_scenario_name(value: Any) -> None:
@@ -89,58 +41,18 @@ def _check_scenario_name(value: Any) -> None:
         raise ValueError(f"scenario must be a scenario name (str), got {value!r} ({type(value).__name__})")
 
 
-def _check_callable(name: str, value: Any) -> None:
-    if value is not None and not callable(value):
-        raise ValueError(f"{name} must be a callable or None, got {value!r}")
-
-
-def _normalise(obj: Any, name: str, value: Any) -> None:
-    """Store a checked value on a frozen dataclass (plain Python types only)."""
-    object.__setattr__(obj, name, value)
-
-
-@dataclass(frozen=True)
-class IntersectionConfig:
-    """Geometry of the 4-way, two-lanes-per-direction Intersection scenario."""
-
-    lane_width: float = 4.0
-    """Width of every lane [m]."""
-    approach_length: float = 150.0
-    """Length of each approach and exit road [m] (>= 10 s of driving at ``speed_limit``)."""
-    right_turn_radius: float = 10.0
-    """Radius of the right-turn arcs, from the outer lane [m]."""
-    speed_limit: float = 13.9
-    """Speed limit on approaches, exits and straight movements [m/s] (50 km/h)."""
-    left_turn_speed_limit: float = 9.0
-    """Speed limit on the left-turn arcs [m/s]."""
-    right_turn_speed_limit: float = 7.0
-    """Speed limit on the right-turn arcs [m/s]."""
-
-    def __post_init__(self) -> None:
-        set_ = functools.partial(_normalise, self)
-        set_("lane_width", _check_range("lane_width", self.lane_width, 2.0, 6.0))
-        set_("right_turn_radius", _check_range("right_turn_radius", self.right_turn_radius, 4.0, 50.0))
-        set_("speed_limit", _check_range("speed_limit", self.speed_limit, 1.0, 40.0))
-        set_("left_turn_speed_limit", _check_range("left_turn_speed_limit", self.left_turn_speed_limit, 1.0, 40.0))
-        set_("right_turn_speed_limit", _check_range("right_turn_speed_limit", self.right_turn_speed_limit, 1.0, 40.0))
-        set_("approach_length", _check_range("approach_length", self.approach_length, 10.0 * self.speed_limit,
-                                             2000.0))
-
-
 @dataclass(frozen=True)
 class EnvConfig:
     """Everything about a RIFT environment except the road geometry."""
 
     scenario: str = "intersection"
-    """Scenario name; one of :data:`SCENARIOS`."""
-    scenario_config: IntersectionConfig = field(default_factory=IntersectionConfig)
-    """Road geometry of the scenario."""
+    """Scenario name: a key of :data:`rift_env.scenario.SCENARIOS` or ``"highway-env:ENV_ID"``."""
+    scenario_config: ScenarioConfig | None = None
+    """The scenario's own config (road geometry, episode length, AV start); None: its default."""
 
     # --- time and episode end -------------------------------------------------------------------
     dt: float = 0.1
     """Simulation, policy and trajectory time step [s]."""
-    episode_duration_s: float = 40.0
-    """A scenario ends after this much simulated time [s]."""
     blocked_speed: float = 0.1
     """The AV counts as blocked below this speed [m/s] ..."""
     blocked_duration_s: float = 3.0
@@ -149,8 +61,6 @@ class EnvConfig:
     # --- traffic ----------------------------------------------------------------------------------
     num_vehicles: int = 24
     """Background vehicles (BVs and CBVs) kept on the road; new ones enter at the entrances."""
-    av_spawn_range: tuple[float, float] = (20.0, 50.0)
-    """Longitudinal position of the AV on its approach at reset [m]."""
     bv_speed_factor: tuple[float, float] = (0.8, 1.1)
     """Per-BV desired speed as a factor of the lane speed limit (uniform range)."""
     bv_time_headway: tuple[float, float] = (1.0, 2.0)
@@ -240,62 +150,64 @@ class EnvConfig:
     """Driving style of the state-wise reward model: "normal" or "aggressive"."""
 
     def __post_init__(self) -> None:
-        set_ = functools.partial(_normalise, self)
+        set_ = functools.partial(store_field, self)
         _check_scenario_name(self.scenario)
-        set_("scenario", _check_choice("scenario", self.scenario, SCENARIOS))
-        if not isinstance(self.scenario_config, IntersectionConfig):
-            raise ValueError(f"scenario_config must be an IntersectionConfig, got {self.scenario_config!r}")
-        set_("dt", _check_range("dt", self.dt, 0.01, 0.5))
-        set_("episode_duration_s", _check_range("episode_duration_s", self.episode_duration_s, 1.0, 3600.0))
-        set_("blocked_speed", _check_range("blocked_speed", self.blocked_speed, 0.0))
-        set_("blocked_duration_s", _check_range("blocked_duration_s", self.blocked_duration_s, 0.0))
-        set_("num_vehicles", _check_int("num_vehicles", self.num_vehicles, 0, 200))
-        set_("av_spawn_range", _check_interval("av_spawn_range", self.av_spawn_range, 0.0,
-                                               self.scenario_config.approach_length - 10.0))
-        set_("bv_speed_factor", _check_interval("bv_speed_factor", self.bv_speed_factor, 0.1, 2.0))
-        set_("bv_time_headway", _check_interval("bv_time_headway", self.bv_time_headway, 0.3, 5.0))
-        set_("bv_politeness", _check_interval("bv_politeness", self.bv_politeness, 0.0, 1.0))
-        set_("spawn_min_gap", _check_range("spawn_min_gap", self.spawn_min_gap, 6.0, 200.0))
-        set_("max_vehicle_ids", _check_int("max_vehicle_ids", self.max_vehicle_ids, self.num_vehicles + 2, 100_000))
-        set_("max_cbvs", _check_int("max_cbvs", self.max_cbvs, 1, 16))
-        set_("cbv_selection_interval", _check_int("cbv_selection_interval", self.cbv_selection_interval, 1))
-        set_("cbv_warmup_s", _check_range("cbv_warmup_s", self.cbv_warmup_s, 0.0))
-        set_("cbv_distance_range", _check_interval("cbv_distance_range", self.cbv_distance_range, 0.0))
-        set_("interaction_horizon", _check_range("interaction_horizon", self.interaction_horizon, 1.0))
-        set_("interaction_spacing", _check_range("interaction_spacing", self.interaction_spacing, 0.1))
-        set_("interaction_max_distance", _check_range("interaction_max_distance", self.interaction_max_distance, 1.0))
-        set_("interaction_cone_deg", _check_range("interaction_cone_deg", self.interaction_cone_deg, 0.0, 180.0))
-        set_("delta", _check_range("delta", self.delta, 0.0, low_open=True))
-        set_("cbv_route_length", _check_range("cbv_route_length", self.cbv_route_length, 10.0))
-        set_("max_agents", _check_int("max_agents", self.max_agents, 1, 256))
-        set_("history_frames", _check_int("history_frames", self.history_frames, 1, 200))
-        set_("neighbour_radius", _check_range("neighbour_radius", self.neighbour_radius, 1.0))
-        set_("max_polylines", _check_int("max_polylines", self.max_polylines, 1, 1024))
-        set_("polyline_points", _check_int("polyline_points", self.polyline_points, 2, 200))
-        set_("polyline_length", _check_range("polyline_length", self.polyline_length, 1.0))
-        set_("map_radius", _check_range("map_radius", self.map_radius, 1.0))
-        set_("max_reference_lines", _check_int("max_reference_lines", self.max_reference_lines, 1, 16))
-        set_("reference_line_points", _check_int("reference_line_points", self.reference_line_points, 2, 1000))
-        set_("reference_line_spacing", _check_range("reference_line_spacing", self.reference_line_spacing, 0.1, 10.0))
-        set_("reference_line_merge_distance", _check_range("reference_line_merge_distance",
+        if self.scenario_config is None:
+            set_("scenario_config", scenario_spec(self.scenario).default_config())
+        check_scenario_config(self.scenario, self.scenario_config)
+        set_("dt", check_range("dt", self.dt, 0.01, 0.5))
+        set_("blocked_speed", check_range("blocked_speed", self.blocked_speed, 0.0))
+        set_("blocked_duration_s", check_range("blocked_duration_s", self.blocked_duration_s, 0.0))
+        set_("num_vehicles", check_int("num_vehicles", self.num_vehicles, 0, 200))
+        set_("bv_speed_factor", check_interval("bv_speed_factor", self.bv_speed_factor, 0.1, 2.0))
+        set_("bv_time_headway", check_interval("bv_time_headway", self.bv_time_headway, 0.3, 5.0))
+        set_("bv_politeness", check_interval("bv_politeness", self.bv_politeness, 0.0, 1.0))
+        set_("spawn_min_gap", check_range("spawn_min_gap", self.spawn_min_gap, 6.0, 200.0))
+        set_("max_vehicle_ids", check_int("max_vehicle_ids", self.max_vehicle_ids, self.num_vehicles + 2, 100_000))
+        set_("max_cbvs", check_int("max_cbvs", self.max_cbvs, 1, 16))
+        set_("cbv_selection_interval", check_int("cbv_selection_interval", self.cbv_selection_interval, 1))
+        set_("cbv_warmup_s", check_range("cbv_warmup_s", self.cbv_warmup_s, 0.0))
+        set_("cbv_distance_range", check_interval("cbv_distance_range", self.cbv_distance_range, 0.0))
+        set_("interaction_horizon", check_range("interaction_horizon", self.interaction_horizon, 1.0))
+        set_("interaction_spacing", check_range("interaction_spacing", self.interaction_spacing, 0.1))
+        set_("interaction_max_distance", check_range("interaction_max_distance", self.interaction_max_distance, 1.0))
+        set_("interaction_cone_deg", check_range("interaction_cone_deg", self.interaction_cone_deg, 0.0, 180.0))
+        set_("delta", check_range("delta", self.delta, 0.0, low_open=True))
+        set_("cbv_route_length", check_range("cbv_route_length", self.cbv_route_length, 10.0))
+        set_("max_agents", check_int("max_agents", self.max_agents, 1, 256))
+        set_("history_frames", check_int("history_frames", self.history_frames, 1, 200))
+        set_("neighbour_radius", check_range("neighbour_radius", self.neighbour_radius, 1.0))
+        set_("max_polylines", check_int("max_polylines", self.max_polylines, 1, 1024))
+        set_("polyline_points", check_int("polyline_points", self.polyline_points, 2, 200))
+        set_("polyline_length", check_range("polyline_length", self.polyline_length, 1.0))
+        set_("map_radius", check_range("map_radius", self.map_radius, 1.0))
+        set_("max_reference_lines", check_int("max_reference_lines", self.max_reference_lines, 1, 16))
+        set_("reference_line_points", check_int("reference_line_points", self.reference_line_points, 2, 1000))
+        set_("reference_line_spacing", check_range("reference_line_spacing", self.reference_line_spacing, 0.1, 10.0))
+        set_("reference_line_merge_distance", check_range("reference_line_merge_distance",
                                                            self.reference_line_merge_distance, 0.0))
-        set_("observation_layout", _check_choice("observation_layout", self.observation_layout, OBSERVATION_LAYOUTS))
-        set_("action_type", _check_choice("action_type", self.action_type, ACTION_TYPES))
-        set_("n_lon", _check_int("n_lon", self.n_lon, 1, 64))
-        set_("trajectory_length", _check_int("trajectory_length", self.trajectory_length, 2, 400))
-        set_("trajectory_channels", _check_choice("trajectory_channels", self.trajectory_channels,
+        set_("observation_layout", check_choice("observation_layout", self.observation_layout, OBSERVATION_LAYOUTS))
+        set_("action_type", check_choice("action_type", self.action_type, ACTION_TYPES))
+        set_("n_lon", check_int("n_lon", self.n_lon, 1, 64))
+        set_("trajectory_length", check_int("trajectory_length", self.trajectory_length, 2, 400))
+        set_("trajectory_channels", check_choice("trajectory_channels", self.trajectory_channels,
                                                   TRAJECTORY_CHANNELS))
-        set_("max_acceleration", _check_range("max_acceleration", self.max_acceleration, 0.1, 20.0))
-        set_("max_steering", _check_range("max_steering", self.max_steering, 0.01, math.pi / 3))
-        set_("av_action_type", _check_choice("av_action_type", self.av_action_type, AV_ACTION_TYPES))
+        set_("max_acceleration", check_range("max_acceleration", self.max_acceleration, 0.1, 20.0))
+        set_("max_steering", check_range("max_steering", self.max_steering, 0.01, math.pi / 3))
+        set_("av_action_type", check_choice("av_action_type", self.av_action_type, AV_ACTION_TYPES))
         for name in ("candidate_generator", "av_policy", "background_cbv_policy"):
-            _check_callable(name, getattr(self, name))
-        set_("reward_style", _check_choice("reward_style", self.reward_style, REWARD_STYLES))
+            check_callable(name, getattr(self, name))
+        set_("reward_style", check_choice("reward_style", self.reward_style, REWARD_STYLES))
 
     @property
     def num_candidates(self) -> int:
         """``G``: candidates per CBV for the ``"candidates"`` action type."""
         return self.max_reference_lines * self.n_lon
+
+    @property
+    def episode_duration_s(self) -> float:
+        """A scenario ends after this much simulated time [s] (a field of ``scenario_config``)."""
+        return self.scenario_config.episode_duration_s
 
     @property
     def episode_steps(self) -> int:
@@ -385,29 +297,44 @@ def check_cbv_selection(cfg: EnvConfig, road_diameter: float | None = None) -> N
 
 
 _ENV_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
-_SCENARIO_FIELDS = {f.name for f in dataclasses.fields(IntersectionConfig)}
 
 
 def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
     """Build an :class:`EnvConfig` from a base config and keyword overrides.
 
-    Keywords naming a field of :class:`IntersectionConfig` go to ``scenario_config``; the others to
-    :class:`EnvConfig`.
+    Keywords naming a field of the chosen scenario's config class (``scenario=`` or the base's
+    scenario) go to ``scenario_config``; the others to :class:`EnvConfig`. A change of scenario starts
+    from the new scenario's default config.
 
     Raises:
-        ValueError: for an unknown keyword (the message lists the valid ones) or an invalid value.
+        ValueError: for an unknown scenario or keyword (the message lists the valid ones) or an
+            invalid value.
     """
     base = config if config is not None else EnvConfig()
     if not isinstance(base, EnvConfig):
         raise ValueError(f"config must be an EnvConfig, got {base!r}")
-    _check_scenario_name(overrides.get("scenario", base.scenario))
-    unknown = sorted(set(overrides) - _ENV_FIELDS - _SCENARIO_FIELDS)
+    scenario = overrides.get("scenario", base.scenario)
+    _check_scenario_name(scenario)
+    spec = scenario_spec(scenario)
+    scenario_fields = {f.name for f in dataclasses.fields(spec.config_class)}
+    unknown = sorted(set(overrides) - _ENV_FIELDS - scenario_fields)
     if unknown:
-        valid = sorted(_ENV_FIELDS | _SCENARIO_FIELDS)
-        raise ValueError(f"unknown config field(s) {unknown}; valid fields are {valid}")
-    scenario_overrides = {k: v for k, v in overrides.items() if k in _SCENARIO_FIELDS}
+        raise ValueError(f"unknown config field(s) {unknown}; valid fields are {sorted(_ENV_FIELDS)} and, for "
+                         f"scenario {scenario!r}, {sorted(scenario_fields)}")
+    scenario_overrides = {k: v for k, v in overrides.items() if k in scenario_fields}
     env_overrides = {k: v for k, v in overrides.items() if k in _ENV_FIELDS}
-    scenario_config = env_overrides.pop("scenario_config", base.scenario_config)
+    if "scenario_config" in env_overrides:
+        scenario_config = env_overrides.pop("scenario_config")
+    else:
+        scenario_config = base.scenario_config if scenario == base.scenario else spec.default_config()
     if scenario_overrides:
+        if not isinstance(scenario_config, spec.config_class):
+            raise ValueError(f"scenario_config of scenario {scenario!r} must be a {spec.config_class.__name__}, "
+                             f"got {scenario_config!r}")
         scenario_config = dataclasses.replace(scenario_config, **scenario_overrides)
+    env_overrides["scenario"] = scenario
     return dataclasses.replace(base, scenario_config=scenario_config, **env_overrides)
+
+
+__all__ = ["ACTION_TYPES", "AV_ACTION_TYPES", "OBSERVATION_LAYOUTS", "SCENARIOS", "EnvConfig", "IntersectionConfig",
+           "cbv_selection_problems", "check_cbv_selection", "first_selection_step", "make_config"]

@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 
 from rift_env.candidates import LatticeGenerator
-from rift_env.config import EnvConfig, IntersectionConfig, check_cbv_selection
+from rift_env.config import EnvConfig, check_cbv_selection
 from rift_env.envs.actions import (
     trajectory_to_world,
     validate_candidate_index,
@@ -28,7 +28,7 @@ from rift_env.road.drivable import DrivableArea
 from rift_env.road.geometry import lane_positions
 from rift_env.road.lane_graph import LaneGraph
 from rift_env.road.reference_lines import ReferenceLines, reference_lines
-from rift_env.scenario.intersection import IntersectionScenario
+from rift_env.scenario import Scenario, ScenarioConfig, build_scenario
 from rift_env.sim.forward import ForwardConfig, RolloutResult, SceneSnapshot, forward_simulate
 from rift_env.sim.tracking import TrackingGains, TrackingState, track
 from rift_env.sim.world import AV_ID, StepEvents, World
@@ -53,19 +53,14 @@ def vehicle_of(agent: str) -> int:
     return int(agent[len(AGENT_PREFIX):])
 
 
-@lru_cache(maxsize=8)
-def _scenario(config: IntersectionConfig) -> IntersectionScenario:
-    return IntersectionScenario.build(config)
+@lru_cache(maxsize=16)
+def _drivable(name: str, config: ScenarioConfig) -> DrivableArea:
+    return DrivableArea.build(build_scenario(name, config).graph)
 
 
-@lru_cache(maxsize=8)
-def _drivable(config: IntersectionConfig) -> DrivableArea:
-    return DrivableArea.build(_scenario(config).graph)
-
-
-@lru_cache(maxsize=8)
-def _polylines(config: IntersectionConfig, segment_length: float, n_points: int) -> MapPolylines:
-    return MapPolylines.build(_scenario(config).graph, segment_length, n_points)
+@lru_cache(maxsize=16)
+def _polylines(name: str, config: ScenarioConfig, segment_length: float, n_points: int) -> MapPolylines:
+    return MapPolylines.build(build_scenario(name, config).graph, segment_length, n_points)
 
 
 def wrap_angle(x: np.ndarray | float) -> np.ndarray | float:
@@ -129,10 +124,11 @@ class RiftSimulation:
 
     def __init__(self, config: EnvConfig) -> None:
         self.config = config
-        self.scenario = _scenario(config.scenario_config)
+        self.scenario: Scenario = build_scenario(config.scenario, config.scenario_config)
         self.graph = self.scenario.graph
-        self.polylines = _polylines(config.scenario_config, config.polyline_length, config.polyline_points)
-        self.drivable = _drivable(config.scenario_config)
+        self.polylines = _polylines(config.scenario, config.scenario_config, config.polyline_length,
+                                    config.polyline_points)
+        self.drivable = _drivable(config.scenario, config.scenario_config)
         self.world = World(config, self.scenario)
         self.reward_model = RewardModel(config.reward_style)
         self.gains = TrackingGains(max_acceleration=config.max_acceleration, max_steering=config.max_steering)
@@ -141,7 +137,7 @@ class RiftSimulation:
         self._candidates: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
         self.candidate_generator = config.candidate_generator or LatticeGenerator(
             n_lon=config.n_lon, horizon=config.trajectory_length, dt=config.dt,
-            speed_limit=config.scenario_config.speed_limit, max_lines=config.max_reference_lines)
+            speed_limit=self.scenario.speed_limit, max_lines=config.max_reference_lines)
         self._yaw_rate: dict[int, float] = {}
         self.reset_attempts = 0
         self.observers: list = []
@@ -364,7 +360,7 @@ class RiftSimulation:
         """The scene around a CBV, copied out of the world."""
         world = self.world
         ego = world.vehicle(vehicle_id)
-        others = [v for v in world.road.vehicles if v is not ego and v.vehicle_id not in world._to_remove]
+        others = [v for v in world.traffic() if v is not ego]
         neighbours = np.array([[v.position[0], v.position[1], v.heading, v.speed, v.action["acceleration"],
                                 v.action["steering"]] for v in others], dtype=np.float64).reshape(-1, 6)
         sizes = np.array([[v.LENGTH, v.WIDTH] for v in others], dtype=np.float64).reshape(-1, 2)

@@ -69,6 +69,8 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {list(RENDER_MODES)} or None, got {render_mode!r}")
         self.config = make_config(config, **overrides)
+        slug = "".join(c if c.isalnum() else "_" for c in self.config.scenario).lower()
+        self.metadata = {**type(self).metadata, "name": f"rift_{slug}_v0"}
         self.render_mode = render_mode
         self.sim = RiftSimulation(self.config)
         self.sim.check_cbv_selection()
@@ -93,9 +95,15 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         return self._obs_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Space:
+        """The agent's action space (one cached object per agent). A space first asked for during an
+        episode is seeded from the episode's seed and the agent's vehicle id, so that sampling is
+        reproducible also for CBVs that appear mid-episode."""
         if agent not in self._act_spaces:
-            vehicle_of(agent)
-            self._act_spaces[agent] = action_space(self.config)
+            vehicle_id = vehicle_of(agent)
+            space = action_space(self.config)
+            if self.episode_seed is not None:
+                space.seed(int(np.random.SeedSequence([self.episode_seed, vehicle_id]).generate_state(1)[0]))
+            self._act_spaces[agent] = space
         return self._act_spaces[agent]
 
     # --- episode ---------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ REFERENCE_LINE_COLOR = (200, 170, 255)
 TRAJECTORY_COLOR = (255, 220, 0)
 TRAIL_COLOR = (150, 50, 200)
 SCREEN_SIZE = (720, 720)  # [px]
-SCALING = 4.0  # [px/m]
+MIN_SCALING, MAX_SCALING = 1.0, 8.0  # [px/m] bounds of the scaling that fits a scenario's view
 
 
 class Renderer:
@@ -32,11 +32,14 @@ class Renderer:
         sim: the simulation to draw.
         mode: "rgb_array" or "human".
         size: frame size in pixels.
-        scaling: pixels per metre.
+        scaling: pixels per metre (None: fit the scenario's ``render_bounds`` into the frame).
+
+    The view shows the scenario's ``render_bounds``, or a window of that size centred on the AV when
+    the scenario sets ``follow_av``.
     """
 
     def __init__(self, sim, mode: str = "rgb_array", size: tuple[int, int] = SCREEN_SIZE,
-                 scaling: float = SCALING) -> None:
+                 scaling: float | None = None) -> None:
         self.sim = sim
         self.mode = mode
         pygame.init()
@@ -44,13 +47,18 @@ class Renderer:
         if self.screen is not None:
             pygame.display.set_caption("RIFT-sim")
         self.surface = WorldSurface(size, 0, pygame.Surface(size))
+        x0, y0, x1, y1 = sim.scenario.render_bounds
+        if scaling is None:
+            scaling = float(np.clip(min(size[0] / (x1 - x0), size[1] / (y1 - y0)), MIN_SCALING, MAX_SCALING))
         self.surface.scaling = scaling
+        self.view_centre = np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0])
         self.surface.centering_position = [0.5, 0.5]
         self.clock = pygame.time.Clock()
 
     def render(self) -> np.ndarray | None:
         world, surface = self.sim.world, self.surface
-        surface.move_display_window_to(np.zeros(2))
+        follow = self.sim.scenario.follow_av and 0 in world.vehicles
+        surface.move_display_window_to(world.av.position if follow else self.view_centre)
         RoadGraphics.display(world.road, surface)
         for vid, state in world.cbvs.items():
             if vid not in world.vehicles:

@@ -1,7 +1,7 @@
 """Reference lines (SPEC section 3): lane paths that follow a vehicle's route.
 
 One line per distinct lane path that follows the route's roads, starting from the vehicle's current
-lane and from each adjacent same-direction lane (lane-change options); sampled with points exactly
+lane and from each other lane of its road, nearest first (lane-change options); sampled with points exactly
 ``spacing`` apart (Euclidean, also across lane joints) from the vehicle's projection onto the path,
 each point carrying (x, y, cos heading, sin heading). Near-duplicates (max point distance over the
 common prefix below ``merge_distance``) are merged; at most ``max_lines`` lines, padded with masks.
@@ -58,7 +58,10 @@ def reference_lines(graph: LaneGraph, lane: LaneIndex, position: np.ndarray, rou
     Returns:
         :class:`ReferenceLines` with ``max_lines`` rows of ``n_points`` points.
     """
-    starts = [lane] + graph.side_lanes(lane)
+    a, b, own = lane
+    road_lanes = len(graph.network.graph[a][b])
+    others = sorted((i for i in range(road_lanes) if i != own), key=lambda i: (abs(i - own), i))
+    starts = [lane] + [(a, b, i) for i in others]  # own lane first, then the nearest lanes of the road
     candidates = []
     for start in starts:
         lanes = follow_route(graph, start, route)

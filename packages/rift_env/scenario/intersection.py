@@ -11,7 +11,8 @@ entry/exit node of an arm, arms 0..3 counter-clockwise, 0 = south). On every arm
   the outer exit lane.
 
 The horizontal arms (1, 3) have priority 3, the vertical ones priority 1, left turns one less, as in
-highway-env.
+highway-env. Traffic enters at the outer end of every approach and takes one of its lane's movements
+uniformly.
 """
 
 from __future__ import annotations
@@ -22,10 +23,43 @@ import numpy as np
 from highway_env.road.lane import CircularLane, LineType, StraightLane
 from highway_env.road.road import LaneIndex, RoadNetwork
 
-from rift_env.config import IntersectionConfig
 from rift_env.road.lane_graph import LaneGraph
+from rift_env.scenario.base import Scenario, ScenarioConfig
+from rift_env.validation import check_range
 
 N_ARMS = 4
+RENDER_BOUNDS = (-90.0, -90.0, 90.0, 90.0)  # [m] the junction and the last 70 m of every arm
+
+
+@dataclass(frozen=True)
+class IntersectionConfig(ScenarioConfig):
+    """Geometry of the 4-way, two-lanes-per-direction Intersection scenario."""
+
+    lane_width: float = 4.0
+    """Width of every lane [m]."""
+    approach_length: float = 150.0
+    """Length of each approach and exit road [m] (>= 10 s of driving at ``speed_limit``)."""
+    right_turn_radius: float = 10.0
+    """Radius of the right-turn arcs, from the outer lane [m]."""
+    speed_limit: float = 13.9
+    """Speed limit on approaches, exits and straight movements [m/s] (50 km/h)."""
+    left_turn_speed_limit: float = 9.0
+    """Speed limit on the left-turn arcs [m/s]."""
+    right_turn_speed_limit: float = 7.0
+    """Speed limit on the right-turn arcs [m/s]."""
+    cruise_speed: float = 10.0
+    """Nominal cruising speed of a rule-following CBV [m/s] (see :attr:`Scenario.cruise_speed`)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_range("lane_width", self.lane_width, 2.0, 6.0)
+        check_range("right_turn_radius", self.right_turn_radius, 4.0, 50.0)
+        check_range("speed_limit", self.speed_limit, 1.0, 40.0)
+        check_range("left_turn_speed_limit", self.left_turn_speed_limit, 1.0, 40.0)
+        check_range("right_turn_speed_limit", self.right_turn_speed_limit, 1.0, 40.0)
+        check_range("approach_length", self.approach_length, 10.0 * self.speed_limit, 2000.0)
+        check_range("cruise_speed", self.cruise_speed, 0.5, self.speed_limit)
+        check_range("av_spawn_range[1]", self.av_spawn_range[1], 0.0, self.approach_length - 10.0)
 
 
 def _rotation(angle: float) -> np.ndarray:
@@ -78,26 +112,18 @@ def build_intersection_network(cfg: IntersectionConfig) -> RoadNetwork:
 
 
 @dataclass(frozen=True)
-class IntersectionScenario:
+class IntersectionScenario(Scenario):
     """The Intersection road, its lane graph and where traffic enters and leaves."""
-
-    config: IntersectionConfig
-    network: RoadNetwork
-    graph: LaneGraph
 
     @classmethod
     def build(cls, config: IntersectionConfig) -> IntersectionScenario:
         network = build_intersection_network(config)
-        return cls(config=config, network=network, graph=LaneGraph(network))
-
-    @property
-    def entrance_lanes(self) -> list[LaneIndex]:
-        """Approach lanes, where new vehicles enter."""
-        return [(f"o{k}", f"ir{k}", i) for k in range(N_ARMS) for i in (0, 1)]
-
-    @property
-    def exit_lanes(self) -> list[LaneIndex]:
-        return [(f"il{k}", f"o{k}", i) for k in range(N_ARMS) for i in (0, 1)]
+        graph = LaneGraph(network)
+        entrances = tuple((f"o{k}", f"ir{k}", i) for k in range(N_ARMS) for i in (0, 1))
+        exits = tuple((f"il{k}", f"o{k}", i) for k in range(N_ARMS) for i in (0, 1))
+        return cls(name="intersection", config=config, network=network, graph=graph, entrance_lanes=entrances,
+                   exit_lanes=exits, spawn_lanes=entrances + exits, speed_limit=config.speed_limit,
+                   cruise_speed=config.cruise_speed, render_bounds=RENDER_BOUNDS)
 
     def movements_from(self, approach: LaneIndex) -> list[list[LaneIndex]]:
         """Every lane route from an approach lane through the junction to the end of an exit lane."""
@@ -111,3 +137,14 @@ class IntersectionScenario:
         """A uniformly chosen movement from ``approach`` (seeded by ``rng``)."""
         routes = self.movements_from(approach)
         return routes[int(rng.integers(len(routes)))]
+
+    def bv_route(self, lane: LaneIndex, rng: np.random.Generator) -> list[LaneIndex]:
+        """From an approach: a uniformly chosen movement; elsewhere: the lanes to the end of the road."""
+        if lane in self.entrance_lanes:
+            return self.random_route(lane, rng)
+        return self.graph.extend_route([lane], 0.0, 1e9, rng)
+
+
+def build(config: IntersectionConfig) -> IntersectionScenario:
+    """The registered builder."""
+    return IntersectionScenario.build(config)

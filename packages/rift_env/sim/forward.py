@@ -25,7 +25,6 @@ import numpy as np
 from rift_env.rewards import RewardModel, StepFeatures
 from rift_env.road.drivable import DrivableArea
 from rift_env.sim.kernels import forecast, line_errors, nearest_lines, rollout, rollout_collisions
-from rift_env.sim.kinematics import VEHICLE_LENGTH, VEHICLE_WIDTH
 from rift_env.sim.tracking import TrackingGains, TrackingState, gains_array
 
 MAX_HORIZON = 80
@@ -203,7 +202,3 @@ def forward_simulate(snapshot: SceneSnapshot, trajectories: np.ndarray, lines: n
                          returns=discounted_returns(rewards, collision, config.gamma), first_collision=first,
                          reference_line=line_of)
 
-
-def snapshot_sizes(n: int) -> np.ndarray:
-    """Default box sizes for ``n`` vehicles: ``(n, 2)`` highway-env length and width."""
-    return np.tile([VEHICLE_LENGTH, VEHICLE_WIDTH], (n, 1))

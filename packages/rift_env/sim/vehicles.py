@@ -9,7 +9,10 @@ vehicles cheap to simulate and its routes exact:
 * the route is an explicit list of lanes (from A* or a scenario's movements), and the leader is searched
   along that route (also across lane joints) through the road's occupancy index;
 * the desired speed looks ahead to slower lanes on the route, and the road may impose a stop point
-  (yielding at conflicts, see :mod:`rift_env.sim.traffic`).
+  (yielding at conflicts, see :mod:`rift_env.sim.traffic`);
+* on an *ending lane* (no successor, while a side lane continues: an acceleration lane) the vehicle
+  changes to that side lane as soon as the gap is acceptable (neither it nor its new follower has to
+  brake harder than ``MERGE_MAX_BRAKING_IMPOSED``), and stops before the lane's end while it cannot.
 
 Roles: ``"av"`` (the system under test; never changes lane), ``"bv"`` (background vehicle) and
 ``"cbv"`` (critical background vehicle, driven from outside; its rule-based driver is off).
@@ -34,6 +37,9 @@ CURVE_DECELERATION = 2.0  # [m/s2] comfortable braking used to anticipate slower
 STOP_HORIZON = 0.1  # [s] braking never takes the speed below zero within this time (one step)
 ROUTE_PREFERENCE = 1.0  # [m] a lane of the route is kept while at most this much further than the closest
 STOP_MARGIN = 1.0  # [m] distance kept before a stop point
+MERGE_MAX_BRAKING_IMPOSED = 3.0  # [m/s2] a mandatory lane change needs the new follower (and the vehicle
+# itself, behind its new leader) to brake no harder than this
+LANE_END_MARGIN = 3.0  # [m] a vehicle that could not leave an ending lane stops this far before its end
 
 
 @dataclass(frozen=True)
@@ -167,6 +173,11 @@ class RouteVehicle(IDMVehicle):
                 self.target_lane_index = self.lane_index  # someone alongside: abort
                 self.route = self.rebuild_route(self.lane_index)
             return
+        mandatory = self.mandatory_lane_change()
+        if mandatory is not None:
+            if self._gap_accepted(mandatory):
+                self.target_lane_index = mandatory
+            return
         if not utils.do_every(self.LANE_CHANGE_DELAY, self.timer):
             return
         self.timer = 0
@@ -179,6 +190,43 @@ class RouteVehicle(IDMVehicle):
                 self.target_lane_index = side
                 self.route = self.rebuild_route(side)
                 return
+
+    def mandatory_lane_change(self) -> LaneIndex | None:
+        """The side lane to change to when the current lane ends (no successor) while a side lane of the
+        same road continues; None otherwise."""
+        graph = self._road_graph
+        if graph.successors(self.lane_index):
+            return None
+        a, b, own = self.lane_index
+        count = len(graph.network.graph[a][b])
+        continuing = [i for i in range(count) if i != own and graph.successors((a, b, i))]
+        if not continuing:
+            return None  # the end of the road: traffic leaves here
+        nearest = min(continuing, key=lambda i: (abs(i - own), i))
+        return (a, b, own + (1 if nearest > own else -1))
+
+    def _gap_accepted(self, lane_index: LaneIndex) -> bool:
+        """Whether a lane change into ``lane_index`` is safe now: nobody alongside, and neither the
+        vehicle behind its new leader nor its new follower behind it brakes harder than
+        ``MERGE_MAX_BRAKING_IMPOSED`` (IDM with the driver's parameters)."""
+        if self._lane_blocked(lane_index):
+            return False
+        front, rear = self.road.neighbour_vehicles(self, lane_index)
+        lane = self._road_graph.lanes[lane_index]
+        s = lane.local_coordinates(self.position)[0]
+        kw = dict(a_max=self.COMFORT_ACC_MAX, b_comf=-self.COMFORT_ACC_MIN, s0=self.DISTANCE_WANTED,
+                  time_headway=self.TIME_WANTED, delta=self.DELTA)
+        if front is not None:
+            gap = lane.local_coordinates(front.position)[0] - s
+            if idm_acceleration(self.speed, self.desired_speed(), gap, self.speed - front.speed, **kw) \
+                    < -MERGE_MAX_BRAKING_IMPOSED:
+                return False
+        if rear is not None:
+            gap = s - lane.local_coordinates(rear.position)[0]
+            v0 = getattr(rear, "target_speed", rear.speed) or rear.speed
+            if idm_acceleration(rear.speed, v0, gap, rear.speed - self.speed, **kw) < -MERGE_MAX_BRAKING_IMPOSED:
+                return False
+        return True
 
     def _lane_blocked(self, lane_index: LaneIndex) -> bool:
         """Whether a vehicle on ``lane_index`` is alongside (within a car length and a half)."""
@@ -221,11 +269,15 @@ class RouteVehicle(IDMVehicle):
         kw = dict(a_max=self.COMFORT_ACC_MAX, b_comf=-self.COMFORT_ACC_MIN, s0=self.DISTANCE_WANTED,
                   time_headway=self.TIME_WANTED, delta=self.DELTA)
         acc = idm_acceleration(self.speed, v0, gap if leader else None, closing, **kw)
-        if self.stop_distance is not None:
-            virtual_gap = self.stop_distance - STOP_MARGIN + self.DISTANCE_WANTED
+        stop_distance = self.stop_distance
+        if self.role == "bv" and self.target_lane_index == self.lane_index and self.mandatory_lane_change():
+            end = self.lane.length - self.s - LANE_END_MARGIN  # could not merge yet: stop before the end
+            stop_distance = end if stop_distance is None else min(stop_distance, end)
+        if stop_distance is not None:
+            virtual_gap = stop_distance - STOP_MARGIN + self.DISTANCE_WANTED
             acc = min(acc, idm_acceleration(self.speed, v0, virtual_gap, self.speed, **kw))
             # IDM brakes softly on a close stop point; make sure the vehicle stops before it.
-            room = max(self.stop_distance - STOP_MARGIN, 0.1)
+            room = max(stop_distance - STOP_MARGIN, 0.1)
             required = self.speed ** 2 / (2.0 * room)
             if required > 0.5 * -self.COMFORT_ACC_MIN:
                 acc = min(acc, -1.2 * required)

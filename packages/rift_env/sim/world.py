@@ -24,7 +24,7 @@ from highway_env.road.road import LaneIndex
 
 from rift_env.cbv.selection import CBVCandidate, CBVSelection, interaction_points, select_cbvs
 from rift_env.config import EnvConfig
-from rift_env.scenario.intersection import IntersectionScenario
+from rift_env.scenario.base import Scenario
 from rift_env.sim.junction import JunctionManager
 from rift_env.sim.kinematics import bicycle_step
 from rift_env.sim.tracking import TrackingState
@@ -75,7 +75,7 @@ class StepEvents:
 class World:
     """One scenario's closed-loop traffic."""
 
-    def __init__(self, config: EnvConfig, scenario: IntersectionScenario) -> None:
+    def __init__(self, config: EnvConfig, scenario: Scenario) -> None:
         self.config = config
         self.scenario = scenario
         self.graph = scenario.graph
@@ -107,9 +107,18 @@ class World:
     def vehicle(self, vehicle_id: int) -> RouteVehicle:
         return self.vehicles[vehicle_id]
 
+    def is_leaving(self, vehicle_id: int) -> bool:
+        """Whether a vehicle was released this step as crashed or lost: still observable (its agent reads
+        its final state) but no longer part of the traffic; it is removed at the next step."""
+        return vehicle_id in self._to_remove
+
+    def traffic(self) -> list[RouteVehicle]:
+        """The vehicles on the road that take part in the traffic (without those :meth:`is_leaving`)."""
+        return [v for v in self.road.vehicles if v.vehicle_id not in self._to_remove]
+
     # --- reset -----------------------------------------------------------------------------------
     def reset(self, seed: int, populate: bool = True) -> None:
-        """Build a new scenario: the AV on a random approach and route, BVs spread over the road.
+        """Build a new scenario: the AV on the scenario's route for this seed, BVs spread over the road.
 
         With ``populate=False`` the road is left empty for a hand-built scene (:meth:`place`; the
         first vehicle placed is the AV).
@@ -123,14 +132,9 @@ class World:
         self._to_remove = []
         if not populate:
             return
-        cfg = self.config
-        entrances = self.scenario.entrance_lanes
-        approach = entrances[int(self.rng.integers(len(entrances)))]
-        route = self.scenario.random_route(approach, self.rng)
-        s_av = float(self.rng.uniform(*cfg.av_spawn_range))
-        lane = self.graph.lanes[approach]
-        self._add_vehicle(route, s_av, 0.8 * lane.speed_limit, role="av", params=DriverParams())
-        self._spawn_initial_bvs()
+        av_route = self.scenario.av_route(self.rng)
+        self._add_vehicle(list(av_route.lanes), av_route.s, av_route.speed, role="av", params=DriverParams())
+        self._spawn_initial_bvs(self.scenario.initial_bv_lanes(av_route))
         self.road.refresh_index()
 
     def place(self, route: list[LaneIndex], s: float, speed: float, role: str = "bv",
@@ -171,21 +175,18 @@ class World:
         return vehicle
 
     def _bv_route(self, lane: LaneIndex) -> list[LaneIndex]:
-        if lane in self.scenario.entrance_lanes:
-            return self.scenario.random_route(lane, self.rng)
-        return self.graph.extend_route([lane], 0.0, 1e9, self.rng)
+        return self.scenario.bv_route(lane, self.rng)
 
-    def _spawn_initial_bvs(self) -> None:
-        """Spread ``num_vehicles`` BVs over approach and exit lanes, proportionally to lane length."""
+    def _spawn_initial_bvs(self, lanes: tuple[LaneIndex, ...]) -> None:
+        """Spread ``num_vehicles`` BVs over ``lanes``, proportionally to lane length."""
         cfg = self.config
-        lanes = self.scenario.entrance_lanes + self.scenario.exit_lanes
         weights = np.array([self.graph.lengths[idx] for idx in lanes])
         weights /= weights.sum()
         min_gap = 0.6 * cfg.spawn_min_gap
         for _ in range(cfg.num_vehicles):
             for _attempt in range(30):
                 lane = lanes[int(self.rng.choice(len(lanes), p=weights))]
-                s = float(self.rng.uniform(0.0, self.graph.lengths[lane] - 10.0))
+                s = float(self.rng.uniform(0.0, max(self.graph.lengths[lane] - 10.0, 0.5)))
                 position = self.graph.lanes[lane].position(s, 0.0)
                 gaps = [np.linalg.norm(v.position - position) for v in self.vehicles.values()]
                 av_gap = np.linalg.norm(self.av.position - position)
