@@ -76,3 +76,70 @@ def test_distance_from_side_lane_and_unreachable(scenario):
     assert np.isinf(graph.distance(("o0", "ir0", 1), 10.0, goal, 5.0, allow_side_start=False))
     d = graph.distance(("o0", "ir0", 1), 10.0, goal, 5.0)
     assert d == pytest.approx(graph.lengths[("o0", "ir0", 0)] - 10.0 + graph.lengths[("ir0", "il1", 0)] + 5.0)
+
+
+def test_intersection_successors_are_those_of_the_touching_rule(scenario):
+    """On the intersection the joint rule gives what 0.1 m / 10 degrees gave."""
+    graph = scenario.graph
+    for lane in graph.lane_indices:
+        end, heading = graph.end_point(lane), graph.lanes[lane].heading_at(graph.lengths[lane])
+        expected = []
+        for b, lanes in graph.network.graph.get(lane[1], {}).items():
+            for i, nxt in enumerate(lanes):
+                turn = abs((nxt.heading_at(0.0) - heading + np.pi) % (2 * np.pi) - np.pi)
+                if np.linalg.norm(graph.start_point((lane[1], b, i)) - end) < 0.1 and turn < np.radians(10.0):
+                    expected.append((lane[1], b, i))
+        assert graph.successors(lane) == expected
+        assert all(graph.joint_gaps[(lane, nxt)] == 0.0 for nxt in expected)
+
+
+def test_joint_rule_cases():
+    from rift_env.road.lane_graph import is_joint
+
+    origin = np.zeros(2)
+    assert is_joint(origin, 0.0, origin, np.radians(66.0))  # touching with a kink (roundabout-generic)
+    assert not is_joint(origin, 0.0, origin, np.radians(90.0))
+    assert not is_joint(origin, 0.0, np.array([0.0, 4.0]), 0.0)  # the neighbour one lane to the side
+    assert not is_joint(origin, 0.0, np.array([1.0, 4.0]), 0.0)  # ... even slightly ahead
+    assert is_joint(origin, 0.0, np.array([2.0, 0.2]), 0.0)  # a short gap along the lanes
+    assert is_joint(origin, 0.0, np.array([-2.6, 0.1]), np.radians(5.0))  # an overlap (racetrack)
+    h0, h1 = np.radians(-70.6), np.radians(-24.0)  # roundabout-v0's entry onto the ring
+    g = 5.6 * np.array([np.cos(np.radians(-39.7)), np.sin(np.radians(-39.7))])
+    assert is_joint(origin, h0, g, h1)
+    assert not is_joint(origin, h0, -g, h1)  # behind
+    aside = 5.6 * np.array([np.cos(np.radians(-100.0)), np.sin(np.radians(-100.0))])
+    assert not is_joint(origin, h0, aside, h1)  # a gap outside the turn's sweep
+    assert not is_joint(origin, h0, 1.2 * g, h1)  # beyond 6 m
+    assert is_joint(origin, h0, 1.2 * g, h1, joint_tolerance=8.0)
+
+
+def test_explicit_joints_replace_geometric_ones(scenario):
+    from rift_env.road.lane_graph import LaneGraph
+
+    a, far = ("o0", "ir0", 1), ("il1", "o1", 0)
+    graph = LaneGraph(scenario.network, joints={a: [far]})
+    assert graph.successors(a) == [far] and a in graph.predecessors(far)
+    gap = float(np.linalg.norm(graph.start_point(far) - graph.end_point(a)))
+    assert graph.joint_gaps[(a, far)] == pytest.approx(gap) and gap > 1.0
+    route = graph.shortest_route(a, far, 10.0, 1.0)
+    assert route.lanes == (a, far)
+    assert route.length == pytest.approx(graph.lengths[a] - 10.0 + gap + 1.0)
+    other = ("o0", "ir0", 0)
+    assert graph.successors(other) == scenario.graph.successors(other)
+    assert LaneGraph(scenario.network, joints={a: []}).successors(a) == []
+    with pytest.raises(KeyError):
+        LaneGraph(scenario.network, joints={("x", "y", 0): []})
+
+
+def test_side_lanes_are_the_adjacent_lanes_on_the_intersection(scenario):
+    graph = scenario.graph
+    for lane in graph.lane_indices:
+        adjacent = graph.adjacent_lanes(lane)
+        if lane[0].startswith("ir"):
+            continue  # junction movements: straight lanes side by side, turns apart
+        assert {a.lane for a in adjacent} == set(graph.side_lanes(lane))
+        for a in adjacent:
+            assert a.s_start == 0.0 and a.s_end == pytest.approx(graph.lengths[lane])
+            assert a.offset == pytest.approx(scenario.config.lane_width)
+            assert graph.lanes[lane].position(5.0, a.side * a.offset) == pytest.approx(
+                graph.lanes[a.lane].position(5.0, 0.0))

@@ -1,9 +1,25 @@
 """The drivable area of a road network (SPEC section 7: off-road checks).
 
-A point is drivable when it lies on a lane: ``0 <= s <= length`` and ``|r| <= width / 2`` in the lane's
-exact coordinates (straight and circular lanes in closed form, others point by point). A raster of
-0.25 m cells, built once per road network, answers most queries with one array index; the cells an
-edge may cross defer to the exact test, so answers are exact.
+A point is drivable when it lies on a lane: ``0 <= s <= length`` and ``|r| <= w(s) / 2`` in the lane's
+own coordinates, those of highway-env's ``lane.local_coordinates``: closed form for straight,
+circular and sine lanes (a sine lane's ``s`` is along its base line, ``r`` along the base line's
+normal, from the offset centre), and for poly lanes highway-env's scan of the lane's curve poses 1 m
+apart (the last pose the point is not behind gives ``s`` and ``r``). ``w`` is the lane width
+(``PolyLane``: its width samples at ``s``). All four lane classes are compiled into one table
+(:func:`rift_env.sim.kernels.lane_margins`) that reproduces highway-env's arithmetic, so the test
+agrees with ``local_coordinates`` to rounding (about 1e-12 m).
+
+A raster of 0.25 m cells, built once per road network, answers most queries with one array index. A
+cell is marked drivable (1) or not (0) only when a bound of the margin over the whole cell proves it;
+the others are ``UNKNOWN`` and defer to the exact test, so answers are exact:
+
+* straight and circular lanes: the margin at the cell centre plus or minus ``LIPSCHITZ`` times the
+  half diagonal;
+* sine lanes: plus or minus ``sqrt(1 + (amplitude * pulsation)^2)`` times the half diagonal (the
+  Lipschitz constant of their lateral coordinate);
+* poly lanes: bounds over every pose highway-env may pick inside the cell
+  (:func:`rift_env.sim.kernels.poly_margin_bounds`), since the picked pose changes across a cell;
+* other lane classes: every cell of their bounding box is ``UNKNOWN`` (exact test point by point).
 """
 
 from __future__ import annotations
@@ -11,56 +27,105 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
+from highway_env.road.lane import AbstractLane, CircularLane, PolyLaneFixedWidth, SineLane, StraightLane
 
-from rift_env.road.geometry import lane_positions
+from rift_env.road.geometry import lane_half_widths, lane_local_coordinates, lane_positions, poly_table
 from rift_env.road.lane_graph import LaneGraph
-from rift_env.sim.kernels import lane_table_margin
+from rift_env.sim.kernels import (
+    KIND_CIRCULAR,
+    KIND_POLY,
+    KIND_SINE,
+    KIND_STRAIGHT,
+    LANE_PARAMS,
+    lane_margins,
+    poly_margin_bounds,
+)
+
+__all__ = ["DEFAULT_CELL", "LIPSCHITZ", "UNKNOWN", "DrivableArea", "lane_local_coordinates", "lane_margin",
+           "lane_table", "poly_region"]
 
 DEFAULT_CELL = 0.25  # [m]
 
 
-def lane_local_coordinates(lane: AbstractLane, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised ``lane.local_coordinates`` for points ``(N, 2)``: ``(s (N,), r (N,))``."""
-    if type(lane) is StraightLane:
-        d = xy - lane.start
-        return d @ lane.direction, d @ lane.direction_lateral
-    if isinstance(lane, CircularLane):
-        delta = xy - lane.center
-        phi = np.arctan2(delta[:, 1], delta[:, 0])
-        phi = lane.start_phase + (phi - lane.start_phase + np.pi) % (2 * np.pi) - np.pi
-        r = np.linalg.norm(delta, axis=1)
-        return lane.direction * (phi - lane.start_phase) * lane.radius, lane.direction * (lane.radius - r)
-    out = np.array([lane.local_coordinates(p) for p in xy]).reshape(-1, 2)
-    return out[:, 0], out[:, 1]
-
-
 def lane_margin(lane: AbstractLane, xy: np.ndarray) -> np.ndarray:
-    """Signed margin of points ``(N, 2)`` inside the lane surface [m]: ``min(s, length - s, w/2 - |r|)``,
+    """Signed margin of points ``(N, 2)`` inside the lane surface [m]: ``min(s, length - s, w(s)/2 - |r|)``,
     non-negative exactly on the lane."""
     s, r = lane_local_coordinates(lane, xy)
-    return np.minimum(np.minimum(s, lane.length - s), lane.width_at(0.0) / 2.0 - np.abs(r))
+    return np.minimum(np.minimum(s, lane.length - s), lane_half_widths(lane, s) - np.abs(r))
 
 
-def lane_table(lanes: tuple[AbstractLane, ...]) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Straight and circular lanes as arrays for :func:`rift_env.sim.kernels.lane_table_margin`;
-    ``(None, None)`` when another lane class is present."""
+def poly_region(lane: PolyLaneFixedWidth) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box ``(lo (2,), hi (2,))`` [m] of every point a poly lane's coordinates put on it.
+
+    highway-env gives a point the coordinates of pose ``k`` only when the point is not behind pose
+    ``k`` and behind pose ``k + 1``; with ``0 <= s <= length`` and ``|r| <= w / 2`` that confines it to a
+    rectangle ahead of each pose, whose corners bound the box.
+    """
+    table = poly_table(lane)
+    poses = table.poses
+    half = float(table.widths.max()) / 2.0 if table.widths.size else lane.width_at(0.0) / 2.0
+    corners = []
+    for k in range(len(poses)):
+        p, n = poses[k, :2], poses[k, 2:4]
+        o = np.array([-n[1], n[0]])
+        a_max = lane.length - poses[k, 4]
+        if k + 1 < len(poses):
+            n_next = poses[k + 1, 2:4]
+            c = float(n_next @ n)
+            if c > 0.0:
+                a_max = min(a_max, (float(n_next @ (poses[k + 1, :2] - p)) + half * abs(float(n_next @ o))) / c)
+        if a_max < 0.0:
+            continue
+        for a in (0.0, a_max):
+            for b in (-half, half):
+                corners.append(p + a * n + b * o)
+    pts = np.array(corners) if corners else poses[:, :2]
+    return pts.min(axis=0), pts.max(axis=0)
+
+
+def lane_table(lanes: tuple[AbstractLane, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The lanes as arrays for :func:`rift_env.sim.kernels.lane_margins`: ``(kind (L,), params
+    (L, LANE_PARAMS), poses (P, 5), widths (W,))``; None when a lane of another class is present."""
     kind = np.zeros(len(lanes), dtype=np.int64)
-    params = np.zeros((len(lanes), 7))
+    params = np.zeros((len(lanes), LANE_PARAMS))
+    poses, widths = [np.zeros((0, 5))], [np.zeros(0)]
+    n_poses = n_widths = 0
     for i, lane in enumerate(lanes):
         half = lane.width_at(0.0) / 2.0
         if type(lane) is StraightLane:
+            kind[i] = KIND_STRAIGHT
             params[i, :6] = [*lane.start, *lane.direction, lane.length, half]
         elif isinstance(lane, CircularLane):
-            kind[i] = 1
-            params[i] = [*lane.center, lane.radius, lane.start_phase, lane.direction, lane.length, half]
+            kind[i] = KIND_CIRCULAR
+            params[i, :7] = [*lane.center, lane.radius, lane.start_phase, lane.direction, lane.length, half]
+        elif type(lane) is SineLane:
+            kind[i] = KIND_SINE
+            params[i, :9] = [*lane.start, *lane.direction, lane.length, half, lane.amplitude, lane.pulsation,
+                             lane.phase]
+        elif isinstance(lane, PolyLaneFixedWidth):
+            table = poly_table(lane)
+            lo, hi = poly_region(lane)
+            kind[i] = KIND_POLY
+            params[i] = [n_poses, len(table.poses), lane.length, n_widths, table.widths.size, half, *lo, *hi]
+            poses.append(table.poses)
+            widths.append(table.widths)
+            n_poses += len(table.poses)
+            n_widths += table.widths.size
         else:
-            return None, None
-    return kind, params
+            return None
+    return kind, params, np.ascontiguousarray(np.concatenate(poses)), np.concatenate(widths)
 
 
 UNKNOWN = 2  # raster value of cells whose centre is too close to an edge to decide for the whole cell
 LIPSCHITZ = 1.5  # bound on how fast the margin changes per metre (arc length stretches inside turns)
+
+
+def _edge_box(lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box of a lane's two edges sampled every metre [m]."""
+    s = np.linspace(0.0, lane.length, max(2, int(lane.length) + 2))
+    half = lane_half_widths(lane, s)
+    edge = np.concatenate([lane_positions(lane, s, -half), lane_positions(lane, s, half)])
+    return edge.min(axis=0), edge.max(axis=0)
 
 
 @dataclass(frozen=True)
@@ -82,9 +147,13 @@ class DrivableArea:
     cell: float
     lanes: tuple[AbstractLane, ...]
     lane_kind: np.ndarray | None = None
-    """``(L,)`` 0 straight, 1 circular, for the compiled exact test (None: lanes of other classes)."""
+    """``(L,)`` lane kinds of the compiled exact test (None: a lane of another class, tested in Python)."""
     lane_params: np.ndarray | None = None
-    """``(L, 7)`` parameters of that test."""
+    """``(L, LANE_PARAMS)`` parameters of that test."""
+    lane_poses: np.ndarray | None = None
+    """``(P, 5)`` curve poses of its poly lanes."""
+    lane_widths: np.ndarray | None = None
+    """``(W,)`` width samples of its ``PolyLane`` lanes [m]."""
 
     @classmethod
     def build(cls, graph: LaneGraph, cell: float = DEFAULT_CELL, margin: float = 5.0) -> DrivableArea:
@@ -94,27 +163,56 @@ class DrivableArea:
         pts = np.concatenate([np.stack([graph.start_point(i), graph.end_point(i)]) for i in graph.lane_indices])
         lo = pts.min(axis=0) - margin
         hi = pts.max(axis=0) + margin
+        boxes = [poly_region(lane) if isinstance(lane, PolyLaneFixedWidth) else _edge_box(lane) for lane in lanes]
+        pad = 3 * cell
+        lo = np.minimum(lo, np.min([b[0] for b in boxes], axis=0) - pad)  # curved lanes may bulge out
+        hi = np.maximum(hi, np.max([b[1] for b in boxes], axis=0) + pad)
         nx, ny = (np.ceil((hi - lo) / cell)).astype(int)
-        best = np.full((ny, nx), -np.inf, dtype=np.float64)  # max over lanes of the margin at cell centres
-        for lane in lanes:
-            s = np.linspace(0.0, lane.length, max(2, int(lane.length) + 2))
-            half = lane.width_at(0.0) / 2.0
-            edge = np.concatenate([lane_positions(lane, s, -half), lane_positions(lane, s, half)])
-            b_lo = np.maximum(np.floor((edge.min(axis=0) - lo) / cell).astype(int) - 2, 0)
-            b_hi = np.minimum(np.ceil((edge.max(axis=0) - lo) / cell).astype(int) + 2, [nx, ny])
+        h = cell * np.sqrt(0.5)  # half diagonal of a cell [m]
+
+        def cells_of(box: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            b_lo = np.maximum(np.floor((box[0] - lo) / cell).astype(int) - 2, 0)
+            b_hi = np.minimum(np.ceil((box[1] - lo) / cell).astype(int) + 2, [nx, ny])
             jj, ii = np.meshgrid(np.arange(b_lo[0], b_hi[0]), np.arange(b_lo[1], b_hi[1]))
             centres = lo + (np.stack([jj.ravel(), ii.ravel()], axis=1) + 0.5) * cell
-            m = lane_margin(lane, centres)
-            np.maximum.at(best, (ii.ravel(), jj.ravel()), m)
+            return ii.ravel(), jj.ravel(), centres
+
+        best = np.full((ny, nx), -np.inf, dtype=np.float64)  # max over lanes of the margin at cell centres
+        others = []
+        for lane, box in zip(lanes, boxes, strict=True):
+            if type(lane) is StraightLane or isinstance(lane, CircularLane):
+                ii, jj, centres = cells_of(box)
+                np.maximum.at(best, (ii, jj), lane_margin(lane, centres))
+            else:
+                others.append((lane, box))
         grid = (best >= 0.0).astype(np.int8)
-        grid[np.abs(best) < LIPSCHITZ * cell * np.sqrt(0.5)] = UNKNOWN
-        kind, params = lane_table(lanes)
-        return cls(grid=grid, origin=lo, cell=float(cell), lanes=lanes, lane_kind=kind, lane_params=params)
+        grid[np.abs(best) < LIPSCHITZ * h] = UNKNOWN
+        for lane, box in others:
+            ii, jj, centres = cells_of(box)
+            if type(lane) is SineLane:
+                m = lane_margin(lane, centres)
+                band = float(np.hypot(1.0, lane.amplitude * lane.pulsation)) * h
+                low, high = m - band, m + band
+            elif isinstance(lane, PolyLaneFixedWidth):
+                table = poly_table(lane)
+                low, high = poly_margin_bounds(np.ascontiguousarray(centres), h, table.poses, float(lane.length),
+                                               table.widths, lane.width_at(0.0) / 2.0)
+            else:
+                low, high = np.full(len(centres), -np.inf), np.full(len(centres), np.inf)
+            sure = low >= 0.0
+            grid[ii[sure], jj[sure]] = 1
+            maybe = ~sure & (high >= 0.0) & (grid[ii, jj] == 0)
+            grid[ii[maybe], jj[maybe]] = UNKNOWN
+        table = lane_table(lanes)
+        kind, params, poses, widths = table if table is not None else (None, None, None, None)
+        return cls(grid=grid, origin=lo, cell=float(cell), lanes=lanes, lane_kind=kind, lane_params=params,
+                   lane_poses=poses, lane_widths=widths)
 
     def exact(self, xy: np.ndarray) -> np.ndarray:
         """Exact test of points ``(N, 2)`` against every lane."""
         if self.lane_kind is not None:
-            return lane_table_margin(np.ascontiguousarray(xy, dtype=np.float64), self.lane_kind, self.lane_params) >= 0.0
+            return lane_margins(np.ascontiguousarray(xy, dtype=np.float64), self.lane_kind, self.lane_params,
+                                self.lane_poses, self.lane_widths) >= 0.0
         out = np.zeros(len(xy), dtype=bool)
         for lane in self.lanes:
             out |= lane_margin(lane, xy) >= 0.0

@@ -8,6 +8,10 @@ is the closed loop's next state. The maths is documented in :mod:`rift_env.sim.t
 compiles (cached on disk after the first call).
 
 ``gains`` is a float64 array in the order of :data:`GAIN_FIELDS`.
+
+The second part holds the lane-geometry kernels of :mod:`rift_env.road`: the drivable-area test of
+every highway-env lane class (:func:`lane_margins`, :func:`poly_margin_bounds`) and exact chord steps
+along sine and poly lanes (:func:`sine_chord_walk`, :func:`polyline_chord_walk`).
 """
 
 from __future__ import annotations
@@ -297,3 +301,235 @@ def lane_table_margin(xy, kind, params):
             best = max(best, m)
         out[i] = best
     return out
+
+
+# --- lane geometry of every highway-env lane class ----------------------------------------------------
+# Lane kinds of :func:`lane_margins` (rows of ``params``, ``(L, LANE_PARAMS)``):
+#   0 straight: start x, y, direction x, y, length, half width
+#   1 circular: centre x, y, radius, start phase, direction (+-1), length, half width
+#   2 sine:     start x, y, direction x, y, length, half width, amplitude, pulsation, phase
+#   3 poly:     first pose, pose count, length, first width, width count (0: fixed), half width,
+#               bounding box x min, y min, x max, y max of the points the lane can contain
+# Poly lanes read ``poses`` ``(P, 5)`` (x, y, unit direction x, y, s of highway-env's 1 m curve poses)
+# and ``widths`` ``(W,)`` (``PolyLane.width_samples``).
+LANE_PARAMS = 10
+KIND_STRAIGHT, KIND_CIRCULAR, KIND_SINE, KIND_POLY = 0, 1, 2, 3
+CHORD_TOL = 1e-13  # relative tolerance of the chord-step root finding (of the spacing, its square)
+
+
+@numba.njit(cache=True)
+def poly_frenet(x, y, poses, first, count):
+    """highway-env's ``LinearSpline2D.cartesian_to_frenet`` of one point: ``(s, r)`` [m].
+
+    The last pose ``k`` (scanning from the end) the point is not behind gives
+    ``s = s_k + n_k . (p - P_k)`` and ``r = o_k . (p - P_k)``; pose 0 when it is behind all others.
+    """
+    k = 0
+    for j in range(count - 1, 0, -1):
+        q = first + j
+        if poses[q, 2] * (x - poses[q, 0]) + poses[q, 3] * (y - poses[q, 1]) >= 0.0:
+            k = j
+            break
+    q = first + k
+    dx, dy = x - poses[q, 0], y - poses[q, 1]
+    s = poses[q, 4] + (poses[q, 2] * dx + poses[q, 3] * dy)
+    r = -poses[q, 3] * dx + poses[q, 2] * dy
+    return s, r
+
+
+@numba.njit(cache=True, inline="always")
+def _poly_half_width(s, p, widths):
+    count = int(p[4])
+    if count == 0:
+        return p[5]
+    first = int(p[3])
+    if s < 0.0:
+        return widths[first] / 2.0
+    if s > count - 1:
+        return widths[first + count - 1] / 2.0
+    return widths[first + int(s)] / 2.0
+
+
+@numba.njit(cache=True)
+def lane_margins(xy, kind, params, poses, widths):
+    """Max over lanes of the signed margin inside the lane surface, ``min(s, length - s, w(s)/2 - |r|)``
+    in each lane's own coordinates (highway-env's ``local_coordinates``), for points ``(N, 2)``:
+    ``(N,)`` [m], >= 0 exactly on a lane. Lane kinds and ``params`` rows as described above."""
+    n = xy.shape[0]
+    out = np.full(n, -np.inf)
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        best = -np.inf
+        for lane in range(kind.shape[0]):
+            p = params[lane]
+            k = kind[lane]
+            if k == KIND_STRAIGHT:
+                dx, dy = x - p[0], y - p[1]
+                s = dx * p[2] + dy * p[3]
+                r = -dx * p[3] + dy * p[2]
+                m = min(min(s, p[4] - s), p[5] - abs(r))
+            elif k == KIND_CIRCULAR:
+                dx, dy = x - p[0], y - p[1]
+                phi = math.atan2(dy, dx)
+                phi = p[3] + (phi - p[3] + math.pi) % (2 * math.pi) - math.pi
+                s = p[4] * (phi - p[3]) * p[2]
+                r = p[4] * (p[2] - math.hypot(dx, dy))
+                m = min(min(s, p[5] - s), p[6] - abs(r))
+            elif k == KIND_SINE:
+                dx, dy = x - p[0], y - p[1]
+                s = dx * p[2] + dy * p[3]
+                r = (-dx * p[3] + dy * p[2]) - p[6] * math.sin(p[7] * s + p[8])
+                m = min(min(s, p[4] - s), p[5] - abs(r))
+            elif x < p[6] or y < p[7] or x > p[8] or y > p[9]:
+                continue  # outside every point a poly lane can hold
+            else:
+                s, r = poly_frenet(x, y, poses, int(p[0]), int(p[1]))
+                m = min(min(s, p[2] - s), _poly_half_width(s, p, widths) - abs(r))
+            if m > best:
+                best = m
+        out[i] = best
+    return out
+
+
+@numba.njit(cache=True)
+def poly_local_coordinates(xy, poses):
+    """:func:`poly_frenet` of points ``(N, 2)`` on one lane's poses ``(P, 5)``: ``(s (N,), r (N,))``."""
+    n = xy.shape[0]
+    s = np.empty(n)
+    r = np.empty(n)
+    for i in range(n):
+        s[i], r[i] = poly_frenet(xy[i, 0], xy[i, 1], poses, 0, poses.shape[0])
+    return s, r
+
+
+@numba.njit(cache=True)
+def poly_margin_bounds(centres, h, poses, length, widths, half):
+    """Lower and upper bounds of a poly lane's margin over square cells (centres ``(N, 2)``, half
+    diagonal ``h`` [m]): ``(lo (N,), hi (N,))``.
+
+    Within a cell the pose highway-env picks can change; the poses it may pick are those with
+    ``n_k . (c - P_k) >= -h`` from the last pose the whole cell is ahead of (``>= h``) on. In a pose's
+    frame ``s`` and ``r`` move by at most ``h``; ``widths`` (``(W,)``, empty: fixed ``half``) bound the
+    half width over the reachable ``s``.
+    """
+    n = centres.shape[0]
+    count = poses.shape[0]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    for i in range(n):
+        x, y = centres[i, 0], centres[i, 1]
+        floor_k = 0
+        for j in range(count - 1, 0, -1):
+            if poses[j, 2] * (x - poses[j, 0]) + poses[j, 3] * (y - poses[j, 1]) >= h:
+                floor_k = j
+                break
+        low, high = np.inf, -np.inf
+        for k in range(floor_k, count):
+            dx, dy = x - poses[k, 0], y - poses[k, 1]
+            a = poses[k, 2] * dx + poses[k, 3] * dy
+            if k > 0 and a < -h:
+                continue
+            if k == 0 and floor_k > 0:
+                continue
+            b = abs(-poses[k, 3] * dx + poses[k, 2] * dy)
+            s_lo, s_hi = poses[k, 4] + a - h, poses[k, 4] + a + h
+            if widths.shape[0] == 0:
+                w_lo, w_hi = half, half
+            else:
+                j_lo = 0 if s_lo < 0.0 else min(int(s_lo), widths.shape[0] - 1)
+                j_hi = 0 if s_hi < 0.0 else min(int(s_hi), widths.shape[0] - 1)
+                if s_hi > widths.shape[0] - 1:
+                    j_hi = widths.shape[0] - 1
+                w_lo, w_hi = np.inf, -np.inf
+                for j in range(j_lo, j_hi + 1):
+                    w_lo = min(w_lo, widths[j] / 2.0)
+                    w_hi = max(w_hi, widths[j] / 2.0)
+            low = min(low, min(min(s_lo, length - s_hi), w_lo - (b + h)))
+            high = max(high, min(min(s_hi, length - s_lo), w_hi - max(b - h, 0.0)))
+        lo[i], hi[i] = low, high
+    return lo, hi
+
+
+@numba.njit(cache=True)
+def sine_chord_walk(s0, s_end, spacing, n, amplitude, pulsation, phase):
+    """Up to ``n`` longitudinal coordinates of a ``SineLane`` after ``s0``, each exactly ``spacing``
+    (Euclidean, centre line) from the previous one and not beyond ``s_end``: ``(K,)`` [m].
+
+    In the lane's base frame the centre is ``(s, A sin(w s + phase))``; the step ``d`` solves
+    ``d^2 + (y(s + d) - y(s))^2 = spacing^2`` by Newton's method safeguarded by bisection on
+    ``[spacing / sqrt(1 + (A w)^2), spacing]``, which holds every root.
+    """
+    out = np.empty(n)
+    k = 0
+    s = s0
+    slope = abs(amplitude * pulsation)
+    target = spacing * spacing
+    while k < n:
+        y0 = amplitude * math.sin(pulsation * s + phase)
+        lo = spacing / math.sqrt(1.0 + slope * slope)
+        hi = spacing
+        d = lo
+        for _ in range(100):
+            dy = amplitude * math.sin(pulsation * (s + d) + phase) - y0
+            f = d * d + dy * dy - target
+            if abs(f) <= CHORD_TOL * target:
+                break
+            if f < 0.0:
+                lo = d
+            else:
+                hi = d
+            df = 2.0 * d + 2.0 * dy * amplitude * pulsation * math.cos(pulsation * (s + d) + phase)
+            step = d - f / df if df > 0.0 else 0.5 * (lo + hi)
+            d = step if lo < step < hi else 0.5 * (lo + hi)
+            if hi - lo <= CHORD_TOL * spacing:
+                break
+        if s + d > s_end:
+            break
+        s = s + d
+        out[k] = s
+        k += 1
+    return out[:k]
+
+
+@numba.njit(cache=True)
+def polyline_chord_walk(knots_s, knots_xy, s0, s_end, spacing, n):
+    """Up to ``n`` arc lengths along a polyline (knots ``(M,)`` [m], ``(M, 2)``) after ``s0``, each
+    where the polyline first leaves the circle of radius ``spacing`` around the previous point (exactly
+    ``spacing`` away, Euclidean), not beyond ``s_end``: ``(K,)`` [m]."""
+    out = np.empty(n)
+    m = knots_s.shape[0]
+    k = 0
+    s = s0
+    seg = 0
+    while seg < m - 2 and knots_s[seg + 1] <= s:
+        seg += 1
+    target = spacing * spacing
+    while k < n:
+        # the previous point Q, on segment ``seg``
+        span = knots_s[seg + 1] - knots_s[seg]
+        t0 = (s - knots_s[seg]) / span if span > 0.0 else 0.0
+        qx = knots_xy[seg, 0] + t0 * (knots_xy[seg + 1, 0] - knots_xy[seg, 0])
+        qy = knots_xy[seg, 1] + t0 * (knots_xy[seg + 1, 1] - knots_xy[seg, 1])
+        found = False
+        j = seg
+        ax, ay, sa = qx, qy, s
+        while j < m - 1:
+            bx, by, sb = knots_xy[j + 1, 0], knots_xy[j + 1, 1], knots_s[j + 1]
+            if (bx - qx) ** 2 + (by - qy) ** 2 >= target:
+                ex, ey = bx - ax, by - ay
+                a = ex * ex + ey * ey
+                b = (ax - qx) * ex + (ay - qy) * ey
+                c = (ax - qx) ** 2 + (ay - qy) ** 2 - target
+                t = (-b + math.sqrt(max(b * b - a * c, 0.0))) / a if a > 0.0 else 0.0
+                t = min(max(t, 0.0), 1.0)
+                s_new = sa + t * (sb - sa)
+                found = True
+                break
+            ax, ay, sa = bx, by, sb
+            j += 1
+        if not found or s_new > s_end:
+            break
+        s, seg = s_new, j
+        out[k] = s
+        k += 1
+    return out[:k]
