@@ -3,9 +3,13 @@
 Usage::
 
     python examples/collect_demos.py --episodes 60 --seed 0 --output outputs/demos.npz
+    python examples/collect_demos.py --scenarios merge highway --episodes 10 --output outputs/fast.npz
 
-Each sample: a vehicle-centric observation (as a CBV would see it) and the vehicle's realised next 8 s.
-Seeded and reproducible; the episode index of every sample allows a train/validation split by episode.
+Each sample: a vehicle-centric observation (as a CBV would see it) and the vehicle's realised next 8 s,
+with its scenario and that scenario's candidate top speed. Every scenario of ``--scenarios`` (default:
+the five built-in ones) runs ``--episodes`` episodes scaled to its episode length (40 s: as given;
+the Town's 150 s: 4/15 of it). Seeded and reproducible; the episode index of every sample allows a
+train/validation split by episode.
 """
 
 from __future__ import annotations
@@ -14,17 +18,22 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import tyro
 
-from rift_agents.demos import DemoConfig, collect, save
+from rift_agents.demos import BUILTIN_SCENARIOS, DemoConfig, collect, save
 
 
 @dataclass(frozen=True)
 class Args:
     episodes: int = 60
-    """scenarios to run (scenario i uses seed + i)"""
+    """episodes per scenario of 40 s (episode i uses seed + i); longer scenarios run proportionally fewer"""
     seed: int = 0
-    """seed of the first scenario and of the vehicle sampling"""
+    """seed of the first episode of every scenario and of the vehicle sampling"""
+    scenarios: tuple[str, ...] = BUILTIN_SCENARIOS
+    """scenarios to record (registered names or highway-env:ENV_ID)"""
+    samples_per_scenario: int | None = None
+    """instead of --episodes: run episodes of every scenario until it holds at least this many samples"""
     record_every: int = 5
     """steps between recordings"""
     per_step: int = 4
@@ -36,14 +45,21 @@ class Args:
 def main(args: Args) -> dict:
     start = time.time()
     samples = collect(DemoConfig(episodes=args.episodes, seed=args.seed, record_every=args.record_every,
-                                 per_step=args.per_step))
+                                 per_step=args.per_step, scenarios=tuple(args.scenarios),
+                                 samples_per_scenario=args.samples_per_scenario))
     path = Path(args.output)
     path.parent.mkdir(parents=True, exist_ok=True)
     save(samples, path)
     n = len(samples["episode"])
-    print(f"wrote {n} samples from {args.episodes} episodes to {path} ({path.stat().st_size / 1e6:.1f} MB, "
+    per_scenario = {}
+    for name in args.scenarios:
+        mask = samples["scenario"] == name
+        per_scenario[name] = {"samples": int(mask.sum()), "episodes": int(len(np.unique(samples["episode"][mask])))}
+        print(f"  {name}: {per_scenario[name]['samples']} samples from {per_scenario[name]['episodes']} episodes")
+    episodes = len(np.unique(samples["episode"]))
+    print(f"wrote {n} samples from {episodes} episodes to {path} ({path.stat().st_size / 1e6:.1f} MB, "
           f"{time.time() - start:.0f} s)")
-    return {"samples": n, "path": str(path)}
+    return {"samples": n, "path": str(path), "per_scenario": per_scenario}
 
 
 if __name__ == "__main__":

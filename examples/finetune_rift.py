@@ -1,15 +1,19 @@
-"""Fine-tune the bundled planner's scoring head on RIFT-Intersection (paper Algorithm 1): the main job.
+"""Fine-tune the bundled planner's scoring head on every scenario (paper Algorithm 1): the main job.
 
 Usage::
 
-    python examples/finetune_rift.py                       # RIFT, default run
+    python examples/finetune_rift.py                       # RIFT, default run on all five scenarios
+    python examples/finetune_rift.py --scenario merge      # one scenario (or a list: merge,town)
     python examples/finetune_rift.py --quick               # a small run (smoke test)
     python examples/finetune_rift.py --method grpo --seed 1 --workers 2
     python examples/finetune_rift.py --style aggressive    # RIFT towards the aggressive style
     python examples/finetune_rift.py --resume              # continue after the last finished round
     tensorboard --logdir runs/finetune_rift
 
-Each round: the old policy (eval mode) drives the CBVs of training scenarios; at every CBV step all
+``--scenario mixed`` (the default) cycles the five built-in scenarios (intersection, roundabout, merge,
+highway, town) over the seeds: seed ``k`` runs the ``k % 5``-th, in training and evaluation alike, so
+a run is the same for a given seed and worker count. Each round: the old policy (eval mode) drives the
+CBVs of training scenarios; at every CBV step all
 G = 4 x 12 candidates are forward-simulated for 4 s and their returns become group advantages; the
 greedy candidate is executed. Then the method's objective updates the planner (RIFT: the scoring head
 alone, dual clip c = 3, equal weighting) for 16 epochs of minibatches of 256, AdamW lr 1e-4 (x0.9 per
@@ -31,6 +35,8 @@ import tyro
 from rift_agents.finetune import FinetuneConfig, finetune, load_evaluations
 from rift_agents.methods import METHODS
 from rift_agents.plots import distribution_figure
+from rift_agents.rollout import CollectConfig
+from rift_agents.scenarios import parse_scenarios
 from rift_agents.trainer import TrainConfig
 from rift_env.io import atomic_path
 from rift_env.metrics import METRIC_KEYS
@@ -41,6 +47,9 @@ class Args:
     method: str = "rift"
     """fine-tuning method: one of rift, grpo, ppo, reinforce, sft, rs, rtr, or a RIFT ablation
     (rift-old-weighting, rift-all-heads, rift-kl, rift-ppo-clip, rift-aggressive)"""
+    scenario: str = "mixed"
+    """scenario(s) of training and evaluation: a name (intersection, roundabout, merge, highway, town,
+    highway-env:ENV_ID), a comma-separated list, or 'mixed' (the five built-in ones, cycled over the seeds)"""
     style: str | None = None
     """driving style of the reward model, 'normal' or 'aggressive' (default: the method's)"""
     rounds: int = 6
@@ -70,9 +79,13 @@ class Args:
 def config_of(args: Args) -> FinetuneConfig:
     if args.method not in METHODS:
         raise SystemExit(f"unknown method {args.method!r}; known: {', '.join(METHODS)}")
+    try:
+        scenarios = parse_scenarios(args.scenario)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
     if args.quick:
         args = replace(args, rounds=1, steps_per_round=256, epochs=2, eval_episodes=2)
-    return FinetuneConfig(method=args.method, style=args.style, rounds=args.rounds,
+    return FinetuneConfig(method=args.method, style=args.style, rounds=args.rounds, collect=CollectConfig(scenarios=scenarios),
                           steps_per_round=args.steps_per_round, eval_episodes=args.eval_episodes, seed=args.seed,
                           workers=args.workers, train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
                           output_dir=args.output_dir, logdir=args.logdir, resume=args.resume)
@@ -91,6 +104,10 @@ def main(args: Args) -> dict:
             print(f"{'paired return':18s} {after['paired_return']['before']:12.3f} {after['paired_return']['after']:12.3f}")
         for key in METRIC_KEYS:
             print(f"{key:18s} {before['metrics'][key]:12.4g} {after['metrics'][key]:12.4g}")
+        for name, metrics in after.get("metrics_by_scenario", {}).items():
+            was = before.get("metrics_by_scenario", {}).get(name, {})
+            print(f"{name}: " + ", ".join(f"{key} {was.get(key, float('nan')):.3g} -> {metrics[key]:.3g}"
+                                          for key in ("CPK", "ORR", "RP")))
         evaluations = load_evaluations(out)
         with atomic_path(out / "distributions.png") as temporary:
             distribution_figure({"pre-trained": evaluations["before"].records,

@@ -7,9 +7,11 @@ Usage::
     tensorboard --logdir runs/pretrain
 
 Target candidate from the realised future (nearest reference line at the 8 s endpoint, longitudinal mode
-from the endpoint's progress); loss = smooth-L1 on that candidate + cross-entropy over the candidates.
-Writes the checkpoint, a JSON validation report (top-1 ADE/FDE at 8 s, best-of-G FDE, top-1 accuracy,
-next to a constant-velocity-along-the-reference-line baseline) and TensorBoard logs.
+from the endpoint's progress, in bins spanning 8 s at the top speed of the sample's scenario); loss =
+smooth-L1 on that candidate + cross-entropy over the candidates. Writes the checkpoint, a JSON
+validation report (top-1 ADE/FDE at 8 s, best-of-G FDE, top-1 accuracy, next to a
+constant-velocity-along-the-reference-line baseline; over all validation samples and per scenario) and
+TensorBoard logs.
 """
 
 from __future__ import annotations
@@ -26,9 +28,16 @@ import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from rift_agents import PRESETS, PlutoPolicy, collate
+from rift_agents import PRESETS, PlutoPolicy
 from rift_agents.demos import load, split_by_episode
-from rift_agents.imitation import constant_velocity_baseline, imitation_loss, make_targets, quality
+from rift_agents.imitation import (
+    imitation_loss,
+    make_targets,
+    open_loop_quality,
+    sample_batches,
+    sample_inputs,
+    summarize_quality,
+)
 from rift_env.io import atomic_write_json
 
 
@@ -62,32 +71,9 @@ class Args:
     """TensorBoard log folder"""
 
 
-def batches(data: dict[str, np.ndarray], size: int, rng: np.random.Generator | None):
-    """Index arrays of minibatches: every sample once per epoch, shuffled when ``rng`` is given."""
-    order = rng.permutation(len(data["episode"])) if rng is not None else np.arange(len(data["episode"]))
-    for start in range(0, len(order), size):
-        yield order[start:start + size]
-
-
-def to_inputs(data: dict[str, np.ndarray], idx: np.ndarray, policy: PlutoPolicy):
-    obs = {k: v[idx] for k, v in data.items() if k not in ("future", "episode")}
-    return collate(obs, policy.config), torch.as_tensor(data["future"][idx], dtype=torch.float32)
-
-
-@torch.no_grad()
-def evaluate(policy: PlutoPolicy, data: dict[str, np.ndarray], batch_size: int) -> dict[str, float]:
-    policy.eval()
-    sums: dict[str, list[torch.Tensor]] = {}
-    for idx in batches(data, batch_size, None):
-        batch, future = to_inputs(data, idx, policy)
-        out = policy(batch)
-        targets = make_targets(batch, future, policy.config.n_lon)
-        for k, v in quality(out, targets, future).items():
-            sums.setdefault(k, []).append(v)
-        for k, v in constant_velocity_baseline(batch, future).items():
-            sums.setdefault(f"cv_{k}", []).append(v)
-        sums.setdefault("loss", []).append(imitation_loss(out, targets, future)["loss"].expand(len(idx)))
-    return {k: float(torch.cat(v).mean()) for k, v in sums.items()}
+def evaluate(policy: PlutoPolicy, data: dict[str, np.ndarray], batch_size: int) -> dict[str, dict[str, float]]:
+    """Open-loop figures over all samples (``"all"``) and per scenario."""
+    return summarize_quality(open_loop_quality(policy, data, batch_size), data["scenario"])
 
 
 def main(args: Args) -> dict:
@@ -101,6 +87,9 @@ def main(args: Args) -> dict:
     train, val = split_by_episode(data, args.validation_fraction, args.seed)
     print(f"train {len(train['episode'])} samples ({len(np.unique(train['episode']))} episodes), "
           f"validation {len(val['episode'])} ({len(np.unique(val['episode']))} episodes)")
+    for name in sorted(np.unique(data["scenario"])):
+        print(f"  {name}: train {int((train['scenario'] == name).sum())}, validation "
+              f"{int((val['scenario'] == name).sum())} samples")
     policy = PlutoPolicy(PRESETS[args.preset])
     optim = torch.optim.AdamW(policy.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     steps_per_epoch = math.ceil(len(train["episode"]) / args.batch_size)
@@ -116,13 +105,13 @@ def main(args: Args) -> dict:
     start, step = time.time(), 0
     for epoch in range(args.epochs):
         policy.train()
-        bar = tqdm(list(batches(train, args.batch_size, rng)), desc=f"epoch {epoch + 1}/{args.epochs}")
+        bar = tqdm(list(sample_batches(train, args.batch_size, rng)), desc=f"epoch {epoch + 1}/{args.epochs}")
         for idx in bar:
             for group in optim.param_groups:
                 group["lr"] = lr_at(step)
-            batch, future = to_inputs(train, idx, policy)
+            batch, future, top_speed = sample_inputs(train, idx, policy)
             out = policy(batch)
-            losses = imitation_loss(out, make_targets(batch, future, policy.config.n_lon), future, batch,
+            losses = imitation_loss(out, make_targets(batch, future, policy.config.n_lon, top_speed), future, batch,
                                     args.line_weight)
             optim.zero_grad()
             losses["loss"].backward()
@@ -131,17 +120,24 @@ def main(args: Args) -> dict:
             for k, v in losses.items():
                 writer.add_scalar(f"losses/{k}", v.item(), step)
             writer.add_scalar("charts/learning_rate", lr_at(step), step)
-            bar.set_postfix(loss=f"{float(losses['loss']):.3f}")
+            bar.set_postfix(loss=f"{losses['loss'].item():.3f}")
             step += 1
         metrics = evaluate(policy, val, 256)
-        for k, v in metrics.items():
+        for k, v in metrics["all"].items():
             writer.add_scalar(f"validation/{k}", v, epoch)
-        print(f"epoch {epoch + 1}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
+        for name, figures in metrics.items():
+            if name != "all":
+                writer.add_scalar(f"validation_fde/{name}", figures["fde"], epoch)
+        print(f"epoch {epoch + 1}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics["all"].items()))
     writer.close()
     elapsed = time.time() - start
+    final = evaluate(policy, val, 256)
     report = {"args": asdict(args), "train_samples": int(len(train["episode"])),
               "validation_samples": int(len(val["episode"])), "minutes": elapsed / 60,
-              "parameters": sum(p.numel() for p in policy.parameters()), "validation": evaluate(policy, val, 256)}
+              "parameters": sum(p.numel() for p in policy.parameters()), "validation": final["all"],
+              "validation_by_scenario": {k: v for k, v in final.items() if k != "all"},
+              "train_samples_by_scenario": {str(k): int((train["scenario"] == k).sum())
+                                            for k in np.unique(train["scenario"])}}
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     policy.save(args.output, extra={"report": report})
     Path(args.report).parent.mkdir(parents=True, exist_ok=True)

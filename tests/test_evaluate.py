@@ -42,3 +42,42 @@ def test_evaluate_rejects_a_bad_policy():
         evaluate.main(evaluate.Args(episodes=1, policy="nonsense"))
     with pytest.raises(ValueError, match="has no attribute"):
         evaluate.main(evaluate.Args(episodes=1, policy="rift_env.policies:Missing"))
+
+
+def test_evaluate_several_scenarios_with_a_summary(tmp_path):
+    evaluate = load_example("evaluate")
+    summary = tmp_path / "summary.json"
+    output = tmp_path / "eval.json"
+    metrics = evaluate.main(evaluate.Args(episodes=1, scenario="roundabout,merge", policy="follow", quiet=True,
+                                          summary=str(summary), output=str(output)))
+    assert set(metrics) == {"roundabout", "merge"} and all(tuple(m) == METRIC_KEYS for m in metrics.values())
+    saved = json.loads(summary.read_text())
+    assert set(saved["scenarios"]) == {"roundabout", "merge"}
+    for row in saved["scenarios"].values():
+        assert row["episodes"] == 1 and row["cbvs"] >= 1 and "ORR" in row and "CPK" in row
+        assert abs(sum(row["release_shares"].values()) - 1.0) < 1e-9
+    assert set(json.loads(output.read_text())["scenarios"]) == {"roundabout", "merge"}
+    # the built-in follower drives at each scenario's cruise speed
+    assert evaluate.load_policy("follow", 18.0).target_speed == 18.0
+    with pytest.raises(ValueError, match="planner policy"):
+        evaluate.open_loop(evaluate.load_policy("follow"), "unused.npz")
+
+
+def test_open_loop_figures_of_a_planner_per_scenario(tmp_path):
+    import torch
+
+    from rift_agents import PlannerConfig, PlutoPolicy
+    from rift_agents.agent import PlannerAgent
+    from rift_agents.demos import DemoConfig, collect, save
+
+    evaluate = load_example("evaluate")
+    path = tmp_path / "demos.npz"
+    save(collect(DemoConfig(episodes=1, seed=4, record_every=40, per_step=2, scenarios=("merge", "roundabout")),
+                 progress=False), path)
+    torch.manual_seed(0)
+    small = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
+                          fourier_frequencies=8)
+    table = evaluate.open_loop(PlannerAgent(PlutoPolicy(small)), str(path))
+    assert set(table) == {"all", "merge", "roundabout"}
+    assert table["all"]["samples"] == table["merge"]["samples"] + table["roundabout"]["samples"]
+    assert all(math.isfinite(row["fde"]) and math.isfinite(row["cv_fde"]) for row in table.values())

@@ -10,14 +10,19 @@ from example_loader import load_example
 def test_collect_and_pretrain_tiny(tmp_path):
     collect = load_example("collect_demos")
     demos = tmp_path / "demos.npz"
-    out = collect.main(collect.Args(episodes=2, seed=3, record_every=20, per_step=2, output=str(demos)))
+    out = collect.main(collect.Args(episodes=2, seed=3, record_every=20, per_step=2, output=str(demos),
+                                    scenarios=("intersection", "merge")))
     assert demos.exists() and out["samples"] > 5
+    assert set(out["per_scenario"]) == {"intersection", "merge"}
+    assert all(row["samples"] > 0 and row["episodes"] == 2 for row in out["per_scenario"].values())
     pretrain = load_example("pretrain_pluto")
     report = pretrain.main(pretrain.Args(demos=(str(demos),), epochs=1, batch_size=16, validation_fraction=0.5,
                                          output=str(tmp_path / "p.pt"), report=str(tmp_path / "r.json"),
                                          logdir=str(tmp_path / "tb"), threads=1))
     assert (tmp_path / "p.pt").exists() and json.loads((tmp_path / "r.json").read_text())["validation"]
     assert set(report["validation"]) >= {"ade", "fde", "best_fde", "top1", "cv_ade", "cv_fde"}
+    assert set(report["validation_by_scenario"]) == {"intersection", "merge"}  # stratified split
+    assert set(report["train_samples_by_scenario"]) == {"intersection", "merge"}
     assert any((tmp_path / "tb").iterdir())  # TensorBoard events written
 
     from rift_agents import PlutoPolicy
@@ -30,6 +35,9 @@ def test_finetune_rift_quick(tmp_path):
     finetune = load_example("finetune_rift")
     results = finetune.main(finetune.Args(quick=True, output_dir=str(tmp_path / "ft"), logdir=str(tmp_path / "tb"),
                                           threads=1, workers=1))
+    assert results["config"]["collect"]["scenarios"] == ["intersection", "roundabout", "merge", "highway", "town"]
+    # the two evaluation seeds run the first two scenarios of the mix
+    assert set(results["after"]["metrics_by_scenario"]) == {"intersection", "roundabout"}
     for name in ("rift.pt", "results.json", "distributions.png", "round_1.pt", "state.pt"):
         assert (tmp_path / "ft" / name).exists()
     assert results["rounds"][0]["cbv_steps"] == 256

@@ -3,7 +3,9 @@
 :func:`finetune` loads a pre-trained planner, evaluates it on held-out seeds, then runs ``rounds`` of
 collection (:func:`~rift_agents.rollout.collect`) and updates (:func:`~rift_agents.trainer.update`),
 and evaluates the result. Round ``r`` of training seed ``s`` runs the scenarios of
-:func:`training_seeds`; evaluation runs seeds ``1_000_000 + i`` (disjoint).
+:func:`training_seeds`; evaluation runs seeds ``1_000_000 + i`` (disjoint). With several scenarios
+(``collect.scenarios``), seed ``k`` runs ``scenarios[k % len(scenarios)]`` in training and evaluation
+alike (:func:`rift_agents.scenarios.scenario_of`).
 
 Files of ``output_dir`` (every one written atomically, :mod:`rift_env.io`; nothing is ever unpickled):
 
@@ -50,6 +52,7 @@ from rift_agents.methods import MethodConfig, get_method
 from rift_agents.planner.model import PlutoPolicy
 from rift_agents.rollout import CollectConfig, Transitions, collect, load_transitions, save_transitions
 from rift_agents.run_state import CorruptFileError, RunState, canonical_json, load_run_state, save_run_state
+from rift_agents.scenarios import scenario_of
 from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
 from rift_agents.workers import RunnerPool
 from rift_env.io import atomic_path, atomic_write_json
@@ -91,10 +94,15 @@ class Evaluation:
     records: list[EpisodeRecord] = field(repr=False, default_factory=list)
     data: Transitions | None = field(repr=False, default=None)
     """The evaluation's transitions (saved only where asked: :func:`save_evaluation`)."""
+    metrics_by_scenario: dict[str, dict[str, float]] = field(default_factory=dict)
+    """The metrics (means) of each scenario's episodes, when the evaluation ran several scenarios."""
 
     def to_dict(self) -> dict:
-        return {"mean_executed_return": self.mean_executed_return, "cbv_steps": self.cbv_steps,
-                "metrics": self.metrics, "metrics_std": self.metrics_std}
+        out = {"mean_executed_return": self.mean_executed_return, "cbv_steps": self.cbv_steps,
+               "metrics": self.metrics, "metrics_std": self.metrics_std}
+        if self.metrics_by_scenario:
+            out["metrics_by_scenario"] = self.metrics_by_scenario
+        return out
 
 
 def _json_float(value: float) -> float | str:
@@ -126,6 +134,8 @@ def save_evaluation(path: str | Path, evaluation: Evaluation, with_data: bool = 
         "cbv_steps": int(evaluation.cbv_steps),
         "metrics": {k: _json_float(v) for k, v in evaluation.metrics.items()},
         "metrics_std": {k: _json_float(v) for k, v in evaluation.metrics_std.items()},
+        "metrics_by_scenario": {name: {k: _json_float(v) for k, v in metrics.items()}
+                                for name, metrics in evaluation.metrics_by_scenario.items()},
         "records": [episode_record_to_dict(r) for r in evaluation.records],
         "data": data_path(path).name if stored else None, "meta": meta or {}}, indent=1, allow_nan=False)
 
@@ -152,7 +162,9 @@ def read_evaluation(path: str | Path) -> tuple[Evaluation, dict[str, Any]]:
             mean_executed_return=float(stored["mean_executed_return"]), cbv_steps=int(stored["cbv_steps"]),
             metrics={str(k): float(v) for k, v in stored["metrics"].items()},
             metrics_std={str(k): float(v) for k, v in stored["metrics_std"].items()},
-            records=[episode_record_from_dict(r) for r in stored["records"]])
+            records=[episode_record_from_dict(r) for r in stored["records"]],
+            metrics_by_scenario={str(name): {str(k): float(v) for k, v in metrics.items()}
+                                 for name, metrics in stored.get("metrics_by_scenario", {}).items()})
         name, meta = stored["data"], dict(stored["meta"])
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise CorruptFileError(f"{path} is not a complete evaluation file ({type(err).__name__}: {err}); "
@@ -178,7 +190,8 @@ def load_evaluation(path: str | Path) -> Evaluation:
 
 
 def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers: int = 1, max_cbvs: int = 2,
-             env_overrides: dict | None = None, horizon: int = 40, pool: RunnerPool | None = None) -> Evaluation:
+             env_overrides: dict | None = None, horizon: int = 40, pool: RunnerPool | None = None,
+             scenarios: tuple[str, ...] = ("intersection",)) -> Evaluation:
     """The planner drives the CBVs of the evaluation seeds (greedy, whole scenarios).
 
     Args:
@@ -186,14 +199,26 @@ def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers:
         env_overrides: further env settings (e.g. ``av_policy`` to evaluate another AV).
         horizon: forward-simulation steps (0: metrics only, no returns).
         pool: env workers to reuse (see :func:`~rift_agents.rollout.collect`).
+        scenarios: the scenarios of the seeds (cycled: seed ``1_000_000 + i`` runs
+            ``scenarios[i % len(scenarios)]``); with more than one, the metrics are also given per
+            scenario (:attr:`Evaluation.metrics_by_scenario`).
     """
-    config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style, env_overrides=env_overrides or {})
-    data, stats = collect(policy, 0, evaluation_seeds(episodes), config, whole_episodes=True, workers=workers,
+    config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style, env_overrides=env_overrides or {},
+                           scenarios=tuple(scenarios))
+    seeds = evaluation_seeds(episodes)
+    data, stats = collect(policy, 0, seeds, config, whole_episodes=True, workers=workers,
                           record_metrics=True, pool=pool)
     summary = describe(stats["episode_records"], np.random.default_rng(0))
+    by_scenario: dict[str, dict[str, float]] = {}
+    if len(config.scenarios) > 1:
+        of_seed = [scenario_of(seed, config.scenarios) for seed in stats["episode_seeds"]]
+        for name in config.scenarios:
+            records = [rec for rec, ran in zip(stats["episode_records"], of_seed, strict=True) if ran == name]
+            if records:
+                by_scenario[name] = describe(records, np.random.default_rng(0)).mean
     ret = stats["mean_executed_return"] if horizon > 0 else float("nan")
     return Evaluation(mean_executed_return=ret, cbv_steps=len(data), metrics=summary.mean, metrics_std=summary.std,
-                      records=stats["episode_records"], data=data)
+                      records=stats["episode_records"], data=data, metrics_by_scenario=by_scenario)
 
 
 @torch.no_grad()
@@ -309,7 +334,8 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool |
     optimizer = torch.optim.AdamW(trainable_parameters(policy, method, value_head), lr=cfg.train.lr,
                                   weight_decay=cfg.train.weight_decay)
     generator = torch.Generator().manual_seed(cfg.seed)
-    collect_cfg = replace(cfg.collect, reward_style=method.reward_style, teacher_speed=method.teacher_speed)
+    collect_cfg = replace(cfg.collect, reward_style=method.reward_style,
+                          teacher_speed=cfg.collect.teacher_speed if method.teacher_speed is None else method.teacher_speed)
     history: list[dict] = []
     if state is not None:
         policy.load_state_dict(state.policy)
@@ -327,7 +353,8 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool |
     elif cfg.eval_episodes > 0:
         stored = _stored_before(out, config) if cfg.resume else None
         if stored is None:
-            stored = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool)
+            stored = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool,
+                              scenarios=cfg.collect.scenarios)
             save_evaluation(out / BEFORE_FILE, stored, meta=meta)
         evaluations["before"] = stored
         print(f"pre-trained: mean executed forward-simulation return {stored.mean_executed_return:.3f}")
@@ -367,7 +394,8 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: RunnerPool |
         writer.close()
 
     if cfg.eval_episodes > 0:
-        evaluations["after"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool)
+        evaluations["after"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool,
+                                        scenarios=cfg.collect.scenarios)
         save_evaluation(out / AFTER_FILE, evaluations["after"], with_data=False, meta=meta)
     paired = None
     if "before" in evaluations and evaluations["before"].data is not None and not method.train_generator:

@@ -35,7 +35,9 @@ class MethodConfig:
         offroad_penalty: sparse reward of an off-road step (RTR, RS).
         rtr_ppo_weight: RTR's weight of the PPO loss against the SFT loss.
         rs_shaping_weight: RS's weight of ``-|teacher speed - candidate speed|``.
-        teacher_speed: target speed of the rule-based teacher (SFT, RTR, RS) [m/s].
+        teacher_speed: target speed of the rule-based teacher (SFT, RTR, RS) [m/s]; None: the
+            collection's (:attr:`rift_agents.rollout.CollectConfig.teacher_speed`, by default the
+            ``cruise_speed`` of each step's scenario: 10 m/s on the Intersection).
     """
 
     objective: str = "rift"
@@ -54,7 +56,7 @@ class MethodConfig:
     offroad_penalty: float = -15.0
     rtr_ppo_weight: float = 5.0
     rs_shaping_weight: float = 0.2
-    teacher_speed: float = 10.0
+    teacher_speed: float | None = None
 
     def __post_init__(self) -> None:
         if self.objective not in OBJECTIVES:
@@ -65,6 +67,8 @@ class MethodConfig:
             raise ValueError(f"reward_style must be 'normal' or 'aggressive', got {self.reward_style!r}")
         if self.clip_eps <= 0 or (self.dual_clip is not None and self.dual_clip <= 1.0) or self.kl_beta < 0:
             raise ValueError("need clip_eps > 0, dual_clip > 1 (or None) and kl_beta >= 0")
+        if self.teacher_speed is not None and not self.teacher_speed > 0:
+            raise ValueError(f"teacher_speed must be None or > 0 [m/s], got {self.teacher_speed!r}")
 
     @property
     def uses_value_head(self) -> bool:

@@ -2,7 +2,9 @@
 
 The old policy (eval mode) drives every CBV of one or more :func:`rift_env.parallel_env` scenarios
 (:class:`~rift_agents.workers.RunnerPool`: in this process or in worker processes, one batched planner
-call per step across all of them). At each CBV step it outputs ``G = R x M`` candidates and their
+call per step across all of them). :attr:`CollectConfig.scenarios` may name several scenarios: seed
+``s`` then runs ``scenarios[s % len(scenarios)]`` (:func:`~rift_agents.scenarios.scenario_of`), so
+consecutive seeds cycle through them and a collection stays deterministic. At each CBV step it outputs ``G = R x M`` candidates and their
 scores; all ``G`` are forward-simulated (SPEC section 7) and their returns become group advantages;
 the greedy candidate is executed. Each transition keeps what every fine-tuning method needs: the
 frozen generator's decoder states (so the generator runs once per sample), the old logits, the
@@ -126,15 +128,19 @@ class CollectConfig:
     """CBVs at a time (3 for training, 2 for evaluation)."""
     reward_style: str = "normal"
     """Driving style of the reward model."""
-    teacher_speed: float = 10.0
-    """Target speed of the rule-based teacher of SFT, RTR and RS [m/s]."""
+    teacher_speed: float | None = None
+    """Target speed of the rule-based teacher of SFT, RTR and RS [m/s]; None: the ``cruise_speed`` of
+    each step's scenario (10 m/s on the Intersection, 20 on the Highway)."""
+    scenarios: tuple[str, ...] = ("intersection",)
+    """Scenarios of the seeds, cycled (seed ``s`` runs ``scenarios[s % len(scenarios)]``)."""
     env_overrides: dict[str, Any] = field(default_factory=dict)
-    """Further :class:`rift_env.EnvConfig` overrides (e.g. ``av_policy``)."""
+    """Further :class:`rift_env.EnvConfig` overrides for every scenario (e.g. ``av_policy``); not the
+    scenario itself (``scenarios``)."""
 
     def runner_config(self, record_metrics: bool) -> RunnerConfig:
         env = {"max_cbvs": self.max_cbvs, "reward_style": self.reward_style, **self.env_overrides}
         return RunnerConfig(env=env, horizon=self.horizon, gamma=self.gamma, teacher_speed=self.teacher_speed,
-                            record_metrics=record_metrics)
+                            record_metrics=record_metrics, scenarios=tuple(self.scenarios))
 
 
 def _line_of(reference_lines_mask: np.ndarray, r: int, m: int) -> np.ndarray:
@@ -158,14 +164,15 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
         whole_episodes: finish the running scenarios after ``steps`` are reached (for evaluation), and
             run every seed when ``steps`` is 0 or less.
         record_metrics: record the metrics suite of every scenario (``stats["episode_records"]``, in
-            seed order).
+            seed order, and their seeds ``stats["episode_seeds"]``).
         store_observations: keep the planner inputs (for methods that train the generator).
         in_process: run all ``workers`` runners in this process (same results as worker processes).
         pool: a :class:`~rift_agents.workers.RunnerPool` of ``workers`` runners to reuse (it stays
             open); by default a pool is made for this call and closed after it.
 
     Returns:
-        The transitions and statistics (episodes used, mean executed return, mean env reward).
+        The transitions and statistics (episodes used, stored CBV steps in all and per scenario, mean
+        executed return, mean env reward).
 
     Raises:
         ValueError: when the seeds run out before ``steps`` are stored (``whole_episodes`` False).
@@ -186,6 +193,7 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
     store: dict[str, list] = {f.name: [] for f in fields(Transitions)}
     tracks: dict[tuple[int, int, str], int] = {}
     episode_of = [0] * workers
+    scenario_rows: list[str] = []
     n = 0
     try:
         live = {w: o for w, o in pool.call("next_scenario", {w: () for w in range(workers)}).items() if o is not None}
@@ -206,6 +214,7 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
             results = pool.call("step", {w: (p,) for w, p in plans.items()})
             by_key = {(w, s.agent): s for w, (agent_steps, _) in results.items() for s in agent_steps}
             rows = [by_key[k] for k in keys]
+            scenario_rows.extend(s.scenario for s in rows)
             returns = torch.as_tensor(np.stack([s.returns for s in rows]), dtype=torch.float32)
             store["hidden"].append(out.hidden)
             store["candidate_mask"].append(out.candidate_mask)
@@ -249,9 +258,13 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
     observations = store.pop("observations")
     obs = concat_batches(observations).index(slice(0, keep)) if store_observations else None
     data = Transitions(**{k: torch.cat(v)[:keep] for k, v in store.items()}, observations=obs)
+    kept = scenario_rows[:keep]
     stats = {"episodes": sum(episode_of), "cbv_steps": len(data),
+             "cbv_steps_by_scenario": {name: kept.count(name) for name in config.scenarios if name in kept},
              "mean_executed_return": float(data.executed_returns.mean()) if len(data) else float("nan"),
              "mean_env_reward": float(data.env_reward.mean()) if len(data) else float("nan")}
     if record_metrics:
-        stats["episode_records"] = [rec for _, rec in sorted(records, key=lambda sr: sr[0])]
+        ordered = sorted(records, key=lambda sr: sr[0])
+        stats["episode_records"] = [rec for _, rec in ordered]
+        stats["episode_seeds"] = [seed for seed, _ in ordered]
     return data, stats

@@ -1,9 +1,12 @@
 """Scenario runners for collection: the env side of a step, in this process or in worker processes.
 
-A :class:`ScenarioRunner` owns one :func:`rift_env.parallel_env` and a list of seeds. Given a *plan*
-per acting CBV (all ``G`` candidate trajectories, the executed index and each candidate's reference
-line) it forward-simulates the candidates, computes the rule-based teacher's speed, steps the env and
-reports one :class:`AgentStep` per CBV. The planner stays in the main process: :func:`collect
+A :class:`ScenarioRunner` owns one :func:`rift_env.parallel_env` per scenario of its
+:attr:`RunnerConfig.scenarios` (built when first needed) and a list of seeds; seed ``s`` runs scenario
+:func:`~rift_agents.scenarios.scenario_of` ``(s, scenarios)``. Given a *plan* per acting CBV (all ``G``
+candidate trajectories, the executed index and each candidate's reference line) it forward-simulates
+the candidates, computes the rule-based teacher's speed (the teacher drives at the running scenario's
+``cruise_speed`` unless :attr:`RunnerConfig.teacher_speed` is set), steps the env and reports one
+:class:`AgentStep` per CBV. The planner stays in the main process: :func:`collect
 <rift_agents.rollout.collect>` gathers the observations of every runner and calls it once per step.
 
 :class:`RunnerPool` runs ``W`` runners either in this process (``W = 1``) or in ``W`` worker processes
@@ -22,6 +25,7 @@ import numpy as np
 
 import rift_env
 from rift_agents.returns import path_speed
+from rift_agents.scenarios import check_scenarios, scenario_of
 from rift_env.metrics import EpisodeRecord, MetricsRecorder
 
 
@@ -30,19 +34,31 @@ class RunnerConfig:
     """What every runner of a collection shares.
 
     Attributes:
-        env: keyword overrides of :func:`rift_env.parallel_env` (picklable values).
+        env: keyword overrides of :func:`rift_env.parallel_env` (picklable values), for every scenario;
+            not ``scenario`` (see ``scenarios``).
         horizon: forward-simulation steps of each candidate (0: no forward simulation, returns and
             teacher speeds are 0).
         gamma: discount of the forward-simulation returns.
-        teacher_speed: target speed of the rule-based teacher (SFT, RTR, RS) [m/s].
+        teacher_speed: target speed of the rule-based teacher (SFT, RTR, RS) [m/s]; None: the
+            ``cruise_speed`` of the scenario being run (10 m/s on the Intersection).
         record_metrics: attach a :class:`~rift_env.metrics.MetricsRecorder` to the simulation.
+        scenarios: the scenarios of the seeds (:func:`~rift_agents.scenarios.scenario_of`).
     """
 
     env: dict[str, Any] = field(default_factory=dict)
     horizon: int = 40
     gamma: float = 0.98
-    teacher_speed: float = 10.0
+    teacher_speed: float | None = None
     record_metrics: bool = False
+    scenarios: tuple[str, ...] = ("intersection",)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scenarios", check_scenarios(self.scenarios, "RunnerConfig.scenarios"))
+        if "scenario" in self.env or "scenario_config" in self.env:
+            raise ValueError("the env overrides must not name the scenario; give it in scenarios "
+                             f"(got env overrides {sorted(self.env)})")
+        if self.teacher_speed is not None and not self.teacher_speed > 0:
+            raise ValueError(f"teacher_speed must be None or > 0 [m/s], got {self.teacher_speed!r}")
 
 
 @dataclass(frozen=True)
@@ -60,6 +76,8 @@ class AgentStep:
     """What one env step gave one CBV."""
 
     agent: str
+    scenario: str
+    """The scenario the step ran on."""
     returns: np.ndarray
     """``(G,)`` forward-simulation returns (zeros without forward simulation)."""
     teacher_speed: float
@@ -76,24 +94,38 @@ class ScenarioRunner:
 
     def __init__(self, config: RunnerConfig, seeds: list[int]) -> None:
         self.config: RunnerConfig | None = None
+        self.envs: dict[str, Any] = {}
+        self.recorders: dict[str, MetricsRecorder] = {}
         self.configure(config, seeds)
 
     def configure(self, config: RunnerConfig, seeds: list[int]) -> None:
-        """New settings and seeds; the env is rebuilt only when its settings change (a seeded reset
-        fully determines a scenario, so reusing the env changes nothing)."""
+        """New settings and seeds; the envs are rebuilt only when their settings change (a seeded reset
+        fully determines a scenario, so reusing an env changes nothing)."""
         if self.config is None or config.env != self.config.env or config.record_metrics != self.config.record_metrics:
-            self.env = rift_env.parallel_env(**config.env)
-            self.recorder = MetricsRecorder() if config.record_metrics else None
-            if self.recorder is not None:
-                self.recorder.attach(self.env.sim)
+            self.envs, self.recorders = {}, {}
         self.config = config
         self.seeds = [int(s) for s in seeds]
-        self.teacher = rift_env.ReferenceLineFollower(target_speed=config.teacher_speed,
-                                                      horizon=max(config.horizon, 1))
         self.next_seed = 0
         self.current_seed: int | None = None
+        self.scenario: str | None = None
         self.records: list[tuple[int, EpisodeRecord]] = []
         self.obs: dict[str, dict] = {}
+
+    def _use(self, scenario: str) -> None:
+        """Make ``scenario``'s env (built on first use), recorder and teacher the current ones."""
+        if scenario not in self.envs:
+            env = rift_env.parallel_env(scenario=scenario, **self.config.env)
+            self.envs[scenario] = env
+            if self.config.record_metrics:
+                self.recorders[scenario] = MetricsRecorder()
+                self.recorders[scenario].attach(env.sim)
+        self.scenario = scenario
+        self.env = self.envs[scenario]
+        self.recorder = self.recorders.get(scenario)
+        speed = self.config.teacher_speed
+        self.teacher_speed = float(self.env.sim.scenario.cruise_speed) if speed is None else float(speed)
+        self.teacher = rift_env.ReferenceLineFollower(target_speed=self.teacher_speed,
+                                                      horizon=max(self.config.horizon, 1))
 
     def next_scenario(self) -> dict[str, dict] | None:
         """Reset with the next seed that selects a CBV; the acting CBVs' observations, or None when
@@ -101,6 +133,7 @@ class ScenarioRunner:
         while self.next_seed < len(self.seeds):
             self.current_seed = self.seeds[self.next_seed]
             self.next_seed += 1
+            self._use(scenario_of(self.current_seed, self.config.scenarios))
             self.obs, _ = self.env.reset(seed=self.current_seed)
             if self.env.agents:
                 return {a: self.obs[a] for a in self.env.agents}
@@ -125,7 +158,7 @@ class ScenarioRunner:
                 returns[agent], teacher[agent] = np.zeros(len(plan.candidates), dtype=np.float32), 0.0
             actions[agent] = plan.candidates[plan.executed]
         obs, rewards, terms, truncs, infos = self.env.step(actions)
-        steps = [AgentStep(agent=a, returns=returns[a], teacher_speed=teacher[a], reward=float(rewards[a]),
+        steps = [AgentStep(agent=a, scenario=self.scenario, returns=returns[a], teacher_speed=teacher[a], reward=float(rewards[a]),
                            collision=bool(infos[a].get("collision", False)), offroad=bool(infos[a].get("offroad", False)),
                            terminated=bool(terms[a]), truncated=bool(truncs[a])) for a in plans]
         self.obs = obs

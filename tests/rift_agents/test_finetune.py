@@ -173,3 +173,76 @@ def test_a_reused_pool_gives_what_a_fresh_one_gives():
         reused, _ = collect(policy, 30, [7, 8], workers=2, pool=pool)
     torch.testing.assert_close(reused.returns, fresh.returns)
     torch.testing.assert_close(reused.old_logits, fresh.old_logits)
+
+
+# --- scenarios -------------------------------------------------------------------------------------
+
+
+def test_the_teacher_drives_at_the_scenario_cruise_speed():
+    from rift_agents.rollout import CollectConfig
+    from rift_agents.scenarios import BUILTIN_SCENARIOS, scenario_cruise_speed, scenario_of
+    from rift_agents.workers import ScenarioRunner
+
+    seeds = list(range(10, 10 + len(BUILTIN_SCENARIOS)))
+    runner = ScenarioRunner(CollectConfig(scenarios=BUILTIN_SCENARIOS).runner_config(False), seeds)
+    for seed in seeds:
+        assert runner.next_scenario() is not None
+        name = scenario_of(seed, BUILTIN_SCENARIOS)
+        assert runner.scenario == name and runner.env.sim.config.scenario == name
+        assert runner.teacher.target_speed == runner.env.sim.scenario.cruise_speed == scenario_cruise_speed(name)
+    assert scenario_cruise_speed("intersection") == 10.0  # the former fixed teacher speed
+    fixed = ScenarioRunner(CollectConfig(scenarios=("merge",), teacher_speed=7.0).runner_config(False), [0])
+    fixed.next_scenario()
+    assert fixed.teacher.target_speed == 7.0
+    with pytest.raises(ValueError, match="scenarios"):
+        CollectConfig(env_overrides={"scenario": "merge"}).runner_config(False)
+
+
+def test_seeds_cycle_through_the_scenarios():
+    from rift_agents.scenarios import BUILTIN_SCENARIOS, parse_scenarios, scenario_of
+
+    assert parse_scenarios("mixed") == BUILTIN_SCENARIOS and parse_scenarios("merge,town") == ("merge", "town")
+    assert [scenario_of(s, BUILTIN_SCENARIOS) for s in range(1_000_000, 1_000_006)] == [*BUILTIN_SCENARIOS, "intersection"]
+    with pytest.raises(ValueError, match="scenario must be one of"):
+        parse_scenarios("moon")
+
+
+def test_a_mixed_collection_is_the_same_in_worker_processes_and_in_process():
+    from rift_agents.rollout import CollectConfig
+
+    torch.manual_seed(0)
+    policy = PlutoPolicy(SMALL)
+    config = CollectConfig(scenarios=("merge", "roundabout", "highway"), max_cbvs=2)
+    seeds = [20, 21, 22, 23]
+    a, sa = collect(policy, 40, seeds, config, workers=2)
+    b, sb = collect(policy, 40, seeds, config, workers=2, in_process=True)
+    for field in dataclasses.fields(a):
+        if field.name != "observations":
+            torch.testing.assert_close(getattr(a, field.name), getattr(b, field.name))
+    assert sa["cbv_steps_by_scenario"] == sb["cbv_steps_by_scenario"]
+    assert sum(sa["cbv_steps_by_scenario"].values()) == 40 and set(sa["cbv_steps_by_scenario"]) <= set(config.scenarios)
+
+
+@pytest.mark.parametrize("scenario", ["merge", "town"])
+def test_a_tiny_finetuning_round_runs_on(tmp_path, scenario):
+    from rift_agents.rollout import CollectConfig
+
+    torch.manual_seed(0)
+    PlutoPolicy(SMALL).save(tmp_path / "start.pt")
+    cfg = FinetuneConfig(method="sft", rounds=1, steps_per_round=24, eval_episodes=0,
+                         train=TrainConfig(epochs=1, batch_size=8, warmup_epochs=0, lr=1e-3),
+                         collect=CollectConfig(scenarios=(scenario,)), checkpoint=str(tmp_path / "start.pt"),
+                         logdir=None, progress=False, output_dir=str(tmp_path / "run"))
+    results = finetune(cfg)
+    record = results["rounds"][0]
+    assert record["cbv_steps"] == 24 and record["cbv_steps_by_scenario"] == {scenario: 24}
+    assert results["config"]["collect"]["scenarios"] == [scenario]
+    assert (tmp_path / "run" / "sft.pt").exists()
+
+
+def test_a_mixed_evaluation_reports_every_scenario():
+    from rift_agents.finetune import evaluate
+
+    torch.manual_seed(0)
+    ev = evaluate(PlutoPolicy(SMALL), 2, scenarios=("roundabout", "merge"), horizon=0)
+    assert set(ev.metrics_by_scenario) == {"roundabout", "merge"} and len(ev.records) == 2
