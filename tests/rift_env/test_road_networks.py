@@ -290,7 +290,7 @@ def test_merging_lane_conflicts_with_the_main_lane(graphs, managers):
 
 def _vehicle(vid, lane, s, speed, route, role="bv"):
     return SimpleNamespace(vehicle_id=vid, lane_index=lane, s=s, speed=speed, route=route, role=role,
-                           crashed=False, stop_distance=None, yield_to=None)
+                           crashed=False, stop_distance=None)
 
 
 def test_entering_traffic_waits_for_ring_traffic_and_not_the_reverse(graphs):

@@ -194,6 +194,8 @@ def test_highway_env_roads_pass_the_api_tests(env_id):
 def test_unknown_scenario_and_config_mismatch_are_refused():
     with pytest.raises(ValueError, match="scenario must be one of"):
         make_config(scenario="nowhere")
+    with pytest.raises(ValueError, match="not a highway-env environment"):
+        make_config(scenario="highway-env:nowhere-v0")
     with pytest.raises(ValueError, match="MergeConfig"):
         make_config(scenario="merge", scenario_config=default_config("highway"))
     with pytest.raises(ValueError, match="unknown config field"):
@@ -281,3 +283,26 @@ def test_town_av_routes_have_the_stated_lengths_and_junctions():
     env = rift_env.parallel_env(scenario="town", action_type="continuous")
     env.reset(seed=0)
     assert tuple(env.sim.world.av.route) in scenario.av_routes or env.sim.world.av.route[-1] in scenario.exit_lanes
+
+
+def test_merge_vehicles_bound_for_the_off_ramp_change_lanes_in_time():
+    cfg = make_config(scenario="merge", num_vehicles=30, cbv_warmup_s=1e5, episode_duration_s=30.0)
+    sim = RiftSimulation(cfg)
+    off_ramp = ("x0", "x1", 0)
+    bound, took, missed = set(), set(), set()
+    for seed in range(3):
+        sim.reset_traffic(seed)
+        while not sim.world.scenario_over:
+            sim.advance({})
+            for v in sim.world.road.vehicles:
+                key = (seed, v.vehicle_id)
+                if v.goal == off_ramp:
+                    bound.add(key)
+                if key in bound:
+                    if v.lane_index[:2] in (("m3", "x0"), ("x0", "x1")):
+                        took.add(key)
+                    elif v.lane_index[:2] == ("m3", "m4"):
+                        missed.add(key)
+    assert any(v.goal is not None for v in sim.world.road.vehicles)
+    # vehicles spawned near the fork in another lane may miss it; most change lanes in time
+    assert len(took) >= 10 and len(took) >= 0.75 * (len(took) + len(missed)), (len(bound), len(took), len(missed))

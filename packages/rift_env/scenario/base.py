@@ -73,6 +73,19 @@ class AVRoute:
 
 
 @dataclass(frozen=True)
+class BVPlan:
+    """A background vehicle's route and destination.
+
+    Attributes:
+        lanes: the lane route it starts on.
+        goal: its exit lane, or None (it drives on along its route, extended at random).
+    """
+
+    lanes: list[LaneIndex]
+    goal: LaneIndex | None
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A built scenario: the road and where and how its traffic drives.
 
@@ -90,6 +103,11 @@ class Scenario:
         render_bounds: ``(x_min, y_min, x_max, y_max)`` of the rendered view [m] (e.g. the whole
             road, :func:`network_bounds`).
         follow_av: render a window of ``render_bounds``' size centred on the AV instead (large maps).
+        spawn_radius: background vehicles start within this distance of the AV [m] (None: anywhere on
+            :meth:`initial_bv_lanes`), to keep traffic around the AV on long roads.
+        lane_change_goals: background vehicles may pick destinations that need lane changes
+            (:meth:`bv_plan`; e.g. an off-ramp from the motorway's far lane); otherwise only those their
+            lane reaches along successors.
     """
 
     name: str
@@ -103,6 +121,8 @@ class Scenario:
     cruise_speed: float
     render_bounds: tuple[float, float, float, float]
     follow_av: bool = False
+    spawn_radius: float | None = None
+    lane_change_goals: bool = False
 
     def __post_init__(self) -> None:
         for name in ("entrance_lanes", "exit_lanes", "spawn_lanes"):
@@ -145,6 +165,42 @@ class Scenario:
         """Exit lanes reachable from ``lane`` along successors and, with ``lane_changes``, lane changes
         to side lanes (sorted)."""
         return self._reachable_exits[lane, lane_changes]
+
+    @cached_property
+    def _goal_lanes(self) -> dict[LaneIndex, frozenset[LaneIndex]]:
+        out = {}
+        for goal in self.exit_lanes:
+            seen, stack = {goal}, [goal]
+            while stack:
+                for prev in self.graph.predecessors(stack.pop()):
+                    if prev not in seen:
+                        seen.add(prev)
+                        stack.append(prev)
+            out[goal] = frozenset(seen)
+        return out
+
+    def goal_lanes(self, goal: LaneIndex) -> frozenset[LaneIndex]:
+        """The lanes from which the exit lane ``goal`` is reachable along successors (``goal`` included)."""
+        return self._goal_lanes[goal]
+
+    def bv_plan(self, lane: LaneIndex, rng: np.random.Generator) -> BVPlan:
+        """Where a background vehicle that starts on ``lane`` drives: without ``lane_change_goals``,
+        :meth:`bv_route` and no goal; with them, an exit road chosen uniformly among those reachable with
+        lane changes; a lane of it reachable along successors when there is one (the
+        route is then :meth:`bv_route`'s to it), otherwise one reached by changing lanes on the way (the
+        vehicle changes lanes towards it, :mod:`rift_env.sim.vehicles`)."""
+        exits = self.reachable_exits(lane, lane_changes=True)
+        if not self.lane_change_goals or not exits:
+            return BVPlan(self.bv_route(lane, rng), None)
+        roads = sorted({goal[:2] for goal in exits})
+        road = roads[int(rng.integers(len(roads)))]
+        direct = [goal for goal in self.reachable_exits(lane, lane_changes=False) if goal[:2] == road]
+        if direct:
+            goal = direct[int(rng.integers(len(direct)))]
+            return BVPlan(list(self.graph.shortest_route(lane, goal).lanes), goal)
+        options = [goal for goal in exits if goal[:2] == road]
+        goal = options[int(rng.integers(len(options)))]
+        return BVPlan(self.graph.extend_route([lane], 0.0, 0.0, rng), goal)
 
     def bv_route(self, lane: LaneIndex, rng: np.random.Generator) -> list[LaneIndex]:
         """The route of a background vehicle that starts on ``lane``: the shortest route to a uniformly

@@ -29,7 +29,8 @@ from rift_env.scenario.base import Scenario, ScenarioConfig, network_bounds
 
 CRUISE_FRACTION = 10.0 / 13.9  # cruising speed as a fraction of the speed limit (the Intersection's)
 VIEW_SIZE = 240.0  # [m] windows around the AV on roads larger than this
-MAX_LANE_LENGTH = 2000.0  # [m] longer lanes (highway-v0's 10 km) are cut to this for the simulator
+SPAWN_RADIUS = 200.0  # [m] on roads larger than VIEW_SIZE, background vehicles start this close to the AV
+MAX_LANE_LENGTH = 1000.0  # [m] longer straight lanes (highway-v0: 10 km) are cut to this, to keep traffic dense
 
 
 @dataclass(frozen=True)
@@ -52,12 +53,18 @@ class HighwayEnvRoadConfig(ScenarioConfig):
 
 
 @cache
-def _network(env_id: str, env_config: tuple[tuple[str, object], ...]):
+def highway_env_ids() -> frozenset[str]:
+    """The Gymnasium ids of highway-env's environments."""
     import highway_env  # noqa: F401  (registers highway-env's environments)
 
-    if env_id not in gym.registry:
-        raise ValueError(f"{env_id!r} is not a registered Gymnasium environment; highway-env's are "
-                         f"{sorted(k for k in gym.registry if gym.registry[k].entry_point.startswith('highway_env'))}")
+    return frozenset(k for k, v in gym.registry.items()
+                     if isinstance(v.entry_point, str) and v.entry_point.startswith("highway_env"))
+
+
+@cache
+def _network(env_id: str, env_config: tuple[tuple[str, object], ...]):
+    if env_id not in highway_env_ids():
+        raise ValueError(f"{env_id!r} is not a highway-env environment; highway-env's are {sorted(highway_env_ids())}")
     env = gym.make(env_id, config=dict(env_config)).unwrapped
     make_road = getattr(env, "_make_road", None) or getattr(env, "_create_road", None)
     if make_road is None:
@@ -93,12 +100,21 @@ def build(config: HighwayEnvRoadConfig) -> Scenario:
     return Scenario(name=f"highway-env:{config.env_id}", config=config, network=network, graph=graph,
                     entrance_lanes=entrances, exit_lanes=exits, spawn_lanes=tuple(graph.lane_indices),
                     speed_limit=speed_limit, cruise_speed=CRUISE_FRACTION * speed_limit, render_bounds=view,
-                    follow_av=large)
+                    follow_av=large, spawn_radius=SPAWN_RADIUS if large else None)
 
 
 def spec(env_id: str):
-    """The :class:`~rift_env.scenario.ScenarioSpec` of ``"highway-env:<env_id>"`` (built on demand)."""
+    """The :class:`~rift_env.scenario.ScenarioSpec` of ``"highway-env:<env_id>"`` (built on demand).
+
+    Raises:
+        ValueError: when ``env_id`` is not one of highway-env's registered environments.
+    """
     from rift_env.scenario import ScenarioSpec
+
+    known = highway_env_ids()
+    if env_id not in known:
+        raise ValueError(f"'highway-env:{env_id}': {env_id!r} is not a highway-env environment; "
+                         f"highway-env's are {sorted(known)}")
 
     return ScenarioSpec(name=f"highway-env:{env_id}", config_class=HighwayEnvRoadConfig, build=build, env_id=None,
                         description=f"the road network of highway-env's {env_id}",

@@ -20,11 +20,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from highway_env.road.lane import CircularLane, LineType, StraightLane
+from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import LaneIndex, RoadNetwork
 
 from rift_env.road.lane_graph import LaneGraph
-from rift_env.scenario.base import Scenario, ScenarioConfig
+from rift_env.scenario.base import BVPlan, Scenario, ScenarioConfig
+from rift_env.scenario.junctions import JunctionGeometry, add_junction, rotation
 from rift_env.validation import check_range
 
 N_ARMS = 4
@@ -62,11 +63,6 @@ class IntersectionConfig(ScenarioConfig):
         check_range("av_spawn_range[1]", self.av_spawn_range[1], 0.0, self.approach_length - 10.0)
 
 
-def _rotation(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s], [s, c]])
-
-
 def build_intersection_network(cfg: IntersectionConfig) -> RoadNetwork:
     """Build the highway-env :class:`RoadNetwork` of the Intersection scenario.
 
@@ -77,37 +73,28 @@ def build_intersection_network(cfg: IntersectionConfig) -> RoadNetwork:
         The road network; lanes are highway-env ``StraightLane`` and ``CircularLane`` objects.
     """
     w = cfg.lane_width
-    r_right = cfg.right_turn_radius
-    half = r_right + 1.5 * w  # distance from the centre to the junction's edge [m]
-    r_left = half + 0.5 * w
+    geometry = JunctionGeometry(lane_width=w, right_turn_radius=cfg.right_turn_radius,
+                                left_turn_speed_limit=cfg.left_turn_speed_limit,
+                                right_turn_speed_limit=cfg.right_turn_speed_limit)
+    half = geometry.half  # distance from the centre to the junction's edge [m]
     far = half + cfg.approach_length
     n, c, s = LineType.NONE, LineType.CONTINUOUS, LineType.STRIPED
+    priorities = {k: 3 if k % 2 else 1 for k in range(N_ARMS)}
     net = RoadNetwork()
     for k in range(N_ARMS):
-        angle = np.radians(90 * k)
-        rot = _rotation(angle)
-        priority = 3 if k % 2 else 1
-        nxt, prv, opp = (k + 1) % N_ARMS, (k - 1) % N_ARMS, (k + 2) % N_ARMS
+        rot = rotation(np.radians(90 * k))
+        prv = (k - 1) % N_ARMS
         for offset, lines in ((0.5 * w, [c, s]), (1.5 * w, [n, c])):  # lane 0 inner, 1 outer
             net.add_lane(f"o{k}", f"ir{k}", StraightLane(
                 rot @ np.array([offset, far]), rot @ np.array([offset, half]), width=w,
-                line_types=lines, priority=priority, speed_limit=cfg.speed_limit))
-        for offset in (0.5 * w, 1.5 * w):
-            net.add_lane(f"ir{k}", f"il{opp}", StraightLane(
-                rot @ np.array([offset, half]), rot @ np.array([offset, -half]), width=w,
-                line_types=[n, n], priority=priority, speed_limit=cfg.speed_limit))
-        net.add_lane(f"ir{k}", f"il{nxt}", CircularLane(
-            rot @ np.array([0.5 * w - r_left, half]), r_left, angle, angle - np.pi / 2,
-            clockwise=False, width=w, line_types=[n, n], priority=priority - 1,
-            speed_limit=cfg.left_turn_speed_limit))
-        net.add_lane(f"ir{k}", f"il{prv}", CircularLane(
-            rot @ np.array([half, half]), r_right, angle + np.pi, angle + 1.5 * np.pi,
-            width=w, line_types=[n, n], priority=priority, speed_limit=cfg.right_turn_speed_limit))
+                line_types=lines, priority=priorities[k], speed_limit=cfg.speed_limit))
+        add_junction(net, "", np.zeros(2), tuple(range(N_ARMS)), geometry, priorities, cfg.speed_limit,
+                     sources=(k,), node_names=("ir", "il"))
         # Exit of arm ``prv`` (built in this arm's frame, like highway-env).
         for offset, lines in ((0.5 * w, [c, s]), (1.5 * w, [n, c])):  # lane 0 inner, 1 outer
             net.add_lane(f"il{prv}", f"o{prv}", StraightLane(
                 rot @ np.array([half, offset]), rot @ np.array([far, offset]), width=w,
-                line_types=lines, priority=priority, speed_limit=cfg.speed_limit))
+                line_types=lines, priority=priorities[k], speed_limit=cfg.speed_limit))
     return net
 
 
@@ -143,6 +130,10 @@ class IntersectionScenario(Scenario):
         if lane in self.entrance_lanes:
             return self.random_route(lane, rng)
         return self.graph.extend_route([lane], 0.0, 1e9, rng)
+
+    def bv_plan(self, lane: LaneIndex, rng: np.random.Generator) -> BVPlan:
+        """:meth:`bv_route`, without a goal: every movement starts from the lane it needs."""
+        return BVPlan(self.bv_route(lane, rng), None)
 
 
 def build(config: IntersectionConfig) -> IntersectionScenario:

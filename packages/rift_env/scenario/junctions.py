@@ -1,12 +1,13 @@
-"""Building blocks of road networks: junctions with any subset of four arms, and roundabouts, placed
-anywhere, with two lanes per direction on every arm.
+"""Junctions with any subset of four arms, placed anywhere, with two lanes per direction on every arm
+(roundabouts: :func:`rift_env.scenario.roundabout.add_roundabout`).
 
 Arm ``k`` of a junction (``k = 0..3``, counter-clockwise from the arm on the +y side) is the arm
 frame rotated by ``90 k`` degrees: in it, incoming lanes run towards the centre at ``x = 0.5 w, 1.5 w``
 (lane 0 inner) and end at ``y = half``, outgoing lanes leave at ``x = -0.5 w, -1.5 w``. Movements, as
 on the Intersection: straight from both lanes to the opposite arm, left from the inner lane, right
-from the outer lane (:mod:`rift_env.scenario.intersection` has the same geometry). Node names are
-``f"{prefix}in{k}"`` (where incoming lanes end) and ``f"{prefix}out{k}"`` (where outgoing lanes start).
+from the outer lane (the Intersection and the Town's junctions are built with it). Node names are
+``f"{prefix}in{k}"`` (where incoming lanes end) and ``f"{prefix}out{k}"`` (where outgoing lanes start)
+unless ``node_names`` says otherwise.
 """
 
 from __future__ import annotations
@@ -53,46 +54,37 @@ def arm_end(centre: np.ndarray, k: int, geometry: JunctionGeometry, incoming: bo
 
 
 def add_junction(net: RoadNetwork, prefix: str, centre, arms: tuple[int, ...], geometry: JunctionGeometry,
-                 priorities: dict[int, int], speed_limit: float) -> None:
+                 priorities: dict[int, int], speed_limit: float, *, sources: tuple[int, ...] | None = None,
+                 node_names: tuple[str, str] = ("in", "out")) -> None:
     """Add the movements of a junction with ``arms`` (a subset of 0..3) to ``net``.
 
     Args:
         priorities: lane priority of each arm's movements (left turns one less), as highway-env's.
         speed_limit: of the straight movements [m/s].
+        sources: the arms whose movements to add (default: all ``arms``).
+        node_names: the names of the incoming and outgoing nodes after ``prefix`` (then the arm).
     """
+    incoming, outgoing = node_names
     n = LineType.NONE
     w, r_right, half = geometry.lane_width, geometry.right_turn_radius, geometry.half
     r_left = half + 0.5 * w
     centre = np.asarray(centre, dtype=np.float64)
-    for k in arms:
+    for k in arms if sources is None else sources:
         angle = np.radians(90 * k)
         rot = rotation(angle)
         priority = priorities[k]
         opp, nxt, prv = (k + 2) % 4, (k + 1) % 4, (k - 1) % 4
         if opp in arms:
             for offset in (0.5 * w, 1.5 * w):
-                net.add_lane(f"{prefix}in{k}", f"{prefix}out{opp}", StraightLane(
+                net.add_lane(f"{prefix}{incoming}{k}", f"{prefix}{outgoing}{opp}", StraightLane(
                     centre + rot @ np.array([offset, half]), centre + rot @ np.array([offset, -half]), width=w,
                     line_types=[n, n], priority=priority, speed_limit=speed_limit))
         if nxt in arms:
-            net.add_lane(f"{prefix}in{k}", f"{prefix}out{nxt}", CircularLane(
+            net.add_lane(f"{prefix}{incoming}{k}", f"{prefix}{outgoing}{nxt}", CircularLane(
                 centre + rot @ np.array([0.5 * w - r_left, half]), r_left, angle, angle - np.pi / 2, clockwise=False,
                 width=w, line_types=[n, n], priority=priority - 1, speed_limit=geometry.left_turn_speed_limit))
         if prv in arms:
-            net.add_lane(f"{prefix}in{k}", f"{prefix}out{prv}", CircularLane(
+            net.add_lane(f"{prefix}{incoming}{k}", f"{prefix}{outgoing}{prv}", CircularLane(
                 centre + rot @ np.array([half, half]), r_right, angle + np.pi, angle + 1.5 * np.pi, width=w,
                 line_types=[n, n], priority=priority, speed_limit=geometry.right_turn_speed_limit))
 
-
-def add_road(net: RoadNetwork, start: str, end: str, points: tuple[np.ndarray, np.ndarray],
-             speed_limit: float, priority: int, lane_width: float) -> None:
-    """A straight two-lane road between two nodes: ``points`` are the ends of lane 0 (inner), lane 1 lies
-    ``lane_width`` further out, on the lanes' positive lateral side as in highway-env's junctions."""
-    c, s, n = LineType.CONTINUOUS, LineType.STRIPED, LineType.NONE
-    a, b = (np.asarray(p, dtype=np.float64) for p in points)
-    direction = (b - a) / np.linalg.norm(b - a)
-    outward = np.array([direction[1], -direction[0]])  # the side away from the road's axis
-    for lane, lines in ((0, [c, s]), (1, [n, c])):
-        offset = lane * lane_width * outward
-        net.add_lane(start, end, StraightLane(a + offset, b + offset, width=lane_width, line_types=lines,
-                                              priority=priority, speed_limit=speed_limit))

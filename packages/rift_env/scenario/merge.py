@@ -11,7 +11,8 @@ along +x, lane 0 the outermost from the ramps' side):
   a sine-shaped converging lane that joins the acceleration lane.
 
 Ramp traffic must leave the acceleration lane for lane 2 before it ends (a mandatory lane change
-with gap acceptance, :mod:`rift_env.sim.vehicles`); traffic in lane 2 takes the off-ramp or goes on.
+with gap acceptance, :mod:`rift_env.sim.vehicles`); background vehicles bound for the off-ramp change
+to lane 2 in time in the same way (``lane_change_goals``).
 The AV starts on the motorway.
 """
 
@@ -129,7 +130,8 @@ class MergeScenario(Scenario):
                    entrance_lanes=motorway + (("r0", "r1", 0),), exit_lanes=exits,
                    spawn_lanes=tuple(graph.lane_indices), speed_limit=config.speed_limit,
                    cruise_speed=config.cruise_speed,
-                   render_bounds=(-VIEW_SIZE / 2, -VIEW_SIZE / 2, VIEW_SIZE / 2, VIEW_SIZE / 2), follow_av=True)
+                   render_bounds=(-VIEW_SIZE / 2, -VIEW_SIZE / 2, VIEW_SIZE / 2, VIEW_SIZE / 2), follow_av=True,
+                   lane_change_goals=True)
 
     def av_route(self, rng: np.random.Generator) -> AVRoute:
         """The AV starts on a motorway lane (it keeps its lane, so never on the ramp)."""

@@ -338,7 +338,7 @@ class JunctionManager:
                 if lane is not None and distance < reach and v.speed > 0.5:
                     held.append(lane)
         for v in vehicles:
-            v.stop_distance, v.yield_to = None, None
+            v.stop_distance = None
         pending = []
         for v in vehicles:
             vid = v.vehicle_id

@@ -12,7 +12,9 @@ vehicles cheap to simulate and its routes exact:
   (yielding at conflicts, see :mod:`rift_env.sim.traffic`);
 * on an *ending lane* (no successor, while a side lane continues: an acceleration lane) the vehicle
   changes to that side lane as soon as the gap is acceptable (neither it nor its new follower has to
-  brake harder than ``MERGE_MAX_BRAKING_IMPOSED``), and stops before the lane's end while it cannot.
+  brake harder than ``MERGE_MAX_BRAKING_IMPOSED``), and stops before the lane's end while it cannot;
+* a vehicle with a goal (:meth:`RouteVehicle.set_goal`, e.g. an off-ramp or a turn that needs another
+  lane) changes towards a lane that reaches it in the same way, on every road where its lane does not.
 
 Roles: ``"av"`` (the system under test; never changes lane), ``"bv"`` (background vehicle) and
 ``"cbv"`` (critical background vehicle, driven from outside; its rule-based driver is off).
@@ -95,8 +97,8 @@ class RouteVehicle(IDMVehicle):
         self.params = params
         self.s, self.lateral = float(s), 0.0
         self.stop_distance: float | None = None
-        self.yield_to: int | None = None
-        self.last_yield_to: int | None = None
+        self.goal: LaneIndex | None = None
+        self.goal_lanes: frozenset[LaneIndex] | None = None
         self._road_graph = road.graph
         Vehicle.__init__(self, road, position, heading, speed)
         self.lane_index = route[0]
@@ -136,6 +138,10 @@ class RouteVehicle(IDMVehicle):
             self.route = self.route[self.route.index(lane_index):]
         elif lane_index[:2] == self.route[0][:2]:  # lane change within the current road
             self.route = self.rebuild_route(lane_index)
+            if self.goal_lanes is not None and lane_index in self.goal_lanes and self.route[-1] != self.goal:
+                to_goal = graph.shortest_route(lane_index, self.goal)
+                if to_goal is not None:
+                    self.route = list(to_goal.lanes)
         else:
             self.route = [lane_index]
         self.lane_index = lane_index
@@ -191,14 +197,27 @@ class RouteVehicle(IDMVehicle):
                 self.route = self.rebuild_route(side)
                 return
 
+    def set_goal(self, goal: LaneIndex | None, goal_lanes: frozenset[LaneIndex] | None) -> None:
+        """Give the vehicle a destination lane and the lanes that reach it along successors; while it is
+        on a road where its lane does not, it changes towards one that does (:meth:`mandatory_lane_change`)."""
+        self.goal, self.goal_lanes = goal, goal_lanes
+
     def mandatory_lane_change(self) -> LaneIndex | None:
-        """The side lane to change to when the current lane ends (no successor) while a side lane of the
-        same road continues; None otherwise."""
+        """The adjacent lane to change to, or None: towards a lane of the road that reaches the goal when
+        the current one does not (a destination that needs a lane change; a goal no lane of the road
+        reaches any more is dropped), or towards a continuing lane when the current lane ends (no
+        successor) while a side lane of the same road continues."""
         graph = self._road_graph
-        if graph.successors(self.lane_index):
-            return None
         a, b, own = self.lane_index
         count = len(graph.network.graph[a][b])
+        if self.goal_lanes is not None and self.lane_index not in self.goal_lanes:
+            towards = [i for i in range(count) if (a, b, i) in self.goal_lanes]
+            if towards:
+                nearest = min(towards, key=lambda i: (abs(i - own), i))
+                return (a, b, own + (1 if nearest > own else -1))
+            self.set_goal(None, None)  # missed: drive on along the route
+        if graph.successors(self.lane_index):
+            return None
         continuing = [i for i in range(count) if i != own and graph.successors((a, b, i))]
         if not continuing:
             return None  # the end of the road: traffic leaves here
@@ -270,7 +289,8 @@ class RouteVehicle(IDMVehicle):
                   time_headway=self.TIME_WANTED, delta=self.DELTA)
         acc = idm_acceleration(self.speed, v0, gap if leader else None, closing, **kw)
         stop_distance = self.stop_distance
-        if self.role == "bv" and self.target_lane_index == self.lane_index and self.mandatory_lane_change():
+        if (self.role == "bv" and self.target_lane_index == self.lane_index
+                and not self._road_graph.successors(self.lane_index) and self.mandatory_lane_change()):
             end = self.lane.length - self.s - LANE_END_MARGIN  # could not merge yet: stop before the end
             stop_distance = end if stop_distance is None else min(stop_distance, end)
         if stop_distance is not None:

@@ -174,8 +174,11 @@ class World:
         self._record(vehicle)
         return vehicle
 
-    def _bv_route(self, lane: LaneIndex) -> list[LaneIndex]:
-        return self.scenario.bv_route(lane, self.rng)
+    def _add_bv(self, lane: LaneIndex, s: float, speed: float, params: DriverParams) -> None:
+        plan = self.scenario.bv_plan(lane, self.rng)
+        vehicle = self._add_vehicle(plan.lanes, s, speed, role="bv", params=params)
+        if vehicle is not None and plan.goal is not None:
+            vehicle.set_goal(plan.goal, self.scenario.goal_lanes(plan.goal))
 
     def _spawn_initial_bvs(self, lanes: tuple[LaneIndex, ...]) -> None:
         """Spread ``num_vehicles`` BVs over ``lanes``, proportionally to lane length."""
@@ -183,6 +186,7 @@ class World:
         weights = np.array([self.graph.lengths[idx] for idx in lanes])
         weights /= weights.sum()
         min_gap = 0.6 * cfg.spawn_min_gap
+        radius = self.scenario.spawn_radius
         for _ in range(cfg.num_vehicles):
             for _attempt in range(30):
                 lane = lanes[int(self.rng.choice(len(lanes), p=weights))]
@@ -190,10 +194,11 @@ class World:
                 position = self.graph.lanes[lane].position(s, 0.0)
                 gaps = [np.linalg.norm(v.position - position) for v in self.vehicles.values()]
                 av_gap = np.linalg.norm(self.av.position - position)
-                if (not gaps or min(gaps) >= min_gap) and av_gap >= 15.0:
+                near_av = radius is None or av_gap <= radius
+                if (not gaps or min(gaps) >= min_gap) and av_gap >= 15.0 and near_av:
                     params = self._driver_params()
                     speed = params.speed_factor * self.graph.lanes[lane].speed_limit * float(self.rng.uniform(0.6, 1.0))
-                    self._add_vehicle(self._bv_route(lane), s, speed, role="bv", params=params)
+                    self._add_bv(lane, s, speed, params)
                     break
 
     def _spawn_at_entrance(self) -> None:
@@ -209,7 +214,7 @@ class World:
         lane = free[int(self.rng.integers(len(free)))]
         params = self._driver_params()
         speed = 0.8 * params.speed_factor * self.graph.lanes[lane].speed_limit
-        self._add_vehicle(self._bv_route(lane), 0.0, speed, role="bv", params=params)
+        self._add_bv(lane, 0.0, speed, params)
 
     # --- stepping --------------------------------------------------------------------------------
     def _record(self, v: RouteVehicle) -> None:
@@ -381,6 +386,7 @@ class World:
         for sel in selections:
             v = self.vehicles[sel.vehicle_id]
             v.role, v.color = "cbv", ROLE_COLORS["cbv"]
+            v.set_goal(None, None)
             v.enable_lane_change = False
             v.route = list(sel.route) if sel.route[0] == v.lane_index else [v.lane_index] + list(sel.route)
             if sel.route[0] != v.lane_index and sel.route[0][:2] == v.lane_index[:2]:
