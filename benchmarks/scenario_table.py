@@ -8,7 +8,7 @@ as a Markdown table.
 
 Usage::
 
-    python benchmarks/scenario_table.py --episodes 10 --out benchmarks/results/scenarios.json
+    python benchmarks/scenario_table.py --episodes 10 --out docs/data/scenarios.json
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--scenarios", nargs="*", default=sorted(SCENARIOS))
-    parser.add_argument("--out", default="benchmarks/results/scenarios.json")
+    parser.add_argument("--out", default="docs/data/scenarios.json")
     args = parser.parse_args()
     rows = []
     for name in args.scenarios:
