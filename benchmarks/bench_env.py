@@ -1,30 +1,48 @@
-"""Steps per second of RIFT's traffic against highway-env's ``RegulatedRoad`` on its intersection.
+"""Steps per second of RIFT's traffic against highway-env's traffic on the matching road, per scenario.
 
-For each number of background vehicles N (10, 20, 40 by default), at ``dt = 0.1`` s:
+For every registered RIFT scenario (``--scenarios``, default all) and number of background vehicles N
+(10, 20, 40 by default), at ``dt = 0.1`` s:
 
-* **RIFT traffic**: ``RIFT-Intersection-v0`` built with ``delta=1e-6`` so that no CBV is ever
-  selected; the timed call is ``env.unwrapped.sim.world.advance({})`` (rule-based AV and BVs, junction
-  reservations, collisions, vehicles leaving and entering). When the scenario ends the world is reset
-  with the next seed, outside the timer.
-* **highway-env traffic**: ``intersection-v0``'s ``RegulatedRoad`` emptied of the vehicles ``reset()``
-  placed (the controlled vehicle included), then filled with highway-env ``IDMVehicle`` objects on its
-  approach and exit lanes until it holds N vehicles, or as many as fit: ``MIN_SPACING`` from vehicles
-  driving in the same direction (highway-env's spawn distance) and overlapping no other vehicle.
-  The timed calls are ``road.act(); road.step(0.1)``. Outside the timer, vehicles leaving the network
-  (highway-env's ``_clear_vehicles`` rule) or crashed are replaced, so that the road keeps N vehicles
+* **RIFT traffic**: ``RiftSimulation(make_config(scenario=NAME, num_vehicles=N, cbv_warmup_s=1e5))``,
+  i.e. no CBV selection ever runs; after ``sim.reset_traffic(seed)`` the timed call is
+  ``sim.world.advance({})`` (rule-based AV and BVs, junction reservations, collisions, vehicles
+  leaving and entering, history). When the scenario ends the world is reset with the next seed,
+  outside the timer.
+* **highway-env traffic**: the road of the matching highway-env environment (``COUNTERPARTS``:
+  intersection-v0's ``RegulatedRoad``, roundabout-v0's, merge-v0's and highway-v0's ``Road``) emptied
+  of the vehicles ``reset()`` placed (the controlled vehicle included), then filled with highway-env
+  ``IDMVehicle`` objects until it holds N vehicles, or as many as fit: at candidate positions
+  ``SLOT_SPACING`` apart along the network's lanes (the intersection's approach and exit lanes; every
+  lane of the others; highway-v0's four lanes over the length of RIFT's Highway), ``MIN_SPACING``
+  (IntersectionEnv's spawn distance) from the vehicles on the same lane (on the intersection: from every
+  vehicle driving in the same direction) and overlapping no other vehicle or object. Each vehicle
+  gets a route to a random exit its lane reaches, about the initial speed of that environment's own
+  vehicles and ``randomize_behavior()``. The timed calls are ``road.act();
+  road.step(0.1)``. Outside the timer, vehicles leaving the network (IntersectionEnv's
+  ``_clear_vehicles`` rule: on an exit lane, ``4 * Vehicle.LENGTH`` before its end; on highway-v0, past
+  the section) or crashed are replaced, at a free entrance first, so that the road keeps N vehicles
   where there is room.
-* **RIFT env.step**: the full Gymnasium ``env.step`` with the default CBV selection (observation,
-  action conversion and tracking, reward, info); actions come from ``rift_env.ReferenceLineFollower``
-  and are computed outside the timer, as are the resets between episodes.
+* **RIFT env.step**: the full Gymnasium ``env.step`` of the scenario's ``RIFT-<Name>-v0`` with the
+  default CBV selection (observation, action conversion and tracking, reward, info); actions come from
+  ``rift_env.ReferenceLineFollower`` and are computed outside the timer, as are the resets between
+  episodes.
+
+The Town has no highway-env counterpart: its rows give RIFT's figures only. ``highway-env:ENV_ID``
+scenarios of the four environments above can be named too (RIFT on highway-env's own road, against
+highway-env on the same road).
 
 Every figure is the median over ``--repeats`` runs (each with its own seed) of ``--steps`` timed
-steps after ``--warmup`` untimed ones. The vehicle counts are means over the timed steps, taken before
-each step (RIFT: ``len(world.vehicles) - 1``, i.e. without the AV).
+steps after ``--warmup`` untimed ones; the runs of the benchmarks are interleaved. ``--selection-analysis``
+adds RIFT traffic with ``delta=1e-6`` instead (the CBV-selection analysis runs, selecting nothing), the
+method of this benchmark's earlier intersection-only figures. The vehicle
+counts are means over the timed steps, taken before each step (RIFT: ``len(world.vehicles) - 1``, i.e.
+without the AV). The ratio RIFT / highway-env compares runs of the same invocation.
 
 Usage::
 
-    python benchmarks/bench_env.py            # 600 timed steps per run
-    python benchmarks/bench_env.py --quick    # a fast, noisier run
+    python benchmarks/bench_env.py                                   # 600 timed steps per run
+    python benchmarks/bench_env.py --quick                           # a fast, noisier run
+    python benchmarks/bench_env.py --scenarios intersection merge    # some scenarios only
 """
 
 from __future__ import annotations
@@ -47,20 +65,28 @@ import numpy as np
 DT = 0.1  # [s] the step of every simulation measured here
 MIN_SPACING = 15.0  # [m] highway-env's IntersectionEnv spawns a vehicle only this far from all others
 OVERLAP_MARGIN = 0.5  # [m] a new vehicle's box, grown by this on every side, overlaps no other vehicle's
-SLOT_SPACING = 15.0  # [m] spacing of the candidate positions on highway-env's approach and exit lanes
+SLOT_SPACING = 15.0  # [m] spacing of the candidate positions along highway-env's lanes
 REQUIRED_RATIO_AT = (20, 40)  # the project requires ours / highway-env >= 1.0 at these counts
+COUNTERPARTS = {"intersection": "intersection-v0", "roundabout": "roundabout-v0", "merge": "merge-v0",
+                "highway": "highway-v0", "town": None}
+"""The highway-env environment whose road matches each RIFT scenario (None: none does)."""
+HIGHWAY_ENV_PREFIX = "highway-env:"
 
 
 @dataclass(frozen=True)
 class BenchArgs:
     """What to measure and for how long."""
 
+    scenarios: tuple[str, ...] = tuple(COUNTERPARTS)
     counts: tuple[int, ...] = (10, 20, 40)
     steps: int = 600
     warmup: int = 50
     repeats: int = 3
     seed: int = 0
     profile: bool = False
+    selection_analysis: bool = False
+    """Also measure RIFT traffic with ``delta=1e-6`` instead of ``cbv_warmup_s=1e5``: the periodic
+    CBV-selection analysis runs (and selects nothing), as in this benchmark's intersection-only figures."""
 
 
 @dataclass(frozen=True)
@@ -96,19 +122,27 @@ def timed_loop(step: Callable[[], None], prepare: Callable[[], int], steps: int,
     return steps / elapsed, counts
 
 
+def counterpart(scenario: str) -> str | None:
+    """The highway-env environment id measured against ``scenario``, or None."""
+    if scenario.startswith(HIGHWAY_ENV_PREFIX):
+        return scenario[len(HIGHWAY_ENV_PREFIX):]
+    return COUNTERPARTS.get(scenario)
+
+
 # --- RIFT ------------------------------------------------------------------------------------------
 class RiftTraffic:
-    """RIFT's world stepping with rule-based traffic only (no CBV is ever selected)."""
+    """RIFT's world stepping with rule-based traffic only: CBV selection never runs, or with
+    ``selection_analysis`` runs and never selects (``delta=1e-6``, which only the environments refuse)."""
 
-    def __init__(self, num_vehicles: int, seed: int) -> None:
-        import gymnasium
+    def __init__(self, scenario: str, num_vehicles: int, seed: int, selection_analysis: bool = False) -> None:
+        from rift_env.config import make_config
+        from rift_env.envs.core import RiftSimulation
 
-        import rift_env  # noqa: F401  (registers RIFT-Intersection-v0)
-
-        self.env = gymnasium.make("RIFT-Intersection-v0", num_vehicles=num_vehicles, delta=1e-6)
-        self.world = self.env.unwrapped.sim.world
+        no_cbv = {"delta": 1e-6} if selection_analysis else {"cbv_warmup_s": 1e5}
+        self.sim = RiftSimulation(make_config(scenario=scenario, num_vehicles=num_vehicles, **no_cbv))
+        self.world = self.sim.world
         self.seed = seed
-        self.world.reset(self.seed)
+        self.sim.reset_traffic(self.seed)
         self.resets = 0
         self.max_cbvs = 0
 
@@ -116,7 +150,7 @@ class RiftTraffic:
         if self.world.scenario_over:
             self.seed += 1
             self.resets += 1
-            self.world.reset(self.seed)
+            self.sim.reset_traffic(self.seed)
         self.max_cbvs = max(self.max_cbvs, len(self.world.cbvs))
         return len(self.world.vehicles) - 1  # without the AV
 
@@ -127,18 +161,22 @@ class RiftTraffic:
         return {"scenario resets": self.resets, "CBVs (max)": self.max_cbvs}
 
     def close(self) -> None:
-        self.env.close()
+        pass
 
 
 class RiftGymSteps:
-    """The full Gymnasium ``env.step`` of RIFT-Intersection-v0 with the default CBV selection."""
+    """The full Gymnasium ``env.step`` of the scenario with the default CBV selection."""
 
-    def __init__(self, num_vehicles: int, seed: int) -> None:
+    def __init__(self, scenario: str, num_vehicles: int, seed: int) -> None:
         import gymnasium
 
         import rift_env
+        from rift_env.scenario import SCENARIOS
 
-        self.env = gymnasium.make("RIFT-Intersection-v0", num_vehicles=num_vehicles)
+        if scenario in SCENARIOS and SCENARIOS[scenario].env_id is not None:
+            self.env = gymnasium.make(SCENARIOS[scenario].env_id, num_vehicles=num_vehicles)
+        else:  # a highway-env road: any RIFT id with the scenario overridden
+            self.env = gymnasium.make("RIFT-Intersection-v0", scenario=scenario, num_vehicles=num_vehicles)
         self.world = self.env.unwrapped.sim.world
         self.policy = rift_env.ReferenceLineFollower()
         self.seed = seed
@@ -169,54 +207,96 @@ class RiftGymSteps:
 
 # --- highway-env -----------------------------------------------------------------------------------
 class HighwayEnvTraffic:
-    """highway-env's ``RegulatedRoad`` of ``intersection-v0`` holding N ``IDMVehicle`` objects."""
+    """The road of a highway-env environment holding N ``IDMVehicle`` objects.
+
+    Subclasses name the environment, its entrance and exit lanes, the lanes new vehicles may start on,
+    their destinations and initial speed.
+    """
+
+    ENV_ID = ""
+    ENV_CONFIG: dict = {}
 
     def __init__(self, num_vehicles: int, seed: int) -> None:
         import gymnasium
-        import highway_env  # noqa: F401  (registers intersection-v0)
+        import highway_env  # noqa: F401  (registers the highway-env environments)
 
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "intersection-v0 is out of date": v0 is the one asked for
-            self.env = gymnasium.make("intersection-v0")
+            warnings.simplefilter("ignore")  # "...-v0 is out of date": v0 is the one asked for
+            self.env = gymnasium.make(self.ENV_ID, config=dict(self.ENV_CONFIG)) if self.ENV_CONFIG \
+                else gymnasium.make(self.ENV_ID)
             self.env.reset(seed=seed)
-        env = self.env.unwrapped
-        self.road = env.road
+        self.road = self.env.unwrapped.road
+        self.network = self.road.network
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.target = num_vehicles
         # The controlled vehicle goes, and so do reset()'s IDM vehicles: the road is filled from empty,
-        # so that how many vehicles fit does not depend on where reset() happened to put them.
+        # so that how many vehicles fit does not depend on where reset() happened to put them. Objects
+        # (merge-v0's obstacle at the end of its acceleration lane) stay.
         self.road.vehicles.clear()
-        network = self.road.network
-        self.entrances = [(f"o{i}", f"ir{i}", 0) for i in range(4)]
-        self.exits = [(f"il{i}", f"o{i}", 0) for i in range(4)]
+        self.entrances = self.entrance_lanes()
+        self.exits = self.exit_lanes()
         self.slots = []  # (lane index, longitudinal position) candidates for new vehicles
-        for lane_index in self.entrances + self.exits:
-            lane = network.get_lane(lane_index)
-            end = lane.length if lane_index in self.entrances else self._leaving_at(lane)
+        for lane_index in self.slot_lanes():
+            lane = self.network.get_lane(lane_index)
+            end = self.leaving_at(lane_index) if lane_index in self.exits else lane.length
             self.slots += [(lane_index, float(s)) for s in np.arange(2.0, end - 1.0, SLOT_SPACING)]
         self.initial = self._fill(entrances_first=False)
         self.strict_capacity = self._strict_capacity()
         self.left = self.crashed = 0
 
-    @staticmethod
-    def _leaving_at(lane) -> float:
+    # --- what each environment defines ---
+    def entrance_lanes(self) -> list[tuple]:
+        raise NotImplementedError
+
+    def exit_lanes(self) -> list[tuple]:
+        raise NotImplementedError
+
+    def slot_lanes(self) -> list[tuple]:
+        """Lanes with candidate positions for new vehicles (default: every lane of the network)."""
+        return sorted(self.network.lanes_dict())
+
+    def initial_speed(self) -> float:
+        raise NotImplementedError
+
+    def destinations(self, lane_index) -> list[str]:
+        """Nodes a vehicle starting on ``lane_index`` may plan its route to (none: it follows its lane)."""
+        raise NotImplementedError
+
+    def leaving_at(self, lane_index) -> float:
         """Where IntersectionEnv._clear_vehicles removes a vehicle from an exit lane."""
         from highway_env.vehicle.kinematics import Vehicle
 
-        return lane.length - 4 * Vehicle.LENGTH
+        return self.network.get_lane(lane_index).length - 4 * Vehicle.LENGTH
+
+    SPACING_PER_LANE = True
+    """``MIN_SPACING`` applies to vehicles on the new vehicle's lane (True) or to every vehicle driving in
+    about the same direction, side by side included (False: IntersectionEnv's rule, less the opposite
+    direction)."""
+
+    # --- filling and refilling ---
+    def _same_stream(self, lane, vehicle) -> bool:
+        """Whether ``vehicle`` (driving in about the direction of ``lane``) counts for ``MIN_SPACING``."""
+        if not self.SPACING_PER_LANE:
+            return True
+        s, lateral = lane.local_coordinates(vehicle.position)
+        return abs(lateral) < lane.width_at(s) / 2
+
+    def _reaches(self, lane_index, node: str) -> bool:
+        return lane_index[1] == node or bool(self.network.shortest_path(lane_index[1], node))
 
     def _free(self, lane_index, s: float) -> bool:
         """Whether a new vehicle fits at ``s`` on ``lane_index``: ``MIN_SPACING`` from every vehicle
-        driving in about the same direction, and overlapping no other (with a margin)."""
+        driving in about the same direction (on its lane, see ``SPACING_PER_LANE``), and overlapping no
+        other vehicle or object (with a margin)."""
         from highway_env.utils import rotated_rectangles_intersect
 
-        lane = self.road.network.get_lane(lane_index)
+        lane = self.network.get_lane(lane_index)
         position, heading = lane.position(s, 0.0), lane.heading_at(s)
-        for v in self.road.vehicles:
+        for v in self.road.vehicles + self.road.objects:
             if np.linalg.norm(v.position - position) >= MIN_SPACING - 1e-6:
                 continue
-            if np.cos(v.heading - heading) > 0.0:
+            if v in self.road.vehicles and np.cos(v.heading - heading) > 0.0 and self._same_stream(lane, v):
                 return False
             size = (v.LENGTH + 2 * OVERLAP_MARGIN, v.WIDTH + 2 * OVERLAP_MARGIN)
             if rotated_rectangles_intersect((position, *size, heading), (v.position, *size, v.heading)):
@@ -226,12 +306,10 @@ class HighwayEnvTraffic:
     def _add(self, lane_index, s: float) -> None:
         from highway_env.vehicle.behavior import IDMVehicle
 
-        vehicle = IDMVehicle.make_on_lane(self.road, lane_index, longitudinal=s,
-                                          speed=8.0 + float(self.rng.normal()))
-        if lane_index in self.entrances:
-            origin = int(lane_index[0][1:])
-            destination = int(self.rng.choice([k for k in range(4) if k != origin]))
-            vehicle.plan_route_to(f"o{destination}")
+        vehicle = IDMVehicle.make_on_lane(self.road, lane_index, longitudinal=s, speed=self.initial_speed())
+        destinations = self.destinations(lane_index)
+        if destinations:
+            vehicle.plan_route_to(str(self.rng.choice(destinations)))
         else:
             vehicle.route = [lane_index]
         vehicle.randomize_behavior()
@@ -254,15 +332,14 @@ class HighwayEnvTraffic:
         """How many slots, taken in order, IntersectionEnv's own spawn rule fills (15 m from all others)."""
         taken: list[np.ndarray] = []
         for lane_index, s in self.slots:
-            position = self.road.network.get_lane(lane_index).position(s, 0.0)
+            position = self.network.get_lane(lane_index).position(s, 0.0)
             if all(np.linalg.norm(p - position) >= MIN_SPACING - 1e-6 for p in taken):
                 taken.append(position)
         return len(taken)
 
     def _leaving(self, vehicle) -> bool:
-        lane = vehicle.lane
         return (vehicle.lane_index in self.exits
-                and lane.local_coordinates(vehicle.position)[0] >= self._leaving_at(lane))
+                and vehicle.lane.local_coordinates(vehicle.position)[0] >= self.leaving_at(vehicle.lane_index))
 
     def prepare(self) -> int:
         kept = []
@@ -288,17 +365,127 @@ class HighwayEnvTraffic:
         self.env.close()
 
 
+class IntersectionTraffic(HighwayEnvTraffic):
+    """intersection-v0's ``RegulatedRoad``: vehicles on its approach and exit lanes, routes to another arm."""
+
+    ENV_ID = "intersection-v0"
+    SPACING_PER_LANE = False
+
+    def entrance_lanes(self) -> list[tuple]:
+        return [(f"o{i}", f"ir{i}", 0) for i in range(4)]
+
+    def exit_lanes(self) -> list[tuple]:
+        return [(f"il{i}", f"o{i}", 0) for i in range(4)]
+
+    def slot_lanes(self) -> list[tuple]:
+        return self.entrances + self.exits
+
+    def initial_speed(self) -> float:
+        return 8.0 + float(self.rng.normal())
+
+    def destinations(self, lane_index) -> list[str]:
+        if lane_index not in self.entrances:
+            return []
+        origin = int(lane_index[0][1:])
+        return [f"o{k}" for k in range(4) if k != origin]
+
+
+class RoundaboutTraffic(HighwayEnvTraffic):
+    """roundabout-v0's ``Road``: vehicles on every lane (arms and ring), routes to any exit."""
+
+    ENV_ID = "roundabout-v0"
+    ARMS = ("s", "e", "n", "w")
+
+    def entrance_lanes(self) -> list[tuple]:
+        return [(f"{a}er", f"{a}es", 0) for a in self.ARMS]
+
+    def exit_lanes(self) -> list[tuple]:
+        return [(f"{a}xs", f"{a}xr", 0) for a in self.ARMS]
+
+    def initial_speed(self) -> float:
+        return 16.0 + 2.0 * float(self.rng.normal())  # RoundaboutEnv._make_vehicles's speeds
+
+    def destinations(self, lane_index) -> list[str]:
+        if lane_index in self.exits:
+            return []
+        return [f"{a}xr" for a in self.ARMS if self._reaches(lane_index, f"{a}xr")]
+
+
+class MergeTraffic(HighwayEnvTraffic):
+    """merge-v0's ``Road``: a two-lane road, an on-ramp whose acceleration lane ends at an obstacle."""
+
+    ENV_ID = "merge-v0"
+
+    def entrance_lanes(self) -> list[tuple]:
+        return [("a", "b", 0), ("a", "b", 1), ("j", "k", 0)]
+
+    def exit_lanes(self) -> list[tuple]:
+        return [("c", "d", 0), ("c", "d", 1)]
+
+    def initial_speed(self) -> float:
+        return 30.0 + float(self.rng.uniform(-1.5, 1.5))  # about MergeEnv's 29, 31 and 31.5 m/s, each +-1
+
+    def destinations(self, lane_index) -> list[str]:
+        return [] if lane_index in self.exits else ["d"]
+
+
+class HighwayTraffic(HighwayEnvTraffic):
+    """highway-v0's four-lane ``Road`` over the length of RIFT's Highway (vehicles leave past it)."""
+
+    ENV_ID = "highway-v0"
+    ENV_CONFIG = {"lanes_count": 4, "vehicles_count": 0}
+
+    def __init__(self, num_vehicles: int, seed: int) -> None:
+        from rift_env.scenario import build_scenario, default_config
+
+        config = default_config("highway")
+        graph = build_scenario("highway", config).graph
+        self.section = sum(graph.lengths.values()) / config.lanes  # [m] RIFT's Highway, along a lane
+        super().__init__(num_vehicles, seed)
+
+    def entrance_lanes(self) -> list[tuple]:
+        return sorted(self.network.lanes_dict())
+
+    def exit_lanes(self) -> list[tuple]:
+        return self.entrance_lanes()
+
+    def initial_speed(self) -> float:
+        return float(self.rng.uniform(23.0, 25.0))  # Vehicle.DEFAULT_INITIAL_SPEEDS, as create_random
+
+    def destinations(self, lane_index) -> list[str]:
+        return []
+
+    def leaving_at(self, lane_index) -> float:
+        return self.section
+
+
+HIGHWAY_ENV_TRAFFIC = {cls.ENV_ID: cls for cls in (IntersectionTraffic, RoundaboutTraffic, MergeTraffic,
+                                                   HighwayTraffic)}
+
+
 # --- measurements ----------------------------------------------------------------------------------
-BENCHMARKS = {"rift": RiftTraffic, "highway": HighwayEnvTraffic, "gym": RiftGymSteps}
+def benchmarks(scenario: str, args: BenchArgs) -> dict[str, Callable[[int, int], object]]:
+    """The benchmarks of ``scenario``: name -> factory ``(num_vehicles, seed)``."""
+    result: dict[str, Callable[[int, int], object]] = {
+        "rift": lambda n, seed: RiftTraffic(scenario, n, seed)}
+    if args.selection_analysis:
+        result["analysis"] = lambda n, seed: RiftTraffic(scenario, n, seed, selection_analysis=True)
+    env_id = counterpart(scenario)
+    if env_id is not None:
+        result["highway"] = HIGHWAY_ENV_TRAFFIC[env_id]
+    result["gym"] = lambda n, seed: RiftGymSteps(scenario, n, seed)
+    return result
 
 
-def measure_count(n: int, args: BenchArgs) -> dict[str, Measurement]:
-    """Every benchmark at ``n`` vehicles; the repeats are interleaved so that load changes hit all alike."""
-    rates: dict[str, list[float]] = {name: [] for name in BENCHMARKS}
-    counts: dict[str, list[int]] = {name: [] for name in BENCHMARKS}
-    counters: dict[str, dict[str, int]] = {name: {} for name in BENCHMARKS}
+def measure_count(scenario: str, n: int, args: BenchArgs) -> dict[str, Measurement]:
+    """Every benchmark of ``scenario`` at ``n`` vehicles; the repeats are interleaved so that load
+    changes hit all alike."""
+    factories = benchmarks(scenario, args)
+    rates: dict[str, list[float]] = {name: [] for name in factories}
+    counts: dict[str, list[int]] = {name: [] for name in factories}
+    counters: dict[str, dict[str, int]] = {name: {} for name in factories}
     for repeat in range(args.repeats):
-        for name, factory in BENCHMARKS.items():
+        for name, factory in factories.items():
             bench = factory(n, args.seed + 1000 * repeat)
             rate, run_counts = timed_loop(bench.step, bench.prepare, args.steps, args.warmup)
             rates[name].append(rate)
@@ -313,11 +500,11 @@ def measure_count(n: int, args: BenchArgs) -> dict[str, Measurement]:
                     total[key] = total.get(key, 0) + value
             bench.close()
     return {name: Measurement(statistics.median(rates[name]), float(np.mean(counts[name])), min(counts[name]),
-                              tuple(rates[name]), counters[name]) for name in BENCHMARKS}
+                              tuple(rates[name]), counters[name]) for name in factories}
 
 
-def profile_rift(n: int, args: BenchArgs, top: int = 15) -> str:
-    bench = RiftTraffic(n, args.seed)
+def profile_rift(scenario: str, n: int, args: BenchArgs, top: int = 15) -> str:
+    bench = RiftTraffic(scenario, n, args.seed)
     for _ in range(args.warmup):
         bench.prepare()
         bench.step()
@@ -342,67 +529,115 @@ def machine() -> str:
             f"highway-env {getattr(highway_env, '__version__', '?')}")
 
 
-def table(rows: list[tuple[int, Measurement, Measurement, Measurement]]) -> str:
+def load_average() -> str:
+    try:
+        return "/".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # not available on this platform
+        return "?"
+
+
+Row = tuple[str, int, Measurement, Measurement | None, Measurement, Measurement | None]
+"""Scenario, N, RIFT traffic, highway-env traffic (None: no counterpart), RIFT env.step, RIFT traffic with
+the selection analysis (None: not measured)."""
+
+
+def table(rows: list[Row]) -> str:
+    with_analysis = any(row[5] is not None for row in rows)
+    extra = " RIFT traffic with selection analysis steps/s | its ratio |" if with_analysis else ""
     lines = [
-        "| N | RIFT vehicles | RIFT traffic steps/s | highway-env vehicles | highway-env steps/s "
-        "| ratio RIFT / highway-env | RIFT env.step steps/s | env.step vehicles |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| scenario | highway-env env | N | RIFT vehicles | RIFT traffic steps/s | highway-env vehicles "
+        "| highway-env steps/s | ratio RIFT / highway-env | RIFT env.step steps/s | env.step vehicles |" + extra,
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if with_analysis else ""),
     ]
-    for n, ours, theirs, gym_steps in rows:
-        lines.append(f"| {n} | {ours.vehicles:.1f} | {ours.steps_per_s:.0f} | {theirs.vehicles:.1f} "
-                     f"| {theirs.steps_per_s:.0f} | {ours.steps_per_s / theirs.steps_per_s:.2f} "
-                     f"| {gym_steps.steps_per_s:.0f} | {gym_steps.vehicles:.1f} |")
+    for scenario, n, ours, theirs, gym_steps, analysis in rows:
+        env_id, their_vehicles, their_rate, ratio = "—", "—", "—", "—"
+        if theirs is not None:
+            env_id, their_vehicles = counterpart(scenario), f"{theirs.vehicles:.1f}"
+            their_rate, ratio = f"{theirs.steps_per_s:.0f}", f"{ours.steps_per_s / theirs.steps_per_s:.2f}"
+        line = (f"| {scenario} | {env_id} | {n} | {ours.vehicles:.1f} | {ours.steps_per_s:.0f} "
+                f"| {their_vehicles} | {their_rate} | {ratio} | {gym_steps.steps_per_s:.0f} "
+                f"| {gym_steps.vehicles:.1f} |")
+        if with_analysis:
+            analysis_ratio = "—" if theirs is None else f"{analysis.steps_per_s / theirs.steps_per_s:.2f}"
+            line += f" {analysis.steps_per_s:.0f} | {analysis_ratio} |"
+        lines.append(line)
     return "\n".join(lines)
 
 
 LEGEND = """\
+* highway-env env: the highway-env environment whose road the highway-env columns use (— : none).
 * RIFT vehicles / highway-env vehicles: mean number of background vehicles during the timed steps
   (RIFT: `len(world.vehicles) - 1`, without the AV; highway-env: `len(road.vehicles)`).
-* RIFT traffic steps/s: `env.unwrapped.sim.world.advance({})` of RIFT-Intersection-v0 built with
-  `delta=1e-6` (no CBV ever selected): rule-based AV and BVs only.
-* highway-env steps/s: `road.act(); road.step(0.1)` of intersection-v0's RegulatedRoad holding IDMVehicles.
-* ratio: RIFT traffic steps/s divided by highway-env steps/s (same dt = 0.1 s).
+* RIFT traffic steps/s: `sim.world.advance({})` of `RiftSimulation(make_config(scenario=...,
+  num_vehicles=N, cbv_warmup_s=1e5))` (no CBV selection): rule-based AV and BVs only.
+* highway-env steps/s: `road.act(); road.step(0.1)` of the environment's road holding IDMVehicles.
+* ratio: RIFT traffic steps/s divided by highway-env steps/s (same dt = 0.1 s, same run).
 * RIFT env.step steps/s: the full Gymnasium `env.step` with the default CBV selection (CBV actions
   from ReferenceLineFollower, computed outside the timer; resets excluded); env.step vehicles: its
   mean background vehicles (BVs and CBVs)."""
 
 
 def parse_args(argv: list[str] | None = None) -> BenchArgs:
+    from rift_env.scenario import SCENARIOS
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), metavar="NAME",
+                        help=f"RIFT scenarios to measure (default: every registered one, {' '.join(SCENARIOS)}); "
+                             f"also {HIGHWAY_ENV_PREFIX}ENV_ID for ENV_ID in {' '.join(HIGHWAY_ENV_TRAFFIC)}")
     parser.add_argument("--steps", type=int, default=None, help="timed steps per run (default 600, 100 with --quick)")
     parser.add_argument("--warmup", type=int, default=None, help="untimed steps before each run (default 50)")
     parser.add_argument("--repeats", type=int, default=3, help="runs per measurement; the median is reported")
     parser.add_argument("--counts", type=int, nargs="+", default=[10, 20, 40], help="background vehicle counts")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="a fast run: 100 timed and 20 warm-up steps")
+    parser.add_argument("--selection-analysis", action="store_true",
+                        help="also measure RIFT traffic with delta=1e-6 instead of cbv_warmup_s=1e5: the periodic "
+                             "CBV-selection analysis runs and selects nothing (the method of the earlier "
+                             "intersection-only figures)")
     parser.add_argument("--profile", action="store_true",
-                        help="also print a cProfile (top 15) of RIFT's world stepping at the largest count")
+                        help="also print a cProfile (top 15) of RIFT's world stepping at the largest count, "
+                             "per scenario")
     ns = parser.parse_args(argv)
     steps = ns.steps if ns.steps is not None else (100 if ns.quick else 600)
     warmup = ns.warmup if ns.warmup is not None else (20 if ns.quick else 50)
     if steps < 1 or warmup < 0 or ns.repeats < 1 or min(ns.counts) < 1:
         parser.error("--steps, --repeats and --counts must be positive and --warmup non-negative")
-    return BenchArgs(counts=tuple(ns.counts), steps=steps, warmup=warmup, repeats=ns.repeats, seed=ns.seed,
-                     profile=ns.profile)
+    for name in ns.scenarios:
+        if name.startswith(HIGHWAY_ENV_PREFIX):
+            if counterpart(name) not in HIGHWAY_ENV_TRAFFIC:
+                parser.error(f"{name}: highway-env traffic is measured on {', '.join(HIGHWAY_ENV_TRAFFIC)} only")
+        elif name not in SCENARIOS:
+            parser.error(f"unknown scenario {name!r}; registered: {', '.join(SCENARIOS)}")
+    return BenchArgs(scenarios=tuple(dict.fromkeys(ns.scenarios)), counts=tuple(ns.counts), steps=steps,
+                     warmup=warmup, repeats=ns.repeats, seed=ns.seed, profile=ns.profile,
+                     selection_analysis=ns.selection_analysis)
 
 
-def run_details(n: int, ours: Measurement, theirs: Measurement, gym_steps: Measurement) -> list[str]:
+def run_details(scenario: str, n: int, ours: Measurement, theirs: Measurement | None,
+                gym_steps: Measurement) -> list[str]:
     """What happened in the runs at ``n`` vehicles, and anything that makes the figures less comparable."""
-    c_ours, c_theirs = ours.counters, theirs.counters
-    lines = [f"N = {n}: RIFT traffic: vehicles min {ours.min_vehicles}, {c_ours['scenario resets']} scenario "
-             f"reset(s); highway-env: vehicles min {theirs.min_vehicles}, {c_theirs['crashed']} crashed and "
-             f"{c_theirs['left']} left the network (replaced outside the timer); RIFT env.step: "
-             f"{gym_steps.counters['episodes']} episode(s), vehicles min {gym_steps.min_vehicles}."]
+    c_ours = ours.counters
+    head = f"{scenario}, N = {n}"
+    text = (f"{head}: RIFT traffic: vehicles min {ours.min_vehicles}, {c_ours['scenario resets']} scenario "
+            "reset(s); ")
+    if theirs is not None:
+        c_theirs = theirs.counters
+        text += (f"highway-env: vehicles min {theirs.min_vehicles}, {c_theirs['crashed']} crashed and "
+                 f"{c_theirs['left']} left the network (replaced outside the timer); ")
+    text += f"RIFT env.step: {gym_steps.counters['episodes']} episode(s), vehicles min {gym_steps.min_vehicles}."
+    lines = [text]
     if c_ours["CBVs (max)"]:
-        lines.append(f"N = {n}: WARNING: {c_ours['CBVs (max)']} CBV(s) were selected in the RIFT traffic runs "
-                     "despite delta=1e-6.")
+        lines.append(f"{head}: WARNING: {c_ours['CBVs (max)']} CBV(s) were selected in the RIFT traffic runs.")
+    if theirs is None:
+        return lines
+    env_id = counterpart(scenario)
     placed = c_theirs["placed at start (min)"]
     if placed < n:
-        lines.append(f"N = {n}: highway-env's intersection fits only {placed} vehicles without overlaps; the "
+        lines.append(f"{head}: {env_id}'s road fits only {placed} vehicles without overlaps; the "
                      f"highway-env column uses {theirs.vehicles:.1f} on average, not {n}.")
     capacity = c_theirs["spawn-rule capacity (min)"]
-    if capacity < n:
-        lines.append(f"N = {n}: under IntersectionEnv._spawn_vehicle's own rule ({MIN_SPACING:.0f} m from every "
+    if env_id == "intersection-v0" and capacity < n:
+        lines.append(f"{head}: under IntersectionEnv._spawn_vehicle's own rule ({MIN_SPACING:.0f} m from every "
                      f"vehicle, either direction) the approach and exit lanes take only {capacity} vehicles: "
                      "each road's two opposite lanes are side by side, so the rule forbids vehicles abreast. "
                      f"This benchmark keeps {MIN_SPACING:.0f} m to vehicles in the same direction and no overlap "
@@ -412,35 +647,55 @@ def run_details(n: int, ours: Measurement, theirs: Measurement, gym_steps: Measu
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    warnings.filterwarnings("ignore", message=".*is out of date")  # highway-env's v0 ids are the ones asked for
     print(f"# Environment step benchmark (dt = {DT} s)\n")
     print(f"Machine: {machine()}")
+    print(f"Load average (1/5/15 min) at start: {load_average()}")
     print(f"Runs: {args.repeats} x {args.steps} timed steps after {args.warmup} warm-up steps, median reported\n",
           flush=True)
-    rows, details = [], []
-    for n in args.counts:
-        print(f"measuring N = {n} ...", file=sys.stderr, flush=True)
-        results = measure_count(n, args)
-        ours, theirs, gym_steps = results["rift"], results["highway"], results["gym"]
-        rows.append((n, ours, theirs, gym_steps))
-        details += run_details(n, ours, theirs, gym_steps)
-        details.append(f"N = {n}: steps/s of each run: RIFT traffic {[round(r) for r in ours.runs]}, "
-                       f"highway-env {[round(r) for r in theirs.runs]}, "
-                       f"RIFT env.step {[round(r) for r in gym_steps.runs]}.")
+    rows: list[Row] = []
+    details: list[str] = []
+    for scenario in args.scenarios:
+        for n in args.counts:
+            print(f"measuring {scenario}, N = {n} ...", file=sys.stderr, flush=True)
+            results = measure_count(scenario, n, args)
+            ours, theirs, gym_steps = results["rift"], results.get("highway"), results["gym"]
+            analysis = results.get("analysis")
+            rows.append((scenario, n, ours, theirs, gym_steps, analysis))
+            details += run_details(scenario, n, ours, theirs, gym_steps)
+            per_run = f"RIFT traffic {[round(r) for r in ours.runs]}, "
+            if analysis is not None:
+                per_run += f"with selection analysis {[round(r) for r in analysis.runs]}, "
+                if analysis.counters["CBVs (max)"]:
+                    details.append(f"{scenario}, N = {n}: WARNING: {analysis.counters['CBVs (max)']} CBV(s) "
+                                   "were selected with the selection analysis.")
+            if theirs is not None:
+                per_run += f"highway-env {[round(r) for r in theirs.runs]}, "
+            details.append(f"{scenario}, N = {n}: steps/s of each run: {per_run}"
+                           f"RIFT env.step {[round(r) for r in gym_steps.runs]}.")
     print(table(rows))
     print()
     print(LEGEND)
+    if args.selection_analysis:
+        print("* RIFT traffic with selection analysis: built with `delta=1e-6` instead of `cbv_warmup_s=1e5`: the\n"
+              "  periodic CBV-selection analysis runs every 2 steps and selects nothing; its ratio: its steps/s\n"
+              "  divided by highway-env steps/s.")
+    print(f"\nLoad average (1/5/15 min) at the end: {load_average()}")
     print("\nDetails:")
     for line in details:
         print(f"* {line}")
-    checked = [n for n, *_ in rows if n in REQUIRED_RATIO_AT]
-    failing = [n for n, ours, theirs, _ in rows if n in checked and ours.steps_per_s < theirs.steps_per_s]
+    checked = [(s, n) for s, n, _, theirs, *_ in rows if theirs is not None and n in REQUIRED_RATIO_AT]
+    failing = [(s, n) for s, n, ours, theirs, *_ in rows
+               if (s, n) in checked and ours.steps_per_s < theirs.steps_per_s]
     if checked:
-        verdict = f"FAILED at N = {', '.join(map(str, failing))}" if failing else "met"
-        print(f"\nRequirement ratio >= 1.0 at N = {', '.join(map(str, checked))}: {verdict}")
+        verdict = ("FAILED at " + ", ".join(f"{s} N = {n}" for s, n in failing)) if failing else "met"
+        print(f"\nRequirement ratio >= 1.0 at N = {', '.join(map(str, REQUIRED_RATIO_AT))} "
+              f"(scenarios with a highway-env counterpart): {verdict}")
     if args.profile:
         n = max(args.counts)
-        print(f"\n## cProfile of RIFT world stepping, N = {n} (top 15 by cumulative time)\n")
-        print("```\n" + profile_rift(n, args).rstrip() + "\n```")
+        for scenario in args.scenarios:
+            print(f"\n## cProfile of RIFT world stepping, {scenario}, N = {n} (top 15 by cumulative time)\n")
+            print("```\n" + profile_rift(scenario, n, args).rstrip() + "\n```")
     return 1 if failing else 0
 
 
