@@ -82,6 +82,8 @@ class Args:
     """optional demonstrations (.npz) for the open-loop figures of a planner policy, per scenario"""
     summary: str | None = None
     """optional JSON path for a compact per-scenario table (closed-loop metrics, CBV outcomes, open-loop figures)"""
+    threads: int | None = None
+    """torch CPU threads for a torch policy (None: torch's default; torch is imported only when set)"""
     quiet: bool = False
     """do not print the per-episode lines and the table"""
 
@@ -235,6 +237,10 @@ def main(args: Args) -> dict[str, float] | dict[str, dict[str, float]]:
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     scenarios = parse_scenarios(args.scenario)
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
     builtin = args.policy in BUILTIN_POLICIES
     shared = None if builtin else load_policy(args.policy)
     start = time.time()

@@ -124,11 +124,12 @@ def main(args: Args) -> dict:
             step += 1
         metrics = evaluate(policy, val, 256)
         for k, v in metrics["all"].items():
-            writer.add_scalar(f"validation/{k}", v, epoch)
+            if k != "samples":
+                writer.add_scalar(f"validation/{k}", v, epoch)
         for name, figures in metrics.items():
             if name != "all":
                 writer.add_scalar(f"validation_fde/{name}", figures["fde"], epoch)
-        print(f"epoch {epoch + 1}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics["all"].items()))
+        print(f"epoch {epoch + 1}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics["all"].items() if k != "samples"))
     writer.close()
     elapsed = time.time() - start
     final = evaluate(policy, val, 256)

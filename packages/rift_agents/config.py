@@ -6,6 +6,11 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+STATE_ENCODERS = ("fourier", "mlp")
+"""Embeddings of the state token (:attr:`PlannerConfig.state_encoder`)."""
+LEGACY_STATE_ENCODER = "mlp"
+"""The state encoder of checkpoints whose config does not name one."""
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
@@ -34,6 +39,11 @@ class PlannerConfig:
     state_dropout: float = 0.75
     """During training, each of speed, acceleration and steering of the CBV's state token is hidden
     with this probability (against the history shortcut)."""
+    state_encoder: str = "fourier"
+    """How the state token is embedded: "fourier" (:class:`~rift_agents.planner.layers.StateEncoder`:
+    Fourier features per component, a learned stand-in for a hidden one), or "mlp" (an MLP on the raw
+    values, hidden components set to 0: the planners of checkpoints that do not name an encoder,
+    whose token barely changes with the speed above a few m/s)."""
     dropout: float = 0.1
     """Dropout in the transformer layers (training only)."""
 
@@ -45,6 +55,9 @@ class PlannerConfig:
                 raise ValueError(f"PlannerConfig.{name} must be a positive int, got {value!r}")
         if self.dim % self.heads:
             raise ValueError(f"PlannerConfig.dim ({self.dim}) must be divisible by heads ({self.heads})")
+        if self.state_encoder not in STATE_ENCODERS:
+            raise ValueError(f"PlannerConfig.state_encoder must be one of {list(STATE_ENCODERS)}, "
+                             f"got {self.state_encoder!r}")
         for name in ("state_dropout", "dropout"):
             value = getattr(self, name)
             if not 0.0 <= value < 1.0:
@@ -59,11 +72,13 @@ class PlannerConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PlannerConfig:
+        """The config of a checkpoint; one without ``state_encoder`` (written before the field existed)
+        gets ``"mlp"``, the encoder it was trained with."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:
             raise ValueError(f"unknown PlannerConfig field(s) {unknown}; valid fields are {sorted(names)}")
-        return cls(**data)
+        return cls(**{"state_encoder": LEGACY_STATE_ENCODER, **data})
 
 
 PRESETS: dict[str, PlannerConfig] = {

@@ -180,3 +180,37 @@ def test_bundled_checkpoint_loads_offline_and_drives(observations):
     action = agent(observations[0])
     assert action.shape == (80, 2) and np.all(np.isfinite(action))
     assert agent.act_batch(observations).shape == (len(observations), 80, 2)
+
+
+def test_the_state_token_tells_motorway_speeds_apart():
+    from rift_agents.planner.layers import StateEncoder
+
+    torch.manual_seed(0)
+    enc = StateEncoder(3, 32, 8)
+    speeds = torch.tensor([[10.0, 0.0, 0.0], [20.0, 0.0, 0.0], [30.0, 0.0, 0.0]])
+    keep = torch.ones_like(speeds, dtype=torch.bool)
+    tokens = torch.nn.functional.layer_norm(enc(speeds, keep), (32,))  # as the transformer sees them
+    assert torch.cdist(tokens, tokens)[0, 1:].min() > 0.5
+    # a hidden component has its own learned stand-in, not the embedding of a zero value
+    hidden = keep.clone()
+    hidden[:, 0] = False
+    zero = speeds.clone()
+    zero[:, 0] = 0.0
+    assert not torch.allclose(enc(speeds, hidden), enc(zero, keep))
+    torch.testing.assert_close(enc(speeds, hidden)[0], enc(speeds, hidden)[2])  # the speed is not seen
+
+
+def test_checkpoints_without_a_state_encoder_load_as_mlp(tmp_path, observations):
+    assert PlannerConfig().state_encoder == "fourier"
+    legacy = {k: v for k, v in SMALL.to_dict().items() if k != "state_encoder"}
+    assert PlannerConfig.from_dict(legacy).state_encoder == "mlp"
+    assert PlannerConfig.from_dict(SMALL.to_dict()).state_encoder == "fourier"
+    with pytest.raises(ValueError, match="state_encoder"):
+        PlannerConfig(state_encoder="lstm")
+    torch.manual_seed(0)
+    old = PlutoPolicy(PlannerConfig(**{**SMALL.to_dict(), "state_encoder": "mlp"}))
+    old.save(tmp_path / "old.pt")
+    loaded = PlutoPolicy.load(tmp_path / "old.pt")
+    assert loaded.config.state_encoder == "mlp"
+    batch = collate(observations, SMALL)
+    torch.testing.assert_close(loaded.eval()(batch).logits, old.eval()(batch).logits)

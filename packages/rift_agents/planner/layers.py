@@ -26,6 +26,33 @@ class FourierEmbedding(nn.Module):
         return self.out(total)
 
 
+class StateEncoder(nn.Module):
+    """The planning vehicle's state (speed [m/s], acceleration [m/s2], steering [rad]): per component,
+    learnable Fourier frequencies -> [cos, sin, raw] -> MLP; a learned embedding stands in for a
+    component hidden by state dropout; summed, then LayerNorm-ReLU-Linear.
+
+    Unlike an MLP on the raw values, whose output grows along one direction with the speed (and so
+    looks the same after the transformer's LayerNorms once the speed is above a few m/s), the Fourier
+    features change the token's direction with the speed up to motorway speeds; and a hidden
+    component is not mistaken for a zero value (a stopped vehicle).
+    """
+
+    def __init__(self, inputs: int, dim: int, frequencies: int) -> None:
+        super().__init__()
+        self.freqs = nn.Parameter(torch.randn(inputs, frequencies) * 0.1)
+        self.mlps = nn.ModuleList(nn.Sequential(nn.Linear(2 * frequencies + 1, dim), nn.LayerNorm(dim), nn.ReLU(),
+                                                nn.Linear(dim, dim)) for _ in range(inputs))
+        self.hidden = nn.Parameter(torch.randn(inputs, dim) * 0.02)
+        self.out = nn.Sequential(nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
+
+    def forward(self, x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:  # x, keep: [..., C]
+        phase = x.unsqueeze(-1) * self.freqs * 2 * math.pi  # [..., C, F]
+        feats = torch.cat([phase.cos(), phase.sin(), x.unsqueeze(-1)], dim=-1)  # [..., C, 2F+1]
+        parts = torch.stack([mlp(feats[..., i, :]) for i, mlp in enumerate(self.mlps)], dim=-2)  # [..., C, D]
+        parts = torch.where(keep.unsqueeze(-1), parts, self.hidden)
+        return self.out(parts.sum(dim=-2))
+
+
 def masked_max(x: torch.Tensor, mask: torch.Tensor, dim: int) -> torch.Tensor:
     """Max over ``dim`` of the entries where ``mask``; 0 where nothing is valid."""
     filled = x.masked_fill(~mask.unsqueeze(-1), float("-inf"))

@@ -18,7 +18,7 @@ from torch import nn
 
 from rift_agents.batch import PlannerBatch
 from rift_agents.config import PlannerConfig
-from rift_agents.planner.layers import AgentEncoder, DecoderLayer, FourierEmbedding, PointNet
+from rift_agents.planner.layers import AgentEncoder, DecoderLayer, FourierEmbedding, PointNet, StateEncoder
 from rift_agents.run_state import CorruptFileError, canonical_json, read_torch_file, tensors_sha256
 from rift_env.io import atomic_path
 
@@ -67,7 +67,10 @@ class Generator(nn.Module):
         self.pose = FourierEmbedding(3, d, cfg.fourier_frequencies)
         self.agents = AgentEncoder(d)
         self.map = PointNet(MAP_POINT_FEATURES, d)
-        self.state = nn.Sequential(nn.Linear(3, d), nn.ReLU(), nn.Linear(d, d))
+        if cfg.state_encoder == "fourier":
+            self.state = StateEncoder(3, d, cfg.fourier_frequencies)
+        else:
+            self.state = nn.Sequential(nn.Linear(3, d), nn.ReLU(), nn.Linear(d, d))
         layer = nn.TransformerEncoderLayer(d, cfg.heads, 4 * d, cfg.dropout, batch_first=True, norm_first=True)
         self.encoder = nn.TransformerEncoder(layer, cfg.encoder_layers, enable_nested_tensor=False)
         self.encoder_norm = nn.LayerNorm(d)
@@ -102,10 +105,14 @@ class Generator(nn.Module):
             torch.stack([centre[:, :, 0, 0], centre[:, :, 0, 1], heading_of(mid[..., 2:4])], -1))
         # the planning vehicle's current state (parts hidden at random while training)
         state = batch.current_state[:, :3]
+        keep = torch.ones_like(state, dtype=torch.bool)
         if self.training and self.cfg.state_dropout > 0:
             keep = torch.rand_like(state) >= self.cfg.state_dropout
-            state = state * keep
-        ego_tok = self.state(state) + self.pose(torch.zeros_like(state))
+        if self.cfg.state_encoder == "fourier":
+            ego_tok = self.state(state, keep)
+        else:
+            ego_tok = self.state(state * keep)
+        ego_tok = ego_tok + self.pose(torch.zeros_like(state))
         tokens = torch.cat([ego_tok[:, None], agent_tok, map_tok], dim=1)
         valid = torch.cat([torch.ones_like(amask[:, :1]), amask, batch.map_mask], dim=1)
         tokens = tokens * valid[..., None]
