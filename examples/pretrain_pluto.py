@@ -16,6 +16,7 @@ TensorBoard logs.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -47,6 +48,8 @@ class Args:
     """demonstration files written by examples/collect_demos.py (concatenated)"""
     preset: str = "default"
     """planner size: 'default' or 'published'"""
+    state_dropout: float | None = None
+    """probability of hiding each state component while training (None: the preset's)"""
     epochs: int = 12
     """passes over the training set"""
     batch_size: int = 64
@@ -90,7 +93,10 @@ def main(args: Args) -> dict:
     for name in sorted(np.unique(data["scenario"])):
         print(f"  {name}: train {int((train['scenario'] == name).sum())}, validation "
               f"{int((val['scenario'] == name).sum())} samples")
-    policy = PlutoPolicy(PRESETS[args.preset])
+    config = PRESETS[args.preset]
+    if args.state_dropout is not None:
+        config = dataclasses.replace(config, state_dropout=args.state_dropout)
+    policy = PlutoPolicy(config)
     optim = torch.optim.AdamW(policy.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     steps_per_epoch = math.ceil(len(train["episode"]) / args.batch_size)
     total = steps_per_epoch * args.epochs

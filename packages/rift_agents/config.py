@@ -36,9 +36,12 @@ class PlannerConfig:
     """Trajectory points (0.1 s apart)."""
     fourier_frequencies: int = 16
     """Learnable frequencies per input of the Fourier positional embedding."""
-    state_dropout: float = 0.75
+    state_dropout: float = 0.25
     """During training, each of speed, acceleration and steering of the CBV's state token is hidden
-    with this probability (against the history shortcut)."""
+    with this probability (against over-reliance on the current state). At motorway speeds the 8 s
+    future is mostly the current speed (1 m/s is 8 m at 8 s), so it must be seen in most samples: a
+    planner trained on every scenario with 0.75 (the value of checkpoints before the scenarios)
+    did not use it at all (its outputs did not move when the speed changed by 5 m/s)."""
     state_encoder: str = "fourier"
     """How the state token is embedded: "fourier" (:class:`~rift_agents.planner.layers.StateEncoder`:
     Fourier features per component, a learned stand-in for a hidden one), or "mlp" (an MLP on the raw
