@@ -5,7 +5,8 @@ background vehicles (CBVs), selected by route-level interaction analysis, are ha
 policy. Two views of the same simulation:
 
 * ``rift_env.parallel_env(scenario="intersection", **overrides)``: a PettingZoo ``ParallelEnv`` whose
-  agents are the CBVs;
+  agents are the CBVs (``agent_ids="slots"`` for fixed agents ``cbv_0 .. cbv_<max_cbvs - 1>``), and
+  ``rift_env.env()`` / ``rift_env.raw_env()``, its AEC view by PettingZoo's standard conversion;
 * ``gymnasium.make("RIFT-Intersection-v0", **overrides)``: one CBV's life as a Gymnasium episode.
 
 Scenarios (:data:`SCENARIOS`): ``intersection``, ``highway``, ``merge``, any road of highway-env's own
@@ -19,7 +20,7 @@ from __future__ import annotations
 from rift_env import metrics, scenario  # noqa: E402  (after the envs: the recorder reads RiftSimulation)
 from rift_env.config import ACTION_TYPES, SCENARIOS, EnvConfig, IntersectionConfig, make_config
 from rift_env.envs.core import NoCBVSelectedError
-from rift_env.envs.parallel import RiftParallelEnv, parallel_env
+from rift_env.envs.parallel import RiftParallelEnv, env, parallel_env, raw_env
 from rift_env.envs.registration import register_envs
 from rift_env.envs.single import RiftGymEnv
 from rift_env.policies import ReferenceLineFollower
@@ -44,6 +45,8 @@ __all__ = [
     "StepFeatures",
     "make_config",
     "metrics",
+    "env",
     "parallel_env",
+    "raw_env",
     "scenario",
 ]

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
+import inspect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,7 +33,11 @@ from rift_env.validation import (
 
 ACTION_TYPES = ("trajectory", "candidates", "continuous")
 AV_ACTION_TYPES = ("trajectory", "continuous")
-OBSERVATION_LAYOUTS = ("nested", "flat")
+OBSERVATION_LAYOUTS = ("nested", "flat", "box")
+AGENT_IDS = ("vehicles", "slots")
+POLICY_FIELDS = ("candidate_generator", "av_policy", "background_cbv_policy")
+"""The fields that take a callable: an object, or an import path ``"module:attr"`` (see
+:func:`resolve_callable`)."""
 TRAJECTORY_CHANNELS = (2, 6)
 REWARD_STYLES = ("normal", "aggressive")
 
@@ -119,7 +125,9 @@ class EnvConfig:
     """Lines whose max point distance over the common prefix is below this are merged [m]."""
     observation_layout: str = "nested"
     """"nested": arrays as in SPEC section 5; "flat": every array flattened to one dimension (row-major,
-    e.g. ``agent_history`` ``(A * T * 8,)``), as Stable-Baselines3 expects of ``Dict`` entries."""
+    e.g. ``agent_history`` ``(A * T * 8,)``), as Stable-Baselines3 expects of ``Dict`` entries; "box":
+    one float32 ``Box`` vector, the flat arrays concatenated in the documented order of
+    :mod:`rift_env.features.layout` (for libraries that take one array)."""
 
     # --- actions (SPEC section 6) -----------------------------------------------------------------
     action_type: str = "trajectory"
@@ -143,7 +151,21 @@ class EnvConfig:
     av_policy: Callable[[dict], Any] | None = None
     """Callable from the AV's observation to an action; None uses the rule-based AV planner."""
     background_cbv_policy: Callable[[dict], Any] | None = None
-    """Gymnasium view only: drives the other CBVs (None: :class:`rift_env.policies.ReferenceLineFollower`)."""
+    """Gymnasium view only: drives the other CBVs (None: :class:`rift_env.policies.ReferenceLineFollower`).
+
+    Every callable field (:data:`POLICY_FIELDS`) also takes an import path ``"module:attr"`` (a class
+    there is instantiated without arguments), so that a Gymnasium ``env.spec`` holding it serialises
+    with ``to_json()`` and is rebuilt by ``from_json()``; the field then holds the imported callable."""
+
+    # --- agents (PettingZoo view) -------------------------------------------------------------------
+    agent_ids: str = "vehicles"
+    """PettingZoo view: "vehicles": one agent ``cbv_<vehicle id>`` per CBV, from its selection until it
+    leaves; "slots": the fixed agents ``cbv_0 .. cbv_<max_cbvs - 1>``, present from reset until the
+    scenario ends, each holding at most one CBV at a time (see :class:`rift_env.RiftParallelEnv`). The
+    Gymnasium view takes "vehicles" only."""
+    max_cycles: int | None = None
+    """At most this many ``step()`` calls per episode; the last one truncates every agent (info
+    ``scenario_end_reason="max_cycles"``). None: the scenario's own end only."""
 
     # --- reward (SPEC section 8) ------------------------------------------------------------------
     reward_style: str = "normal"
@@ -195,8 +217,13 @@ class EnvConfig:
         set_("max_acceleration", check_range("max_acceleration", self.max_acceleration, 0.1, 20.0))
         set_("max_steering", check_range("max_steering", self.max_steering, 0.01, math.pi / 3))
         set_("av_action_type", check_choice("av_action_type", self.av_action_type, AV_ACTION_TYPES))
-        for name in ("candidate_generator", "av_policy", "background_cbv_policy"):
+        for name in POLICY_FIELDS:
+            if isinstance(getattr(self, name), str):
+                set_(name, resolve_callable(name, getattr(self, name)))
             check_callable(name, getattr(self, name))
+        set_("agent_ids", check_choice("agent_ids", self.agent_ids, AGENT_IDS))
+        if self.max_cycles is not None:
+            set_("max_cycles", check_int("max_cycles", self.max_cycles, 1))
         set_("reward_style", check_choice("reward_style", self.reward_style, REWARD_STYLES))
 
     @property
@@ -213,6 +240,35 @@ class EnvConfig:
     def episode_steps(self) -> int:
         """Number of steps of a full-length scenario."""
         return int(round(self.episode_duration_s / self.dt))
+
+
+def resolve_callable(name: str, path: str) -> Callable:
+    """Import ``"module:attr"`` (``attr`` may be dotted) for the config field ``name``; a class is
+    instantiated without arguments.
+
+    Raises:
+        ValueError: naming the field and the path, for a malformed path, a module that cannot be
+            imported, a missing attribute or an object that is not callable.
+    """
+    module_name, sep, attr = path.partition(":")
+    if not sep or not module_name or not attr or ":" in attr:
+        raise ValueError(f"{name} must be a callable, None or an import path 'module:attr', got {path!r}")
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"{name}: cannot import module {module_name!r} of {path!r}: {exc}") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"{name}: {path!r} names no attribute {part!r} of {obj!r}")
+        obj = getattr(obj, part)
+    if inspect.isclass(obj):
+        try:
+            obj = obj()
+        except TypeError as exc:
+            raise ValueError(f"{name}: the class {path!r} cannot be instantiated without arguments: {exc}") from None
+    if not callable(obj):
+        raise ValueError(f"{name}: {path!r} is not callable ({type(obj).__name__})")
+    return obj
 
 
 def first_selection_step(cfg: EnvConfig) -> int | None:
@@ -299,6 +355,13 @@ def check_cbv_selection(cfg: EnvConfig, road_diameter: float | None = None) -> N
 _ENV_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
 
 
+class UnknownFieldError(TypeError, ValueError):
+    """A keyword that is no config field. Both a :class:`ValueError` (like every config error) and a
+    :class:`TypeError` whose message reads like Python's own for an unexpected keyword argument, which
+    is what wrappers that retry a constructor without an optional keyword look for (e.g. TorchRL's
+    ``GymEnv`` with ``frameskip``)."""
+
+
 def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
     """Build an :class:`EnvConfig` from a base config and keyword overrides.
 
@@ -319,7 +382,8 @@ def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
     scenario_fields = {f.name for f in dataclasses.fields(spec.config_class)}
     unknown = sorted(set(overrides) - _ENV_FIELDS - scenario_fields)
     if unknown:
-        raise ValueError(f"unknown config field(s) {unknown}; valid fields are {sorted(_ENV_FIELDS)} and, for "
+        raise UnknownFieldError(f"unknown config field(s) {unknown} (got an unexpected keyword argument "
+                                f"{unknown[0]!r}); valid fields are {sorted(_ENV_FIELDS)} and, for "
                          f"scenario {scenario!r}, {sorted(scenario_fields)}")
     scenario_overrides = {k: v for k, v in overrides.items() if k in scenario_fields}
     env_overrides = {k: v for k, v in overrides.items() if k in _ENV_FIELDS}
@@ -336,5 +400,6 @@ def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
     return dataclasses.replace(base, scenario_config=scenario_config, **env_overrides)
 
 
-__all__ = ["ACTION_TYPES", "AV_ACTION_TYPES", "OBSERVATION_LAYOUTS", "SCENARIOS", "EnvConfig", "IntersectionConfig",
+__all__ = ["ACTION_TYPES", "AGENT_IDS", "AV_ACTION_TYPES", "OBSERVATION_LAYOUTS", "POLICY_FIELDS", "UnknownFieldError",
+           "resolve_callable", "SCENARIOS", "EnvConfig", "IntersectionConfig",
            "cbv_selection_problems", "check_cbv_selection", "first_selection_step", "make_config"]

@@ -53,7 +53,7 @@ INTS = {  # name: (low, high)
 }
 INTERVALS = {"bv_speed_factor": (0.1, 2.0), "bv_time_headway": (0.3, 5.0), "bv_politeness": (0.0, 1.0),
              "cbv_distance_range": (0.0, 500.0)}
-CHOICES = {"observation_layout": ("nested", "flat"), "action_type": ("trajectory", "candidates", "continuous"),
+CHOICES = {"observation_layout": ("nested", "flat", "box"), "agent_ids": ("vehicles", "slots"), "action_type": ("trajectory", "candidates", "continuous"),
            "av_action_type": ("trajectory", "continuous"), "reward_style": ("normal", "aggressive"),
            "trajectory_channels": (2, 6)}
 CALLABLES = ("candidate_generator", "av_policy", "background_cbv_policy")
@@ -61,6 +61,7 @@ CALLABLES = ("candidate_generator", "av_policy", "background_cbv_policy")
 
 def test_the_tables_cover_every_field():
     covered = set(FLOATS) | set(INTS) | set(INTERVALS) | set(CHOICES) | set(CALLABLES) | {"max_vehicle_ids"}
+    covered |= {"max_cycles"}  # an optional integer (None allowed): tests/integrations/test_pettingzoo.py
     fields = {f.name for f in dataclasses.fields(EnvConfig)}
     assert covered <= fields
     # episode_duration_s and av_spawn_range are scenario settings (fields of the scenario config)

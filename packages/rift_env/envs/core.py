@@ -22,7 +22,8 @@ from rift_env.envs.actions import (
     validate_line_of,
     validate_trajectory,
 )
-from rift_env.features.observation import MapPolylines, flatten_layout, observe
+from rift_env.features.layout import ACTIVE, apply_layout
+from rift_env.features.observation import MapPolylines, agent_nested_space, observe
 from rift_env.rewards import RewardModel, StepFeatures
 from rift_env.road.drivable import DrivableArea
 from rift_env.road.geometry import lane_positions
@@ -247,7 +248,16 @@ class RiftSimulation:
         if self.config.action_type == "candidates":
             trajectories, mask = self.candidates(vehicle_id, obs)
             obs = {**obs, "candidates": trajectories[..., :2].astype(np.float32), "candidates_mask": mask}
-        return flatten_layout(obs) if self.config.observation_layout == "flat" else obs
+        if self.config.agent_ids == "slots":
+            obs = {ACTIVE: np.ones(1, np.float32), **obs}
+        return apply_layout(self.config.observation_layout, obs)
+
+    def empty_observation(self) -> dict[str, np.ndarray] | np.ndarray:
+        """The observation of an empty slot (``agent_ids="slots"``): zeros, ``active`` 0, in the
+        configured ``observation_layout``."""
+        nested = agent_nested_space(self.config)
+        return apply_layout(self.config.observation_layout,
+                            {k: np.zeros(space.shape, np.float32) for k, space in nested.items()})
 
     def candidates(self, vehicle_id: int, obs: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Candidate trajectories ``(G, T, 2 | 6)`` (vehicle frame) and mask ``(G,)`` of a vehicle at the

@@ -2,21 +2,66 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from rift_env.config import EnvConfig, make_config
 from rift_env.envs.actions import action_space
-from rift_env.envs.core import RiftSimulation, agent_name, check_seed, vehicle_of
+from rift_env.envs.core import AGENT_PREFIX, RiftSimulation, agent_name, check_seed, vehicle_of
 from rift_env.features.observation import observation_space
 from rift_env.render.renderer import RenderingMixin
 from rift_env.sim.forward import RolloutResult
 
 RENDER_MODES = ("human", "rgb_array")
+MAX_CYCLES_REASON = "max_cycles"
+"""``scenario_end_reason`` of an episode ended by ``max_cycles``."""
+
+
+def max_cbv_vehicle_id(cfg: EnvConfig) -> int:
+    """The largest vehicle id that can become a CBV in an episode under ``cfg``.
+
+    The AV is vehicle 0 and the initial background vehicles are ``1 .. num_vehicles``; afterwards the
+    world lets at most one vehicle enter per step (``World._spawn_at_entrance``) and selects CBVs only
+    in steps before the one that ends a full-length scenario, so no CBV's id exceeds
+    ``num_vehicles + episode_steps - 1``; nor ``max_vehicle_ids - 1``, the world's cap.
+    """
+    return min(cfg.max_vehicle_ids - 1, cfg.num_vehicles + max(cfg.episode_steps - 1, 0))
+
+
+def slot_name(slot: int) -> str:
+    return f"{AGENT_PREFIX}{slot}"
+
+
+def _space_copy(space: spaces.Space) -> spaces.Space:
+    """A space equal to ``space`` with its own random generator, sharing the (read-only) bounds."""
+    if isinstance(space, spaces.Dict):
+        return spaces.Dict({k: _space_copy(s) for k, s in space.spaces.items()})
+    out = copy.copy(space)
+    out._np_random = None
+    return out
+
+
+def _derived_seed(*entropy: int) -> int:
+    return int(np.random.SeedSequence(list(entropy)).generate_state(1)[0])
+
+
+@dataclass
+class _Acted:
+    """What one CBV that acted in a step reports."""
+
+    vehicle_id: int
+    observation: Any
+    reward: float
+    info: dict
+    release: str | None
 
 
 class RiftParallelEnv(RenderingMixin, ParallelEnv):
@@ -24,18 +69,46 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
 
     ## Description
     One AV drives its route through the scenario among rule-based BVs. Every 0.2 s the simulator
-    selects critical BVs by route-level interaction analysis and hands each to an agent named
-    ``"cbv_<vehicle id>"``, which then controls it until it collides (terminated, removed), reaches the
-    end of its route (terminated, handed back to the rule-based driver) or the scenario ends
-    (truncated). Names are never reused within an episode.
+    selects critical BVs by route-level interaction analysis and hands each to an agent, which then
+    controls it until it collides (removed), reaches the end of its route (handed back to the
+    rule-based driver), is lost off the road, or the scenario ends.
 
     ``reset()`` advances the rule-based traffic until the first CBV is selected; when the last CBV
-    leaves while the scenario runs on, ``step()`` advances until the next selection, whose agents
-    appear in that step's dicts. An empty :attr:`agents` list means the episode is over, so
+    leaves while the scenario runs on, ``step()`` advances until the next selection, whose CBVs appear
+    in that step's dicts. An empty :attr:`agents` list means the episode is over, so
     ``while env.agents:`` runs a whole scenario.
 
+    ## Agents
+    ``agent_ids="vehicles"`` (default): one agent ``"cbv_<vehicle id>"`` per CBV, acting from its
+    selection until it leaves: terminated when its CBV collides, reaches its route's end or is lost
+    (info ``release_reason``), truncated when the scenario ends. Names are never reused within an
+    episode. :attr:`possible_agents` holds every vehicle id that can become a CBV under the config
+    (:func:`max_cbv_vehicle_id`).
+
+    ``agent_ids="slots"``: the agents are ``cbv_0 .. cbv_<max_cbvs - 1>``, all present from
+    ``reset()`` until the scenario ends, as vector-env and MARL libraries with fixed agents expect.
+    Each slot holds at most one CBV at a time. A slot without a CBV observes zeros with ``active`` 0
+    (in the observation and the info), gets reward 0, and its action is ignored (it may be omitted).
+    When a slot's CBV leaves, that step's reward is the CBV's last one and ``info["released"]`` holds
+    the CBV's last step info, its ``release_reason`` and ``final_observation``; a slot handed to a
+    new CBV says so with ``info["new_cbv"] = True`` and observes the new CBV (this can happen in the
+    step its previous CBV left). New CBVs take the free slots in increasing order.
+
+    ## Episode end
+    The scenario ends by time limit, the AV reaching its goal, colliding or being blocked, or after
+    ``max_cycles`` steps. In that step every agent still in the dicts reports
+    ``info["scenario_end_reason"]`` and :attr:`agents` becomes empty. The rule for the flags, the
+    same in both modes: an agent whose own CBV ended in that step (``agent_ids="vehicles"``) is
+    terminated, and every other agent is truncated, so "no agent left" (``not env.agents``) is the
+    episode end that wrappers read. CBVs selected in the very step the scenario ends appear once,
+    truncated, with their first observation.
+
     ## Observation space
-    A ``Dict`` of ``Box`` arrays in the CBV's frame, see :mod:`rift_env.features.observation`.
+    One CBV's observation in its frame, see :mod:`rift_env.features.observation`, in the
+    ``observation_layout``: "nested" or "flat" ``Dict`` of ``Box``, or "box", a single ``Box``
+    (:mod:`rift_env.features.layout`). Each agent's spaces are their own objects, seeded from the
+    episode's seed when the agent appears (or, for slots, at every reset), so that sampling is
+    reproducible for agents that appear mid-episode too.
 
     ## Action space
     ``"trajectory"`` (default): ``Box((80, 2))`` points in the CBV frame, 0.1 s apart (``(80, 6)``
@@ -74,37 +147,60 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         self.render_mode = render_mode
         self.sim = RiftSimulation(self.config)
         self.sim.check_cbv_selection()
-        self.possible_agents = [agent_name(i) for i in range(1, self.config.max_vehicle_ids)]
+        self.slots = self.config.agent_ids == "slots"
+        if self.slots:
+            self.possible_agents = [slot_name(k) for k in range(self.config.max_cbvs)]
+        else:
+            self.possible_agents = [agent_name(i) for i in range(1, max_cbv_vehicle_id(self.config) + 1)]
+        self._possible = frozenset(self.possible_agents)
         self.agents: list[str] = []
         self._observation_space = observation_space(self.config)
         self._obs_spaces: dict[str, spaces.Space] = {}
         self._act_spaces: dict[str, spaces.Space] = {}
+        self._slot_vehicle: list[int | None] = [None] * self.config.max_cbvs
         self._seed_rng = np.random.default_rng()
         self._renderer = None
+        self._cycles = 0
         self.episode_seed: int | None = None
         self._failure: str | None = None
         self.fast_forward_frames: list[np.ndarray] = []
         """In "rgb_array" mode, the frames of the steps the last ``reset``/``step`` advanced on its own
         (no CBV yet), oldest first; ``render()`` gives the frame after them."""
 
-    # --- spaces (one cached object per agent) ----------------------------------------------------
+    # --- agents and spaces -----------------------------------------------------------------------
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self._possible:
+            if self.slots:
+                raise ValueError(f"{agent!r} is not an agent of this env; agents: {self.possible_agents}")
+            vehicle_of(agent)  # names the expected format
+            raise ValueError(f"{agent!r} is not a possible agent: vehicle ids of CBVs are in "
+                             f"[1, {len(self.possible_agents)}] under this config")
+
     def observation_space(self, agent: str) -> spaces.Space:
-        if agent not in self._obs_spaces:
-            vehicle_of(agent)
-            self._obs_spaces[agent] = self._observation_space
-        return self._obs_spaces[agent]
+        """The agent's observation space (one object per agent, see "Observation space")."""
+        space = self._obs_spaces.get(agent)
+        if space is None:
+            self._check_agent(agent)
+            space = self._obs_spaces[agent] = _space_copy(self._observation_space)
+        return space
 
     def action_space(self, agent: str) -> spaces.Space:
-        """The agent's action space (one cached object per agent). A space first asked for during an
-        episode is seeded from the episode's seed and the agent's vehicle id, so that sampling is
-        reproducible also for CBVs that appear mid-episode."""
-        if agent not in self._act_spaces:
-            vehicle_id = vehicle_of(agent)
-            space = action_space(self.config)
-            if self.episode_seed is not None:
-                space.seed(int(np.random.SeedSequence([self.episode_seed, vehicle_id]).generate_state(1)[0]))
-            self._act_spaces[agent] = space
-        return self._act_spaces[agent]
+        """The agent's action space (one object per agent, seeded when the agent appears)."""
+        space = self._act_spaces.get(agent)
+        if space is None:
+            self._check_agent(agent)
+            space = self._act_spaces[agent] = action_space(self.config)
+        return space
+
+    def _seed_spaces(self, agent: str, key: int) -> None:
+        """Seed the agent's spaces from the episode's seed and ``key`` (vehicle id or slot)."""
+        self.action_space(agent).seed(_derived_seed(self.episode_seed, key))
+        self.observation_space(agent).seed(_derived_seed(self.episode_seed, key, 1))
+
+    def vehicle_of(self, agent: str) -> int | None:
+        """The vehicle id an agent drives now (None for an empty slot)."""
+        self._check_agent(agent)
+        return self._slot_vehicle[self.possible_agents.index(agent)] if self.slots else vehicle_of(agent)
 
     # --- episode ---------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
@@ -117,11 +213,28 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
             self.episode_seed = int(self._seed_rng.integers(2**31 - 1))
         self.fast_forward_frames = []
         self._failure = None
+        self._cycles = 0
         self.agents = []
         ids = self.sim.reset(self.episode_seed)
-        self.agents = [agent_name(i) for i in ids]
-        observations = {agent_name(i): self.sim.agent_observation(i) for i in ids}
-        infos = {agent_name(i): self._new_agent_info(i) for i in ids}
+        if self.slots:
+            self._slot_vehicle = [None] * self.config.max_cbvs
+            self._slot_vehicle[:len(ids)] = ids
+            observations, infos = {}, {}
+            for k, agent in enumerate(self.possible_agents):
+                vid = self._slot_vehicle[k]
+                if vid is None:
+                    observations[agent], infos[agent] = self.sim.empty_observation(), self._empty_slot_info()
+                else:
+                    observations[agent] = self.sim.agent_observation(vid)
+                    infos[agent] = {**self._new_agent_info(vid), "active": True, "new_cbv": True}
+                self._seed_spaces(agent, k)
+            self.agents = list(self.possible_agents)
+        else:
+            self.agents = [agent_name(i) for i in ids]
+            observations = {agent_name(i): self.sim.agent_observation(i) for i in ids}
+            infos = {agent_name(i): self._new_agent_info(i) for i in ids}
+            for i in ids:
+                self._seed_spaces(agent_name(i), i)
         if self.render_mode == "human":
             self.render()
         return observations, infos
@@ -130,8 +243,12 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         return {"vehicle_id": vehicle_id, "time_s": self.sim.world.time_s,
                 "selection": self.sim.world.cbvs[vehicle_id].selection.as_info()}
 
+    def _empty_slot_info(self) -> dict:
+        return {"active": False, "vehicle_id": None, "time_s": self.sim.world.time_s, "new_cbv": False}
+
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        """Advance one step with an action for every agent in :attr:`agents` (see "Errors" above)."""
+        """Advance one step with an action for every agent in :attr:`agents` (see "Errors" above;
+        with ``agent_ids="slots"`` the actions of empty slots are ignored and may be omitted)."""
         if self._failure is not None:
             raise RuntimeError(f"the episode ended when a step failed after the simulation had advanced "
                                f"({self._failure}); call reset()")
@@ -144,74 +261,112 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         unknown = [a for a in actions if a not in acting]
         if unknown:
             raise ValueError(f"actions given for agents that are not acting: {unknown}; acting agents: {self.agents}")
-        missing = [a for a in self.agents if a not in actions]
+        drivers = self._drivers()
+        missing = [a for a in drivers if a not in actions]
         if missing:
             raise ValueError(f"no action given for agent(s) {missing}")
         sim = self.sim
         # Validate and convert everything first; nothing changes until sim.apply.
-        plans = [sim.plan_control(vehicle_of(a), actions[a], self.config.action_type, a) for a in self.agents]
+        plans = [sim.plan_control(vid, actions[a], self.config.action_type, a) for a, vid in drivers.items()]
         av_plan = sim.plan_av()
         try:
-            return self._advance(plans, av_plan)
+            return self._advance(plans, av_plan, drivers)
         except BaseException as exc:
             self._failure = f"{type(exc).__name__}: {exc}"
             self.agents = []
             raise
 
-    def _advance(self, plans: list, av_plan) -> tuple[dict, dict, dict, dict, dict]:
+    def _drivers(self) -> dict[str, int]:
+        """Agent -> vehicle id of every agent that drives a CBV now."""
+        if self.slots:
+            return {slot_name(k): vid for k, vid in enumerate(self._slot_vehicle) if vid is not None}
+        return {a: vehicle_of(a) for a in self.agents}
+
+    def _advance(self, plans: list, av_plan, drivers: dict[str, int]) -> tuple[dict, dict, dict, dict, dict]:
         sim, world = self.sim, self.sim.world
         self.fast_forward_frames = []
         events = sim.apply(plans, av_plan)
+        self._cycles += 1
         crashed = {i for pair in events.collisions for i in pair}
-        obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
-        for agent in self.agents:
-            vid = vehicle_of(agent)
+        acted = []
+        for vid in drivers.values():
             features = sim.step_features(vid, vid in crashed)
-            obs[agent] = sim.agent_observation(vid)
-            rewards[agent] = float(sim.reward_model(features))
-            infos[agent] = sim.step_info(vid, features)
-            released = events.released.get(vid)
-            terms[agent] = released is not None
-            truncs[agent] = released is None and world.scenario_over
-            if released is not None:
-                infos[agent]["release_reason"] = released
-        for vid in events.new_cbvs:
-            self._add_new_agent(vid, obs, rewards, terms, truncs, infos)
-        remaining = [a for a in self.agents if not (terms[a] or truncs[a])] + [agent_name(i) for i in events.new_cbvs]
-        if not remaining and not world.scenario_over:
+            info = sim.step_info(vid, features)
+            release = events.released.get(vid)
+            if release is not None:
+                info["release_reason"] = release
+            acted.append(_Acted(vid, sim.agent_observation(vid), float(sim.reward_model(features)), info, release))
+        new = list(events.new_cbvs)
+        cycles_over = self.config.max_cycles is not None and self._cycles >= self.config.max_cycles
+        continuing = [a for a in acted if a.release is None]
+        if not continuing and not new and not world.scenario_over and not cycles_over:
             world.flush_removals()
             while not world.cbvs and not world.scenario_over:
                 if self.render_mode == "rgb_array":
                     self.fast_forward_frames.append(self.render())
                 elif self.render_mode == "human":
                     self.render()
-                idle = sim.advance({})
-                for vid in idle.new_cbvs:
-                    self._add_new_agent(vid, obs, rewards, terms, truncs, infos)
-                    remaining.append(agent_name(vid))
-        if world.scenario_over:
-            for agent in remaining:  # selected at the very last step
-                truncs[agent] = True
-            remaining = []
-            for agent in infos:
-                infos[agent]["scenario_end_reason"] = world.end_reason
-        self.agents = remaining
+                new.extend(sim.advance({}).new_cbvs)
+        over = world.scenario_over or cycles_over
+        end_reason = world.end_reason if world.scenario_over else (MAX_CYCLES_REASON if over else None)
+        firsts = {vid: (sim.agent_observation(vid), self._new_agent_info(vid)) for vid in new}
+        out = self._slot_outputs(acted, firsts, over) if self.slots else self._vehicle_outputs(acted, firsts, over)
+        if over:
+            for info in out[4].values():
+                info["scenario_end_reason"] = end_reason
         if self.render_mode == "human":
             self.render()
+        return out
+
+    def _vehicle_outputs(self, acted: list[_Acted], firsts: dict, over: bool) -> tuple[dict, dict, dict, dict, dict]:
+        obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
+        for a in acted:
+            agent = agent_name(a.vehicle_id)
+            obs[agent], rewards[agent], infos[agent] = a.observation, a.reward, a.info
+            terms[agent] = a.release is not None
+            truncs[agent] = a.release is None and over
+        for vid, (first, info) in firsts.items():
+            agent = agent_name(vid)
+            obs[agent], rewards[agent], terms[agent], truncs[agent], infos[agent] = first, 0.0, False, over, info
+            self._seed_spaces(agent, vid)
+        self.agents = [] if over else [a for a in obs if not (terms[a] or truncs[a])]
         return obs, rewards, terms, truncs, infos
 
-    def _add_new_agent(self, vid: int, obs: dict, rewards: dict, terms: dict, truncs: dict, infos: dict) -> None:
-        agent = agent_name(vid)
-        obs[agent] = self.sim.agent_observation(vid)
-        rewards[agent], terms[agent], truncs[agent] = 0.0, False, False
-        infos[agent] = self._new_agent_info(vid)
+    def _slot_outputs(self, acted: list[_Acted], firsts: dict, over: bool) -> tuple[dict, dict, dict, dict, dict]:
+        by_vehicle = {a.vehicle_id: a for a in acted}
+        obs, rewards, infos = {}, {}, {}
+        for k, agent in enumerate(self.possible_agents):
+            a = by_vehicle.get(self._slot_vehicle[k])
+            if a is None:
+                obs[agent], rewards[agent], infos[agent] = self.sim.empty_observation(), 0.0, self._empty_slot_info()
+            elif a.release is None:
+                obs[agent], rewards[agent] = a.observation, a.reward
+                infos[agent] = {**a.info, "active": True, "new_cbv": False}
+            else:
+                obs[agent], rewards[agent] = self.sim.empty_observation(), a.reward
+                infos[agent] = {**self._empty_slot_info(), "released": {**a.info, "final_observation": a.observation}}
+                self._slot_vehicle[k] = None
+        for vid, (first, info) in firsts.items():
+            if None not in self._slot_vehicle:
+                raise RuntimeError(f"CBV {vid} was selected while all {len(self._slot_vehicle)} slots hold a CBV "
+                                   "(the world selects at most max_cbvs)")
+            k = self._slot_vehicle.index(None)
+            agent = self.possible_agents[k]
+            self._slot_vehicle[k] = vid
+            obs[agent] = first
+            infos[agent] = {**info, "active": True, "new_cbv": True,
+                            **({"released": infos[agent]["released"]} if "released" in infos[agent] else {})}
+        terms = dict.fromkeys(self.possible_agents, False)
+        truncs = dict.fromkeys(self.possible_agents, over)
+        self.agents = [] if over else list(self.possible_agents)
+        return obs, rewards, terms, truncs, infos
 
     def forward_simulate(self, agent: str, trajectories, horizon: int = 40, gamma: float = 0.98,
                          inflation: float = 1.1, line_of=None) -> RolloutResult:
         """Roll out candidate trajectories of an acting agent without changing the simulation (SPEC 7).
 
         Args:
-            agent: an agent in :attr:`agents`.
+            agent: an agent in :attr:`agents` that drives a CBV.
             trajectories: ``(G, T, 2 | 6)`` candidates in the agent's frame, as trajectory actions
                 (``T >= horizon``).
             horizon: steps to roll out (at most 80).
@@ -222,9 +377,10 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         Returns:
             A :class:`~rift_env.sim.forward.RolloutResult` (world frame).
         """
-        if agent not in self.agents:
-            raise ValueError(f"{agent!r} is not acting; acting agents: {self.agents}")
-        return self.sim.forward_simulate(vehicle_of(agent), trajectories, horizon=horizon, gamma=gamma,
+        drivers = self._drivers() if self.agents else {}
+        if agent not in drivers:
+            raise ValueError(f"{agent!r} is not driving a CBV; agents driving CBVs: {sorted(drivers)}")
+        return self.sim.forward_simulate(drivers[agent], trajectories, horizon=horizon, gamma=gamma,
                                          inflation=inflation, line_of=line_of, agent=agent)
 
     @property
@@ -235,3 +391,15 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
 def parallel_env(scenario: str = "intersection", render_mode: str | None = None, **overrides: Any) -> RiftParallelEnv:
     """The PettingZoo ``ParallelEnv`` of a scenario (keyword overrides of :class:`EnvConfig` fields)."""
     return RiftParallelEnv(render_mode=render_mode, scenario=scenario, **overrides)
+
+
+def raw_env(scenario: str = "intersection", render_mode: str | None = None, **overrides: Any) -> AECEnv:
+    """The AEC view of :func:`parallel_env` by PettingZoo's standard conversion
+    (``parallel_to_aec_wrapper``), without the order-enforcing wrapper."""
+    return parallel_to_aec_wrapper(parallel_env(scenario, render_mode=render_mode, **overrides))
+
+
+def env(scenario: str = "intersection", render_mode: str | None = None, **overrides: Any) -> AECEnv:
+    """The PettingZoo AEC env of a scenario: :func:`raw_env` in PettingZoo's ``OrderEnforcingWrapper``
+    (as ``pettingzoo.utils.parallel_to_aec`` builds it)."""
+    return OrderEnforcingWrapper(raw_env(scenario, render_mode=render_mode, **overrides))

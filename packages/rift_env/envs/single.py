@@ -40,7 +40,8 @@ class RiftGymEnv(RenderingMixin, gym.Env):
 
     ## Episode End
     Terminated when the CBV collides or reaches the end of its route; truncated when the scenario ends
-    (40 s, the AV at its goal, the AV collided or blocked for more than 3 s).
+    (40 s, the AV at its goal, the AV collided or blocked for more than 3 s) or after ``max_cycles``
+    steps (info ``scenario_end_reason="max_cycles"``).
 
     ## Errors
     ``step()`` is transactional: the agent's action, every background CBV's ``background_cbv_policy``
@@ -63,6 +64,9 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {list(RENDER_MODES)} or None, got {render_mode!r}")
         self.config = make_config(config, **overrides)
+        if self.config.agent_ids != "vehicles":
+            raise ValueError(f"agent_ids={self.config.agent_ids!r} applies to the PettingZoo view "
+                             "(rift_env.parallel_env); the Gymnasium view follows one CBV, agent_ids='vehicles'")
         self.render_mode = render_mode
         self.sim = RiftSimulation(self.config)
         self.sim.check_cbv_selection()
@@ -79,6 +83,7 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         self._done = True
         self._failure: str | None = None
         self._renderer = None
+        self._cycles = 0
 
     def forward_simulate(self, trajectories, horizon: int = 40, gamma: float = 0.98, inflation: float = 1.1,
                          line_of=None) -> RolloutResult:
@@ -97,7 +102,7 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         episode_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31 - 1))
         ids = self.sim.reset(episode_seed)
         self.ego = ids[0]
-        self._done = False
+        self._done, self._cycles = False, 0
         info = {"vehicle_id": self.ego, "time_s": self.sim.world.time_s, "episode_seed": episode_seed,
                 "selection": self.sim.world.cbvs[self.ego].selection.as_info()}
         if self.render_mode == "human":
@@ -136,12 +141,16 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         reward = float(sim.reward_model(features))
         info = sim.step_info(self.ego, features)
         release = events.released.get(self.ego)
+        self._cycles += 1
+        cycles_over = self.config.max_cycles is not None and self._cycles >= self.config.max_cycles
         terminated = release is not None
-        truncated = not terminated and world.scenario_over
+        truncated = not terminated and (world.scenario_over or cycles_over)
         if release is not None:
             info["release_reason"] = release
         if world.scenario_over:
             info["scenario_end_reason"] = world.end_reason
+        elif cycles_over:
+            info["scenario_end_reason"] = "max_cycles"
         self._done = terminated or truncated
         if self.render_mode == "human":
             self.render()

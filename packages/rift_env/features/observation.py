@@ -37,6 +37,7 @@ from gymnasium import spaces
 from highway_env.road.road import LaneIndex
 
 from rift_env.config import EnvConfig
+from rift_env.features.layout import layout_space, with_active
 from rift_env.road.geometry import lane_headings, lane_positions
 from rift_env.road.lane_graph import LaneGraph
 from rift_env.road.reference_lines import ReferenceLines
@@ -54,22 +55,25 @@ def flatten_layout(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: v.reshape(-1) for k, v in arrays.items()}
 
 
-def observation_space(cfg: EnvConfig) -> spaces.Dict:
-    """The observation space for a config (the same object layout for every agent).
-
-    With ``action_type="candidates"`` it also holds ``candidates`` ``(G, T, 2)`` (x, y of each
-    candidate in the CBV frame) and ``candidates_mask`` ``(G,)``.
-    """
+def agent_nested_space(cfg: EnvConfig) -> spaces.Dict:
+    """An agent's observation space in the "nested" layout: :func:`nested_observation_space`, with
+    ``action_type="candidates"`` also ``candidates`` ``(G, T, 2)`` (x, y of each candidate in the CBV
+    frame) and ``candidates_mask`` ``(G,)``, and with ``agent_ids="slots"`` the ``active`` flag."""
     nested = nested_observation_space(cfg)
     if cfg.action_type == "candidates":
         g, t = cfg.num_candidates, cfg.trajectory_length
         nested = spaces.Dict({**nested.spaces,
                               "candidates": spaces.Box(-CANDIDATE_BOUND, CANDIDATE_BOUND, (g, t, 2), np.float32),
                               "candidates_mask": spaces.Box(0.0, 1.0, (g,), np.float32)})
-    if cfg.observation_layout == "nested":
-        return nested
-    return spaces.Dict({k: spaces.Box(low, high, dtype=np.float32) for k, (low, high) in (
-        (k, (flatten_layout({"x": s.low})["x"], flatten_layout({"x": s.high})["x"])) for k, s in nested.items())})
+    if cfg.agent_ids == "slots":
+        nested = with_active(nested)
+    return nested
+
+
+def observation_space(cfg: EnvConfig) -> spaces.Space:
+    """An agent's observation space for a config, in its ``observation_layout``
+    (:mod:`rift_env.features.layout`)."""
+    return layout_space(cfg.observation_layout, agent_nested_space(cfg))
 
 
 def nested_observation_space(cfg: EnvConfig) -> spaces.Dict:
