@@ -342,12 +342,34 @@ class RiftSimulation:
         if cfg.av_policy is None or self.world.scenario_over:
             return AVPlan(None)
         action = cfg.av_policy(self.observe(AV_ID))
-        av = self.world.av
-        what = f"av_policy's {cfg.av_action_type} action for the AV"
-        if cfg.av_action_type == "continuous":
-            u = validate_continuous("the AV", action, what=what)
+        return self.plan_av_action(action, cfg.av_action_type,
+                                   what=f"av_policy's {cfg.av_action_type} action for the AV")
+
+    def plan_av_action(self, action, action_type: str, agent: str = "the AV", what: str | None = None) -> AVPlan:
+        """Validate an action of the AV and convert it into its controls for the next step, changing
+        nothing (the AV's counterpart of :meth:`plan_control`, for ``av_policy`` and for an AV driven by
+        a learner).
+
+        Args:
+            action: the action in the ``action_type`` format.
+            action_type: "trajectory", "candidates" (an index into :meth:`candidates` of the AV) or
+                "continuous".
+            agent: who acts, for error messages.
+            what: the subject of error messages (e.g. naming the policy that produced the action).
+
+        Raises:
+            ValueError: for an invalid action or action type (nothing is changed).
+        """
+        cfg, av = self.config, self.world.av
+        if action_type == "continuous":
+            u = validate_continuous(agent, action, what=what)
             return AVPlan((float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering)))
-        traj = trajectory_to_world(validate_trajectory("the AV", action, cfg.trajectory_length, what=what),
+        if action_type == "candidates":
+            index = validate_candidate_index(agent, action, cfg.num_candidates)
+            action = self.candidates(AV_ID)[0][index]
+        elif action_type != "trajectory":
+            raise ValueError(f"action_type must be 'trajectory', 'candidates' or 'continuous', got {action_type!r}")
+        traj = trajectory_to_world(validate_trajectory(agent, action, cfg.trajectory_length, what=what),
                                    av.position, av.heading)
         acc, steer, tracking = track(np.array([av.position[0]]), np.array([av.position[1]]), np.array([av.heading]),
                                      np.array([av.speed]), traj[None], self.av_tracking, cfg.dt, self.gains)

@@ -56,7 +56,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {}
 def register(name: str, config_class: type[ScenarioConfig], build: Callable[[ScenarioConfig], Scenario], *,
              env_id: str | None = None, description: str = "", replace: bool = False) -> ScenarioSpec:
     """Register a scenario (and its Gymnasium id ``env_id``, whose env is :class:`rift_env.RiftGymEnv`
-    with ``scenario=name``).
+    with ``scenario=name``, and the id of its AV-training view, ``env_id`` with ``-AV`` after the name).
 
     Raises:
         ValueError: for a name already registered (unless ``replace``), a name with the reserved
@@ -77,6 +77,10 @@ def register(name: str, config_class: type[ScenarioConfig], build: Callable[[Sce
     build_scenario.cache_clear()
     if env_id is not None and env_id not in gym.registry:
         gym.register(id=env_id, entry_point="rift_env.envs.single:RiftGymEnv", kwargs={"scenario": name})
+    if env_id is not None:
+        from rift_env.envs.registration import register_av_env  # imports this module: not at the top
+
+        register_av_env(name, env_id)
     return spec
 
 
