@@ -67,7 +67,8 @@ def test_check_env_passes(scenario, action_type, layout):
     if layout != "box":
         assert obs["agent_category"][0] == 0.0 and obs["agent_mask"][0] == 1.0  # row 0 is the AV (category 0)
     if action_type == "candidates":
-        assert env.action_space == gym.spaces.Discrete(env.config.num_candidates) and "candidates" in obs
+        assert env.action_space == gym.spaces.Discrete(env.config.num_candidates)
+        assert layout == "box" or "candidates" in obs
 
 
 # --- reward ----------------------------------------------------------------------------------------
