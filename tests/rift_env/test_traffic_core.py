@@ -289,3 +289,17 @@ def test_core_episode_statistics_match_world(name):
         assert a["steps"] == b["steps"] and a["collisions"] == b["collisions"]
         assert b["mean_speed"] == pytest.approx(a["mean_speed"], rel=1e-6)
         assert b["flow"] == pytest.approx(a["flow"], rel=1e-6)
+
+
+def test_bench_traffic_smoke(capsys):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_traffic.py"
+    spec = importlib.util.spec_from_file_location("bench_traffic", path)
+    bench = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("bench_traffic", bench)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--steps", "3", "--repeats", "1", "--cases", "intersection:6", "--no-sumo"]) == 0
+    assert "| intersection | 6 |" in capsys.readouterr().out

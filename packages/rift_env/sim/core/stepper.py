@@ -315,7 +315,7 @@ class TrafficCore:
         if self.scenario_over:
             return
         cfg = self.config
-        k = self.column(AV_ID)
+        k = 0 if self.n and self.state.i[I_ID, 0] == AV_ID else self.column(AV_ID)  # the AV entered first
         speed = self.state.f[F_SPEED, k]
         self.av_blocked_s = self.av_blocked_s + cfg.dt if abs(speed) < cfg.blocked_speed else 0.0
         route = self.state.lane_route(k)
