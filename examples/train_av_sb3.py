@@ -1,0 +1,230 @@
+"""Train an AV with Stable-Baselines3 PPO against RIFT traffic (the AV-training view).
+
+The learner drives the AV of ``RIFT-<Scenario>-AV-v0`` along its route; the CBVs are driven by the
+default CBV policy (rule-based, :class:`rift_env.ReferenceLineFollower`) or by ``--cbv-policy
+module:attr``. The default action type is ``candidates``: a discrete meta action that picks one of the
+lattice trajectories (reference line x target speed) for the tracking controller. ``--compact`` shrinks
+the observation (fewer neighbours, history frames, map segments and a shorter candidate horizon) so
+that a few minutes on a laptop CPU are enough to learn something.
+
+The learning curve is read from the training episodes (the stochastic policy, as PPO collects them):
+at the end of every rollout, the share of the rollout's finished episodes that reached the goal, their
+mean route completion and return. After training, the deterministic policy and a uniform random policy
+(``action_space.sample()``) drive the same evaluation seeds. ``--curve`` writes all of it as one small
+JSON file, ``--plot`` as a PNG.
+
+Usage::
+
+    python examples/train_av_sb3.py                                     # about 8 minutes on 1 core
+    python examples/train_av_sb3.py --total-timesteps 30000 --curve docs/data/av_training_curve.json \\
+        --plot docs/images/av_training_curve.png
+    python examples/train_av_sb3.py --scenario roundabout --action-type continuous
+
+Needs the ``agents`` extra (torch, stable-baselines3, matplotlib for ``--plot``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+import tyro
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+
+import rift_env  # noqa: F401  (registers the RIFT-<Scenario>-AV-v0 ids)
+from rift_env.envs.registration import av_env_ids
+from rift_env.io import atomic_path, atomic_write_json
+
+COMPACT = {"max_agents": 8, "history_frames": 5, "max_polylines": 12, "polyline_points": 5,
+           "reference_line_points": 60, "trajectory_length": 30, "n_lon": 8}
+"""Observation and candidate sizes of ``--compact`` (see :class:`rift_env.EnvConfig`)."""
+
+
+@dataclass(frozen=True)
+class Args:
+    scenario: str = "intersection"
+    """scenario name (a key of rift_env.SCENARIOS with a Gymnasium id)"""
+    action_type: str = "candidates"
+    """the AV's action type: candidates (discrete meta action), continuous or trajectory"""
+    cbv_policy: str | None = None
+    """import path 'module:attr' of the CBV policy (default: the rule-based ReferenceLineFollower)"""
+    compact: bool = True
+    """small observation and candidate sizes (COMPACT), for fast training on a CPU"""
+    max_episode_steps: int | None = None
+    """cut every episode after this many steps (the env's max_cycles; None: the scenario's own end)"""
+    total_timesteps: int = 30_000
+    """total environment steps of training"""
+    seed: int = 1
+    """seed of PPO (torch, numpy) and of the training env's first reset"""
+    n_steps: int = 1024
+    """steps collected per rollout before each PPO update (one point of the curve)"""
+    batch_size: int = 128
+    """minibatch size of the PPO updates"""
+    n_epochs: int = 5
+    """PPO epochs per rollout"""
+    learning_rate: float = 3e-4
+    """Adam learning rate"""
+    gamma: float = 0.99
+    """discount factor"""
+    ent_coef: float = 0.01
+    """entropy bonus coefficient"""
+    eval_episodes: int = 20
+    """episodes of the final evaluation of the trained and of a random policy"""
+    eval_seed: int = 10_000
+    """seed of the first evaluation episode (training resets are drawn from --seed)"""
+    threads: int = 1
+    """torch CPU threads"""
+    output_dir: str = "runs/train_av_sb3"
+    """folder of the saved model"""
+    curve: str | None = None
+    """write the learning curve and the evaluation as JSON to this path"""
+    plot: str | None = None
+    """draw the learning curve as a PNG at this path (needs matplotlib)"""
+    verbose: int = 0
+    """Stable-Baselines3 verbosity (0: silent, 1: training statistics)"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
+
+
+def make_env(args: Args) -> gym.Env:
+    ids = av_env_ids()
+    if args.scenario not in ids:
+        raise ValueError(f"--scenario must be one of {sorted(ids)}, got {args.scenario!r}")
+    overrides = COMPACT if args.compact else {}
+    # "flat": every observation entry is a 1-D box, as Stable-Baselines3's MultiInputPolicy expects.
+    return gym.make(ids[args.scenario], action_type=args.action_type, observation_layout="flat",
+                    cbv_policy=args.cbv_policy, max_cycles=args.max_episode_steps, **overrides)
+
+
+class EpisodeLog(BaseCallback):
+    """Every finished training episode (timestep, return, success, route completion, driving score, end),
+    and one curve point per rollout."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.episodes: list[dict] = []
+        self.points: list[dict] = []
+        self._return = 0.0
+        self._start = time.time()
+
+    def _on_step(self) -> bool:
+        self._return += float(self.locals["rewards"][0])
+        if self.locals["dones"][0]:
+            info = self.locals["infos"][0]
+            self.episodes.append({"timesteps": self.num_timesteps, "return": self._return,
+                                  "success": bool(info.get("is_success", False)),
+                                  "route_completion": float(info["route_completion"]),
+                                  "driving_score": float(info["driving_score"]), "end": info.get("end_reason")})
+            self._return = 0.0
+        return True
+
+    def _on_rollout_end(self) -> None:
+        done = [e for e in self.episodes if e["timesteps"] > (self.points[-1]["timesteps"] if self.points else 0)]
+        if done:
+            self.points.append({"timesteps": self.num_timesteps, "episodes": len(done),
+                                "success_rate": float(np.mean([e["success"] for e in done])),
+                                "route_completion": float(np.mean([e["route_completion"] for e in done])),
+                                "return": float(np.mean([e["return"] for e in done])),
+                                "wall_s": time.time() - self._start})
+
+
+def evaluate(env: gym.Env, policy, episodes: int, first_seed: int) -> dict:
+    """Success rate, mean route completion, driving score and return of ``policy(obs) -> action`` over
+    ``episodes`` episodes seeded ``first_seed, first_seed + 1, ...``; the count of each end reason."""
+    rows = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=first_seed + i)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            total += float(reward)
+            done = terminated or truncated
+        rows.append((info["end_reason"] == "goal", info["route_completion"], info["driving_score"], total,
+                     info["end_reason"]))
+    ends = {}
+    for row in rows:
+        ends[row[4]] = ends.get(row[4], 0) + 1
+    return {"episodes": episodes, "success_rate": float(np.mean([r[0] for r in rows])),
+            "route_completion": float(np.mean([r[1] for r in rows])),
+            "driving_score": float(np.mean([r[2] for r in rows])), "return": float(np.mean([r[3] for r in rows])),
+            "end_reasons": dict(sorted(ends.items()))}
+
+
+def plot_curve(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    points = result["curve"]
+    steps = [p["timesteps"] for p in points]
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 3.8))
+    ax0.plot(steps, [100 * p["success_rate"] for p in points], "o-", label="PPO (training episodes)")
+    ax0.axhline(100 * result["random"]["success_rate"], color="grey", ls="--", label="random policy (eval)")
+    ax0.plot([steps[-1]], [100 * result["trained"]["success_rate"]], "r*", ms=12, label="PPO deterministic (eval)")
+    ax0.set(xlabel="environment steps", ylabel="episodes reaching the goal [%]", ylim=(-5, 105))
+    ax0.legend(loc="upper left", fontsize=8)
+    ax1.plot(steps, [p["route_completion"] for p in points], "o-", label="PPO (training episodes)")
+    ax1.axhline(result["random"]["route_completion"], color="grey", ls="--", label="random policy (eval)")
+    ax1.plot([steps[-1]], [result["trained"]["route_completion"]], "r*", ms=12, label="PPO deterministic (eval)")
+    ax1.set(xlabel="environment steps", ylabel="route completion [%]", ylim=(-5, 105))
+    ax1.legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"PPO AV on RIFT-{result['args']['scenario'].capitalize()}-AV-v0 "
+                 f"({result['args']['action_type']} actions)")
+    fig.tight_layout()
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=90, format="png")
+    plt.close(fig)
+
+
+def main(args: Args) -> dict:
+    torch.set_num_threads(args.threads)
+    output_dir = Path(args.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+
+    env = make_env(args)
+    env.reset(seed=args.seed)
+    model = PPO("MultiInputPolicy", env, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
+                learning_rate=args.learning_rate, gamma=args.gamma, ent_coef=args.ent_coef, seed=args.seed,
+                device="cpu", verbose=args.verbose)
+    log = EpisodeLog()
+    start = time.time()
+    model.learn(total_timesteps=args.total_timesteps, callback=log)
+    train_s = time.time() - start
+    model_path = output_dir / f"ppo_av_{args.scenario}.zip"
+    with atomic_path(model_path) as temporary:
+        model.save(temporary)
+    print(f"trained {model.num_timesteps} steps ({len(log.episodes)} episodes) in {train_s:.0f} s; saved {model_path}")
+
+    eval_env = make_env(args)
+    trained = evaluate(eval_env, lambda obs: model.predict(obs, deterministic=True)[0], args.eval_episodes,
+                       args.eval_seed)
+    eval_env.action_space.seed(args.seed)
+    random = evaluate(eval_env, lambda obs: eval_env.action_space.sample(), args.eval_episodes, args.eval_seed)
+    eval_env.close()
+    env.close()
+    for name, row in (("trained (deterministic)", trained), ("random", random)):
+        print(f"{name:>24}: goal {100 * row['success_rate']:.0f}%, route completion {row['route_completion']:.1f}%, "
+              f"driving score {row['driving_score']:.1f}%, return {row['return']:.2f}, ends {row['end_reasons']}")
+    result = {"args": asdict(args), "compact": COMPACT if args.compact else None, "train_s": train_s,
+              "torch_threads": args.threads, "curve": log.points, "trained": trained, "random": random,
+              "model_path": str(model_path)}
+    if args.curve:
+        atomic_write_json(args.curve, result, indent=1)
+        print(f"wrote {args.curve}")
+    if args.plot and log.points:
+        plot_curve(result, Path(args.plot))
+        print(f"wrote {args.plot}")
+    return result
+
+
+if __name__ == "__main__":
+    main(parse_args())
