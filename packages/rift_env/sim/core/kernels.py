@@ -711,13 +711,14 @@ def enter_lane(v, new, f, i, route, road, succ_ptr, succ, goal_reach, goal_route
 
 @numba.njit(cache=True)
 def track_lane(v, f, i, route, params, poses, road, road_first, road_index, road_count, succ_ptr, succ,
-               goal_reach, goal_route_ptr, goal_route_len, goal_routes, buf):
+               pred_ptr, pred, goal_reach, goal_route_ptr, goal_route_len, goal_routes, buf):
     """``RouteVehicle.on_state_update``: the closest lane (highway-env's distance with heading) among
-    the current lane, its side lanes, its successors and the next route lane, keeping to the route
+    the current lane, its side lanes, its successors, the other branches of the fork it came from and
+    the next route lane, keeping to the route
     within ``ROUTE_PREFERENCE``; then the lane coordinates."""
     current = i[I_LANE, v]
     x, y, h = f[F_X, v], f[F_Y, v], f[F_HEADING, v]
-    cands = np.empty(8, dtype=np.int64)
+    cands = np.empty(24, dtype=np.int64)
     c = 0
     cands[c] = current
     c += 1
@@ -730,6 +731,12 @@ def track_lane(v, f, i, route, params, poses, road, road_first, road_index, road
         if c < cands.size:
             cands[c] = succ[k]
             c += 1
+    for k in range(pred_ptr[current], pred_ptr[current + 1]):  # the other branches of the fork it came from
+        p = pred[k]
+        for j in range(succ_ptr[p], succ_ptr[p + 1]):
+            if succ[j] != current and c < cands.size:
+                cands[c] = succ[j]
+                c += 1
     length = i[I_ROUTE_LEN, v]
     if length > 1:
         present = False
@@ -820,7 +827,7 @@ def step(n, step_no, dt, f, i, route, params, poses, widths, road, road_first, r
         f[F_X, v], f[F_Y, v], f[F_HEADING, v], f[F_SPEED, v] = bicycle_scalar(
             f[F_X, v], f[F_Y, v], f[F_HEADING, v], f[F_SPEED, v], acc, steer, dt, VEHICLE_LENGTH)
         track_lane(v, f, i, route, params, poses, road, road_first, road_index, road_count, succ_ptr, succ,
-                   goal_reach, goal_route_ptr, goal_route_len, goal_routes, buf)
+                   pred_ptr, pred, goal_reach, goal_route_ptr, goal_route_len, goal_routes, buf)
     pairs = collisions(n, f, i)
     remaining = np.empty(n)
     for v in range(n):
