@@ -121,6 +121,7 @@ def test_release_on_route_end_hands_back_to_rule_based_driver(scenario):
     vid = bv.vehicle_id
     v = world.vehicle(vid)
     v.route = [v.lane_index]  # the route now ends at the end of this lane, ~21 m ahead
+    world.cbvs[vid].goal_road = v.lane_index[:2]
     released = None
     for _ in range(60):
         events = world.advance({vid: (0.0, 0.0)} if vid in world.cbvs else {})
@@ -173,3 +174,40 @@ def test_cbv_released_at_the_end_of_the_road_is_still_observable_in_that_step(sc
     world.advance({})
     world.advance({})
     assert bv.vehicle_id not in world.vehicles  # then it leaves the road like any BV
+
+
+def test_a_cbv_that_takes_another_branch_of_a_fork_gets_a_route_along_it(scenario):
+    from rift_env.cbv.selection import CBVSelection
+    from rift_env.features.observation import MapPolylines, observe
+    from rift_env.policies import ReferenceLineFollower
+    from rift_env.road.reference_lines import reference_lines
+    from rift_env.sim.world import CBVState
+
+    cfg = EnvConfig(num_vehicles=0)
+    world = World(cfg, scenario)
+    world.reset(0, populate=False)
+    world.place([("o0", "ir0", 0)], 20.0, 0.0, role="av")  # parked far from the CBV's way
+    route = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]  # straight on from the inner lane
+    start = scenario.graph.lengths[route[0]] - 30.0
+    cbv = world.place(route, start, 8.0)
+    world.cbvs[cbv.vehicle_id] = CBVState(cbv.vehicle_id, CBVSelection(cbv.vehicle_id, cbv.position, route[-1], 100.0,
+                                                                        0.0, 0.0, 0.0, 0.0, tuple(route)), 0)
+    cbv.role = "cbv"
+    polylines = MapPolylines.build(scenario.graph, cfg.polyline_length, cfg.polyline_points)
+    kw = dict(max_lines=cfg.max_reference_lines, n_points=cfg.reference_line_points,
+              spacing=cfg.reference_line_spacing, merge_distance=cfg.reference_line_merge_distance)
+    lines = reference_lines(scenario.graph, cbv.lane_index, cbv.position, cbv.route, **kw)
+    assert lines.lanes[2][1] == ("ir1", "il2", 0)  # line 2: the left turn, a branch of the fork
+    left = {("ir1", "il2", 0), ("il2", "o2", 0)}
+    for _ in range(100):  # 10 s: through the junction and onto the exit
+        lines = reference_lines(scenario.graph, cbv.lane_index, cbv.position, cbv.route, **kw)
+        line = next(r for r, lanes in enumerate(lines.lanes) if left & set(lanes))  # follow the left turn
+        driver = ReferenceLineFollower(target_speed=8.0, line=line, action_type="continuous")
+        action = driver(observe(world, cbv.vehicle_id, lines, polylines))
+        events = world.advance({cbv.vehicle_id: (5.0 * float(action[0]), np.pi / 4 * float(action[1]))})
+        assert not events.released  # it stays a CBV: it left its route, not the road
+    assert cbv.lane_index[:2] == ("il2", "o2") and abs(cbv.lateral) < 1.0  # it turned left
+    lines = reference_lines(scenario.graph, cbv.lane_index, cbv.position, cbv.route, **kw)
+    assert lines.lanes[0][0] == cbv.lane_index  # its line 0 follows the branch it took
+    assert cbv.route[0] == cbv.lane_index and world.cbvs[cbv.vehicle_id].goal_road == cbv.route[-1][:2]
+    assert cbv.route_remaining() > 2.0

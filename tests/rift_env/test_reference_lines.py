@@ -45,15 +45,22 @@ def test_headings_are_continuous_and_unit(scenario):
     assert np.max(np.abs(np.angle(np.exp(1j * (chord - heading[:-1]))))) < 0.06
 
 
-def test_two_lines_on_a_two_lane_approach_and_mask(scenario):
+def test_route_lane_change_and_fork_lines_on_a_two_lane_approach(scenario):
     graph = scenario.graph
     route = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]  # straight from the inner lane
     position = graph.lanes[route[0]].position(40.0, 0.3)
     lines = reference_lines(graph, route[0], position, route, **KW)
-    assert lines.mask.tolist() == [True, True, False, False]
-    assert lines.lanes[0][0] == ("o1", "ir1", 0) and lines.lanes[1][0] == ("o1", "ir1", 1)
-    assert np.all(lines.point_mask[:2]) and not np.any(lines.point_mask[2:])
-    assert np.all(lines.points[2:] == 0.0)
+    # the route, the lane change to the outer lane (straight on), the inner lane's other movement (left)
+    assert lines.mask.tolist() == [True, True, True, False]
+    assert lines.lanes[0] == tuple(route)
+    assert lines.lanes[1] == (("o1", "ir1", 1), ("ir1", "il3", 1), ("il3", "o3", 1))
+    assert lines.lanes[2][:2] == (("o1", "ir1", 0), ("ir1", "il2", 0))
+    assert np.all(lines.point_mask[:3]) and not np.any(lines.point_mask[3:])
+    assert np.all(lines.points[3:] == 0.0)
+    # the branch shares the route's line up to the fork (the end of the approach lane)
+    to_fork = int(graph.lengths[route[0]] - 40.0)
+    assert np.allclose(lines.points[2, :to_fork], lines.points[0, :to_fork])
+    assert np.linalg.norm(lines.points[2, -1, :2] - lines.points[0, -1, :2]) > 2.0  # 10 m past the fork
     # both lines start at the vehicle's projection onto their lane
     for r in range(2):
         lane = graph.lanes[lines.lanes[r][0]]
@@ -68,7 +75,51 @@ def test_lane_change_option_that_cannot_follow_the_route_is_dropped(scenario):
     route = [("o0", "ir0", 1), ("ir0", "il3", 0), ("il3", "o3", 1)]  # right turn from the outer lane
     position = graph.lanes[route[0]].position(100.0, 0.0)
     lines = reference_lines(graph, route[0], position, route, **KW)
-    assert lines.mask.tolist() == [True, False, False, False]
+    # the inner lane cannot turn right; the outer lane's other movement (straight on) is a branch
+    assert lines.mask.tolist() == [True, True, False, False]
+    assert lines.lanes == (tuple(route), (("o0", "ir0", 1), ("ir0", "il2", 1), ("il2", "o2", 1)))
+
+
+def test_a_lane_that_leaves_the_route_gives_its_movements(scenario):
+    graph = scenario.graph
+    # the route turns left from the inner lane; the vehicle is still on the outer lane
+    route = [("o0", "ir0", 0), ("ir0", "il1", 0), ("il1", "o1", 0)]
+    lane = ("o0", "ir0", 1)
+    position = graph.lanes[lane].position(100.0, 0.0)
+    lines = reference_lines(graph, lane, position, route, **KW)
+    # the outer lane ends at the junction: its first movement (straight on) takes the place of the
+    # line that ends there, then the lane change to the route, then the outer lane's right turn
+    assert lines.mask.tolist() == [True, True, True, False]
+    assert lines.lanes[0] == (lane, ("ir0", "il2", 1), ("il2", "o2", 1))
+    assert lines.lanes[1] == tuple(route)
+    assert lines.lanes[2] == (lane, ("ir0", "il3", 0), ("il3", "o3", 1))
+    assert lines.point_mask[:3].all()
+
+
+def test_forks_beyond_the_line_length_give_no_branch(scenario):
+    graph = scenario.graph
+    route = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]
+    far = graph.lengths[route[0]] - 121.0  # the fork 121 m ahead: beyond the 119 m line
+    assert far > 0
+    lines = reference_lines(graph, route[0], graph.lanes[route[0]].position(far, 0.0), route, **KW)
+    assert lines.mask.tolist() == [True, True, False, False]
+    near = reference_lines(graph, route[0], graph.lanes[route[0]].position(far + 15.0, 0.0), route, **KW)
+    assert near.mask.tolist() == [True, True, True, False]
+
+
+def test_fork_branches_by_hand(scenario):
+    from rift_env.road.reference_lines import fork_branches
+
+    graph = scenario.graph
+    path = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]
+    s0 = graph.lengths[path[0]] - 30.0
+    # one fork (30 m ahead); the exit lanes end the map, so a branch stops there
+    assert fork_branches(graph, path, s0, 119.0) == [[("o1", "ir1", 0), ("ir1", "il2", 0), ("il2", "o2", 0)]]
+    assert fork_branches(graph, path, s0, 29.0) == []
+    # a path that stops at the fork: both movements with open_end, none without
+    assert fork_branches(graph, path[:1], s0, 119.0) == []
+    assert fork_branches(graph, path[:1], s0, 119.0, open_end=True) == [
+        [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)], [("o1", "ir1", 0), ("ir1", "il2", 0), ("il2", "o2", 0)]]
 
 
 def test_near_duplicates_are_merged(scenario):

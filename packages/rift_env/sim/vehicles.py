@@ -114,10 +114,12 @@ class RouteVehicle(IDMVehicle):
 
     # --- lane tracking -------------------------------------------------------------------------
     def on_state_update(self) -> None:
-        """Track the lane among the current lane, its side lanes and its successors."""
+        """Track the lane among the current lane, its side lanes, its successors and the other branches of
+        the fork it came from (a vehicle that drives along another branch than its lane's)."""
         graph = self._road_graph
         current = self.lane_index
-        candidates = [current] + graph.side_lanes(current) + graph.successors(current)
+        siblings = [s for p in graph.predecessors(current) for s in graph.successors(p) if s != current]
+        candidates = [current] + graph.side_lanes(current) + graph.successors(current) + siblings
         if len(self.route) > 1 and self.route[1] not in candidates:
             candidates.append(self.route[1])
         distances = {idx: graph.lanes[idx].distance_with_heading(self.position, self.heading) for idx in candidates}

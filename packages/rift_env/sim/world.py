@@ -46,6 +46,9 @@ class CBVState:
     vehicle_id: int
     selection: CBVSelection
     selected_step: int
+    goal_road: tuple[str, str] | None = None
+    """The road where the CBV's route ends (None: where it ends at the next step); a CBV whose route stops ending there has left it (a branch
+    of a fork, a lane change onto a lane that does not reach it) and gets a new route from its lane."""
     tracking: TrackingState = field(default_factory=lambda: TrackingState.zeros(1))
     trajectory: np.ndarray | None = None
     """Last planned trajectory in the world frame ``(T, C)``, if the action was a trajectory."""
@@ -283,11 +286,17 @@ class World:
                       np.array([v.heading for v in vs]), np.array([v.speed for v in vs]))
         x, y, h, s = bicycle_step(x, y, h, s, acc, steer, dt)
         for k, v in enumerate(vs):
+            state = self.cbvs[v.vehicle_id]
+            if state.goal_road is None:
+                state.goal_road = v.route[-1][:2]
             v.action = {"acceleration": float(acc[k]), "steering": float(steer[k])}
             v.position = np.array([x[k], y[k]])
             v.heading, v.speed = float(h[k]), float(s[k])
             v.on_state_update()
-            self.cbvs[v.vehicle_id].trail.append(v.position.copy())
+            if v.route[-1][:2] != state.goal_road:
+                v.route = self.graph.extend_route(v.route, v.s, self.config.cbv_route_length, self.rng)
+                state.goal_road = v.route[-1][:2]
+            state.trail.append(v.position.copy())
 
     def _remove(self, vehicle_id: int, deferred: bool = False) -> None:
         if deferred:  # keep it observable until the caller has read its final state
@@ -392,7 +401,7 @@ class World:
             if sel.route[0] != v.lane_index and sel.route[0][:2] == v.lane_index[:2]:
                 v.route = list(sel.route)  # starts on the side lane the A* path chose
             v.stop_distance = None
-            self.cbvs[v.vehicle_id] = CBVState(v.vehicle_id, sel, self.step_count)
+            self.cbvs[v.vehicle_id] = CBVState(v.vehicle_id, sel, self.step_count, goal_road=v.route[-1][:2])
             self.ever_cbv.add(v.vehicle_id)
             new.append(v.vehicle_id)
         return new
