@@ -43,6 +43,8 @@ from rift_env.io import atomic_path, atomic_write_json
 COMPACT = {"max_agents": 8, "history_frames": 5, "max_polylines": 12, "polyline_points": 5,
            "reference_line_points": 60, "trajectory_length": 30, "n_lon": 8}
 """Observation and candidate sizes of ``--compact`` (see :class:`rift_env.EnvConfig`)."""
+SMOOTHING = 5
+"""Rollouts averaged by the plot's line."""
 
 
 @dataclass(frozen=True)
@@ -166,17 +168,24 @@ def plot_curve(result: dict, path: Path) -> None:
 
     points = result["curve"]
     steps = [p["timesteps"] for p in points]
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 3.8))
-    ax0.plot(steps, [100 * p["success_rate"] for p in points], "o-", label="PPO (training episodes)")
-    ax0.axhline(100 * result["random"]["success_rate"], color="grey", ls="--", label="random policy (eval)")
-    ax0.plot([steps[-1]], [100 * result["trained"]["success_rate"]], "r*", ms=12, label="PPO deterministic (eval)")
-    ax0.set(xlabel="environment steps", ylabel="episodes reaching the goal [%]", ylim=(-5, 105))
-    ax0.legend(loc="upper left", fontsize=8)
-    ax1.plot(steps, [p["route_completion"] for p in points], "o-", label="PPO (training episodes)")
-    ax1.axhline(result["random"]["route_completion"], color="grey", ls="--", label="random policy (eval)")
-    ax1.plot([steps[-1]], [result["trained"]["route_completion"]], "r*", ms=12, label="PPO deterministic (eval)")
-    ax1.set(xlabel="environment steps", ylabel="route completion [%]", ylim=(-5, 105))
-    ax1.legend(loc="upper left", fontsize=8)
+    weights = np.array([p["episodes"] for p in points], dtype=float)
+
+    def smooth(values: list[float], window: int = SMOOTHING) -> np.ndarray:
+        """Episode-weighted mean over the last ``window`` rollouts."""
+        v = np.asarray(values, dtype=float)
+        return np.array([np.average(v[max(0, i - window + 1):i + 1], weights=weights[max(0, i - window + 1):i + 1])
+                         for i in range(len(v))])
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, key, scale, label in ((axes[0], "success_rate", 100.0, "episodes reaching the goal [%]"),
+                                  (axes[1], "route_completion", 1.0, "route completion [%]")):
+        values = [scale * p[key] for p in points]
+        ax.plot(steps, values, ".", color="tab:blue", alpha=0.4, label="PPO, training episodes of a rollout")
+        ax.plot(steps, smooth(values), "-", color="tab:blue", label=f"PPO, mean over {SMOOTHING} rollouts")
+        ax.axhline(scale * result["random"][key], color="grey", ls="--", label="random policy (evaluation)")
+        ax.plot([steps[-1]], [scale * result["trained"][key]], "r*", ms=12, label="PPO deterministic (evaluation)")
+        ax.set(xlabel="environment steps", ylabel=label, ylim=(-5, 105))
+        ax.legend(loc="lower left", fontsize=7)
     fig.suptitle(f"PPO AV on RIFT-{result['args']['scenario'].capitalize()}-AV-v0 "
                  f"({result['args']['action_type']} actions)")
     fig.tight_layout()

@@ -42,7 +42,8 @@ class LatticeGenerator:
         dt: time step [s].
         speed_limit: nominal speed limit [m/s].
         max_speed_factor: the fastest profile's target as a factor of ``speed_limit``.
-        acceleration, deceleration: rates used to reach the target speed [m/s2].
+        acceleration: rate used to speed up to the target speed [m/s2].
+        deceleration: rate used to slow down to the target speed [m/s2].
         max_lines: reference lines considered (rows of the observation).
     """
 
