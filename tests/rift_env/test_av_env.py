@@ -310,3 +310,37 @@ def test_bad_cbv_actions_are_refused_before_the_step():
     with pytest.raises(ValueError):
         env.step(2)  # still refused, and nothing moved
     assert env.sim.world.step_count == step
+
+
+def test_entering_a_junction_lane_without_right_of_way_is_counted_and_penalised():
+    env = make(action_type="candidates")
+    env.reset(seed=0)
+    world = env.sim.world
+    av = world.av
+    approach, movement = av.route[0], av.route[1]
+    assert movement in world.junction.lanes
+    for _ in range(300):  # drive to 8 m before the junction
+        _, _, terminated, truncated, info = env.step(2)
+        assert not (terminated or truncated) and av.lane_index == approach
+        if world.graph.lengths[approach] - av.s <= 8.0:
+            break
+    assert info["infractions"]["right_of_way"] == 0
+    # A vehicle standing at the far end of a movement that crosses the AV's: it is inside a conflicting lane.
+    crossing = sorted(lane for lane in world.junction.conflicts[movement] if lane[0] != movement[0])[0]
+    world.place([crossing], world.graph.lengths[crossing] - 1.0, 0.0)
+    for _ in range(20):  # 8 m at about 11 m/s
+        _, reward, terminated, truncated, info = env.step(2)
+        if av.lane_index != approach:
+            break
+    assert av.lane_index == movement and not terminated
+    assert info["infractions"]["right_of_way"] == 1 and info["reward_terms"]["right_of_way"] == -2.0
+    assert info["driving_score"] == pytest.approx(info["route_completion"] * 0.7)
+
+
+def test_rgb_array_render():
+    env = make(render_mode="rgb_array", action_type="continuous")
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.shape == (720, 720, 3) and frame.std() > 1.0
+    env.close()
