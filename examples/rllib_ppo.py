@@ -41,6 +41,8 @@ class Args:
     """seed of RLlib (torch, numpy) and of the env"""
     env_options: dict[str, str] = field(default_factory=dict)
     """further rift_env.EnvConfig options as strings, e.g. reward_style aggressive"""
+    threads: int = 1
+    """torch threads (one is the fastest for these small networks on a few shared cores)"""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -71,7 +73,9 @@ def make_config(args: Args):
 
 def main(args: Args) -> dict:
     import ray
+    import torch
 
+    torch.set_num_threads(args.threads)
     ray.init(num_cpus=1, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False)
     algo = make_config(args).build_algo()
     history = []

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import supersuit as ss
+import torch
 import tyro
 from stable_baselines3 import PPO
 from stable_baselines3.common.utils import set_random_seed
@@ -55,6 +56,8 @@ class Args:
     """folder of the saved model"""
     verbose: int = 1
     """Stable-Baselines3 verbosity"""
+    threads: int = 1
+    """torch threads (one is the fastest for these small networks on a few shared cores)"""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -99,6 +102,7 @@ def main(args: Args) -> dict:
     # SuperSuit's Stable-Baselines3 wrapper has no seed(), which PPO(seed=...) calls: seed torch and
     # numpy here, and the env copies (seed, seed + 1, ...) through the wrapped vector env; PPO's first
     # reset() then continues their seeded sequences of scenarios.
+    torch.set_num_threads(args.threads)
     set_random_seed(args.seed)
     vec.venv.reset(seed=args.seed)
     model = PPO("MlpPolicy", vec, n_steps=args.n_steps, batch_size=args.batch_size, device="cpu",

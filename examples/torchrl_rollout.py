@@ -45,6 +45,8 @@ class Args:
     """CBV slots of the PettingZoo view"""
     seed: int = 0
     """seed of torch and of the envs"""
+    threads: int = 1
+    """torch threads (one is the fastest for these small networks on a few shared cores)"""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -77,6 +79,7 @@ def rollout(env, actor, steps: int) -> dict:
 
 
 def main(args: Args) -> dict:
+    torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     results = {}
 

@@ -218,8 +218,14 @@ class EnvConfig:
         set_("max_steering", check_range("max_steering", self.max_steering, 0.01, math.pi / 3))
         set_("av_action_type", check_choice("av_action_type", self.av_action_type, AV_ACTION_TYPES))
         for name in POLICY_FIELDS:
-            if isinstance(getattr(self, name), str):
-                set_(name, resolve_callable(name, getattr(self, name)))
+            value = getattr(self, name)
+            if isinstance(value, str):
+                set_(name, resolve_callable(name, value))
+            elif isinstance(value, dict):
+                raise ValueError(f"{name} must be a callable, None or an import path 'module:attr', got a dict "
+                                 f"{value!r}: Gymnasium's EnvSpec.to_json() writes a policy object as a dict of its "
+                                 "attributes, which cannot be rebuilt; give the policy as an import path for a spec "
+                                 "that round-trips")
             check_callable(name, getattr(self, name))
         set_("agent_ids", check_choice("agent_ids", self.agent_ids, AGENT_IDS))
         if self.max_cycles is not None:

@@ -258,3 +258,10 @@ def test_policy_options_take_import_paths_and_the_spec_round_trips():
 def test_bad_import_paths_are_refused_naming_the_field(path, match):
     with pytest.raises(ValueError, match=f"av_policy.*{match}|{match}"):
         make_config(av_policy=path)
+
+
+def test_a_spec_written_from_a_policy_object_is_refused_with_the_remedy():
+    env = gym.make("RIFT-Intersection-v0", av_policy=rift_env.ReferenceLineFollower())
+    spec = gym.envs.registration.EnvSpec.from_json(env.spec.to_json())
+    with pytest.raises(ValueError, match="av_policy .*import path"):
+        gym.make(spec)
