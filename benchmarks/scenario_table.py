@@ -2,7 +2,8 @@
 
 Per scenario: lanes, road length, the AV's route lengths, CBV selection (a CBV after the first reset
 attempt), mean CBVs per step, the share of CBV steps with 1/2/3/4 reference lines, rule-based BV
-collisions per vehicle-km, BV mean speed, and env steps per second (PettingZoo, continuous zero
+collisions per vehicle-km, BV mean speed, flow (BVs that leave the road at an exit per hour of
+simulated time, rule-based traffic alone), and env steps per second (PettingZoo, continuous zero
 actions, i.e. the CBVs keep their speed and steering straight). Results are written as JSON and printed
 as a Markdown table.
 
@@ -67,31 +68,38 @@ def measure(name: str, episodes: int) -> dict:
 
 
 def traffic_collisions(name: str, episodes: int) -> dict:
-    """Rule-based traffic alone (no CBV): BV-BV collisions per vehicle-km."""
+    """Rule-based traffic alone (no CBV): BV-BV collisions per vehicle-km, and the flow: BVs that leave
+    the road at an exit (removed without a collision) per hour of simulated time."""
     from rift_env.config import make_config
     from rift_env.envs.core import RiftSimulation
 
     sim = RiftSimulation(make_config(scenario=name, cbv_warmup_s=1e5))
-    collisions, km = 0, 0.0
+    collisions, km, exits, hours = 0, 0.0, 0, 0.0
     for seed in range(episodes):
         sim.reset_traffic(seed)
-        while not sim.world.scenario_over:
+        world = sim.world
+        while not world.scenario_over:
+            before = {vid for vid, v in world.vehicles.items() if v.role == "bv"}
             events = sim.advance({})
+            crashed = {i for pair in events.collisions for i in pair}
             collisions += sum(1 for a, b in events.collisions if 0 not in (a, b))
-            km += sum(abs(v.speed) for v in sim.world.road.vehicles if v.role == "bv") * sim.config.dt / 1000.0
-    return {"bv_collisions": collisions, "traffic_km": round(km, 2), "collisions_per_km": collisions / max(km, 1e-9)}
+            exits += len(before - set(world.vehicles) - crashed)
+            km += sum(abs(v.speed) for v in world.road.vehicles if v.role == "bv") * sim.config.dt / 1000.0
+            hours += sim.config.dt / 3600.0
+    return {"bv_collisions": collisions, "traffic_km": round(km, 2), "collisions_per_km": collisions / max(km, 1e-9),
+            "flow_veh_per_h": exits / max(hours, 1e-9)}
 
 
 def markdown(rows: list[dict]) -> str:
     head = ("| scenario | lanes | road [km] | AV route [m] | CBV after 1st reset | mean CBVs | lines 1/2/3/4 [%] "
-            "| BV collisions / km | BV mean speed [m/s] | env steps/s |")
-    out = [head, "|" + "---|" * 10]
+            "| BV collisions / km | BV mean speed [m/s] | flow [veh/h] | env steps/s |")
+    out = [head, "|" + "---|" * 11]
     for r in rows:
         share = "/".join(f"{100 * r['line_share'][k]:.0f}" for k in (1, 2, 3, 4))
         out.append(f"| {r['scenario']} | {r['lanes']} | {r['road_length_m'] / 1000:.2f} | {r['av_route_m'][0]:.0f}-"
                    f"{r['av_route_m'][1]:.0f} | {100 * r['cbv_after_first_reset']:.0f} % | {r['mean_cbvs']:.2f} | "
                    f"{share} | {r['collisions_per_km']:.3f} ({r['bv_collisions']} in {r['traffic_km']:.0f} km) | "
-                   f"{r['bv_mean_speed']:.1f} | {r['steps_per_s']:.0f} |")
+                   f"{r['bv_mean_speed']:.1f} | {r['flow_veh_per_h']:.0f} | {r['steps_per_s']:.0f} |")
     return "\n".join(out)
 
 
