@@ -292,6 +292,9 @@ def test_bad_options_are_refused():
         resolve_policy("rift_env.policies")
     with pytest.raises(ValueError, match="must be callable"):
         resolve_policy(3)
+    object_spec = gym.make("RIFT-Intersection-AV-v0", cbv_policy=rift_env.ReferenceLineFollower(), **SMALL).spec
+    with pytest.raises(ValueError, match="import path for a spec that round-trips"):
+        gym.make(gym.envs.registration.EnvSpec.from_json(object_spec.to_json()))
     with pytest.raises(ValueError, match="av_policy is not an option"):
         make(av_policy=rift_env.ReferenceLineFollower())
     with pytest.raises(ValueError, match="cbv_action_type"):

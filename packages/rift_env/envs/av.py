@@ -56,6 +56,10 @@ def resolve_policy(value: Any, name: str = "cbv_policy") -> Callable | None:
     """
     if isinstance(value, str):
         return resolve_callable(name, value)
+    if isinstance(value, dict):
+        raise ValueError(f"{name} must be callable, None or an import path 'module:attr', got a dict {value!r}: "
+                         "Gymnasium's EnvSpec.to_json() writes a policy object as a dict of its attributes, which "
+                         "cannot be rebuilt; give the policy as an import path for a spec that round-trips")
     if value is not None and not callable(value):
         raise ValueError(f"{name} must be callable (observation -> action), None or an import path "
                          f"'module:attr', got {value!r}")
