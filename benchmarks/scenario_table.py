@@ -2,8 +2,9 @@
 
 Per scenario: lanes, road length, the AV's route lengths, CBV selection (a CBV after the first reset
 attempt), mean CBVs per step, the share of CBV steps with 1/2/3/4 reference lines, rule-based BV
-collisions per vehicle-km, BV mean speed, flow (BVs that leave the road at an exit per hour of
-simulated time, rule-based traffic alone), and env steps per second (PettingZoo, continuous zero
+collisions per vehicle-km, BV mean speed, flow (Edie's definition: BV-kilometres travelled per
+lane-kilometre per hour, i.e. vehicles per hour and lane, over the whole network; rule-based traffic
+alone), and env steps per second (PettingZoo, continuous zero
 actions, i.e. the CBVs keep their speed and steering straight). Results are written as JSON and printed
 as a Markdown table.
 
@@ -68,38 +69,37 @@ def measure(name: str, episodes: int) -> dict:
 
 
 def traffic_collisions(name: str, episodes: int) -> dict:
-    """Rule-based traffic alone (no CBV): BV-BV collisions per vehicle-km, and the flow: BVs that leave
-    the road at an exit (removed without a collision) per hour of simulated time."""
+    """Rule-based traffic alone (no CBV): BV-BV collisions per vehicle-km, and Edie's flow: BV distance
+    travelled over the space-time area of the network (total lane length x simulated time), in
+    vehicles per hour and lane."""
     from rift_env.config import make_config
     from rift_env.envs.core import RiftSimulation
 
     sim = RiftSimulation(make_config(scenario=name, cbv_warmup_s=1e5))
-    collisions, km, exits, hours = 0, 0.0, 0, 0.0
+    lane_km = sum(sim.graph.lengths.values()) / 1000.0
+    collisions, km, hours = 0, 0.0, 0.0
     for seed in range(episodes):
         sim.reset_traffic(seed)
-        world = sim.world
-        while not world.scenario_over:
-            before = {vid for vid, v in world.vehicles.items() if v.role == "bv"}
+        while not sim.world.scenario_over:
             events = sim.advance({})
-            crashed = {i for pair in events.collisions for i in pair}
             collisions += sum(1 for a, b in events.collisions if 0 not in (a, b))
-            exits += len(before - set(world.vehicles) - crashed)
-            km += sum(abs(v.speed) for v in world.road.vehicles if v.role == "bv") * sim.config.dt / 1000.0
+            km += sum(abs(v.speed) for v in sim.world.road.vehicles if v.role == "bv") * sim.config.dt / 1000.0
             hours += sim.config.dt / 3600.0
     return {"bv_collisions": collisions, "traffic_km": round(km, 2), "collisions_per_km": collisions / max(km, 1e-9),
-            "flow_veh_per_h": exits / max(hours, 1e-9)}
+            "traffic_hours": hours, "flow_veh_per_h_lane": km / max(lane_km * hours, 1e-9)}
 
 
 def markdown(rows: list[dict]) -> str:
     head = ("| scenario | lanes | road [km] | AV route [m] | CBV after 1st reset | mean CBVs | lines 1/2/3/4 [%] "
-            "| BV collisions / km | BV mean speed [m/s] | flow [veh/h] | env steps/s |")
+            "| BV collisions / km | BV mean speed [m/s] | flow [veh/h/lane] | env steps/s |")
     out = [head, "|" + "---|" * 11]
     for r in rows:
-        share = "/".join(f"{100 * r['line_share'][k]:.0f}" for k in (1, 2, 3, 4))
+        shares = {int(k): v for k, v in r["line_share"].items()}  # int keys, or str ones read from JSON
+        share = "/".join(f"{100 * shares[k]:.0f}" for k in (1, 2, 3, 4))
         out.append(f"| {r['scenario']} | {r['lanes']} | {r['road_length_m'] / 1000:.2f} | {r['av_route_m'][0]:.0f}-"
                    f"{r['av_route_m'][1]:.0f} | {100 * r['cbv_after_first_reset']:.0f} % | {r['mean_cbvs']:.2f} | "
                    f"{share} | {r['collisions_per_km']:.3f} ({r['bv_collisions']} in {r['traffic_km']:.0f} km) | "
-                   f"{r['bv_mean_speed']:.1f} | {r['flow_veh_per_h']:.0f} | {r['steps_per_s']:.0f} |")
+                   f"{r['bv_mean_speed']:.1f} | {r['flow_veh_per_h_lane']:.0f} | {r['steps_per_s']:.0f} |")
     return "\n".join(out)
 
 
