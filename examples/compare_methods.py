@@ -33,9 +33,9 @@ import numpy as np
 import torch
 import tyro
 
-import rift_env
 from rift_agents import PlutoPolicy
 from rift_agents.agent import PlannerAgent
+from rift_agents.evaluation import evaluate as evaluate_policy
 from rift_agents.finetune import (
     Evaluation,
     FinetuneConfig,
@@ -50,14 +50,13 @@ from rift_agents.methods import ABLATIONS, BASELINES
 from rift_agents.plots import distribution_figure
 from rift_agents.trainer import TrainConfig
 from rift_env.io import atomic_path, atomic_write_text
-from rift_env.metrics import MetricsRecorder, describe
 
 LABELS = {"pluto": "Pluto (pre-trained)", "ppo": "PPO-Pluto", "reinforce": "REINFORCE-Pluto", "grpo": "GRPO-Pluto",
           "sft": "SFT-Pluto", "rs": "RS-Pluto", "rtr": "RTR-Pluto", "rift": "RIFT-Pluto", "sb3-ppo": "PPO (SB3, pure RL)",
           "rift-old-weighting": "RIFT, old-policy weighting", "rift-all-heads": "RIFT, all heads trainable",
           "rift-kl": "RIFT, with KL (beta 0.2)", "rift-ppo-clip": "RIFT, PPO clip only (no dual clip)",
           "rift-aggressive": "RIFT, aggressive style"}
-TABLE_KEYS = ("S-SW", "S-WD", "A-SW", "CPK", "RP", "2D-TTC", "ACT", "ORR", "UCR")
+TABLE_KEYS = ("S-SW", "S-WD", "A-SW", "CPK", "RP", "2D-TTC", "ACT", "ORR", "UCR", "HA")
 
 
 @dataclass(frozen=True)
@@ -112,19 +111,13 @@ def _load_eval(path: Path) -> Evaluation | None:
 
 
 def evaluate_callable(act, episodes: int, env_overrides: dict) -> Evaluation:
-    """Metrics of a per-observation CBV policy (no forward-simulation returns)."""
-    env = rift_env.parallel_env(max_cbvs=2, **env_overrides)
-    recorder = MetricsRecorder()
-    recorder.attach(env.sim)
-    records = []
-    for seed in evaluation_seeds(episodes):
-        obs, _ = env.reset(seed=seed)
-        while env.agents:
-            obs, *_ = env.step({a: act(obs[a]) for a in env.agents})
-        records += recorder.episodes
-        recorder.clear()
-    summary = describe(records, np.random.default_rng(0))
-    return Evaluation(float("nan"), 0, summary.mean, summary.std, records)
+    """Metrics of a per-observation CBV policy on the held-out Intersection seeds (no forward-simulation
+    returns), through :func:`rift_agents.evaluation.evaluate`."""
+    overrides = dict(env_overrides)
+    av_policy = overrides.pop("av_policy", None)
+    report = evaluate_policy(act, "intersection", evaluation_seeds(episodes), av_policy=av_policy,
+                             env_overrides=overrides, max_cbvs=2, name="sb3-ppo")
+    return Evaluation(report=report)
 
 
 def run_sb3(args: Args, seed: int, out: Path) -> None:
@@ -379,10 +372,9 @@ def write_report(args: Args) -> None:
         "only where a ratio exceeds c = 3 on a negative advantage, and one round's ratios stay below about 2 "
         "(`ratio_max` in each run's `results.json`).",
         "- Table 2 rests on few scenarios per run; read its differences as indicative only.",
-        "- The pre-trained row is evaluated with every parameter trainable, the fine-tuned rows with a frozen "
-        "generator, and PyTorch then takes a different attention kernel: logits differ by up to 4e-3, enough to "
-        "flip near-ties (the pre-trained planner scores 1.535 one way and 1.517 the other on these seeds). The "
-        "paired return is not affected: it rescores the stored states.",
+        "- Every planner is evaluated by `rift_agents.evaluation.evaluate` under `torch.inference_mode()` in eval "
+        "mode with `requires_grad` off, so the pre-trained and the fine-tuned rows are computed the same way "
+        "whatever parameters a method trains.",
         "",
         "## Table 1: CBV methods",
         "",

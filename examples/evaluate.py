@@ -5,7 +5,12 @@ five built-in ones) runs ``rift_env.parallel_env(scenario=...)`` from seed ``see
 default from 1_000_000, disjoint from training seeds, which start at 0) with every CBV driven by the
 chosen policy and the rule-based AV as the system under test. A :class:`rift_env.metrics.MetricsRecorder` is
 attached to the env's simulation, so it records every simulation step, also those the env advances
-on its own; the table gives the mean and, where it makes sense, the standard deviation of each metric.
+on its own.
+
+Every run goes through :func:`rift_agents.evaluation.evaluate`: the table gives each metric of
+:data:`rift_env.metrics.METRICS` (the paper's conventions by default, ``--conventions cbv-pairs`` for
+the variants) with its 95 % bootstrap interval over the episodes (the resampling unit is one
+scenario instance; see docs/metrics.md).
 
 Policies (``--policy``):
 
@@ -42,19 +47,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import tyro
 
 import rift_env
 from rift_env.io import atomic_write_json
-from rift_env.metrics import (
-    METRIC_DESCRIPTIONS,
-    METRIC_KEYS,
-    METRIC_UNITS,
-    MetricsRecorder,
-    Summary,
-    describe,
-)
+from rift_env.metrics import CONVENTIONS, METRIC_KEYS, METRICS
 
 BUILTIN_POLICIES = ("rule", "follow")
 
@@ -74,10 +71,17 @@ class Args:
     style: str = "normal"
     """reward style of the env, "normal" or "aggressive" (it changes the CBVs' rewards, not the metrics)"""
     metrics_seed: int = 0
-    """seed of the subsamples of S-SW, S-WD and A-SW"""
+    """seed of the subsamples of S-SW, S-WD and A-SW and of the bootstrap"""
+    conventions: str = "paper"
+    """metric conventions: "paper" (2D-TTC/ACT per-frame minimum within 60 m, >= 5 s dropped; A-SW on |a|)
+    or "cbv-pairs" (one value per step and CBV, capped at 5 s; A-SW on the signed acceleration)"""
+    resamples: int = 2000
+    """bootstrap resamples of the 95 % intervals (0: none)"""
+    workers: int = 1
+    """env worker processes (the results do not depend on it)"""
     output: str | None = None
-    """optional JSON path for the metrics (mean, std, count) and the per-episode results (with several
-    scenarios: one such entry per scenario under "scenarios")"""
+    """optional JSON path for the metrics (mean, 95 % interval, count) and the per-episode results (with
+    several scenarios: one such entry per scenario under "scenarios", and the report of all under "report")"""
     demos: str | None = None
     """optional demonstrations (.npz) for the open-loop figures of a planner policy, per scenario"""
     summary: str | None = None
@@ -121,15 +125,19 @@ def _fmt(x: float) -> str:
     return "nan" if not math.isfinite(x) else f"{x:.4g}" if abs(x) < 1e4 else f"{x:.0f}"
 
 
-def format_table(summary: Summary) -> str:
-    """The metrics as a plain-text table: metric, mean, std, samples, unit, description."""
-    rows = [("metric", "mean", "std", "n", "unit", "definition")]
+def format_table(estimates) -> str:
+    """The metrics as a plain-text table: metric, mean, 95 % interval, samples, unit, description.
+
+    Args:
+        estimates: key -> :class:`rift_agents.evaluation.Estimate` (``report.metrics`` or one scenario's).
+    """
+    rows = [("metric", "mean", "ci_low", "ci_high", "n", "unit", "definition")]
     for key in METRIC_KEYS:
-        std = summary.std[key]
-        rows.append((key, _fmt(summary.mean[key]), _fmt(std) if math.isfinite(std) else "-",
-                     str(summary.count[key]), METRIC_UNITS[key] or "-", METRIC_DESCRIPTIONS[key]))
+        e = estimates[key]
+        rows.append((key, _fmt(e.mean), _fmt(e.ci_low), _fmt(e.ci_high), str(e.samples), METRICS[key].unit or "-",
+                     METRICS[key].description))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(cell.rjust(w) if 0 < i < 4 else cell.ljust(w) for i, (cell, w) in
+    lines = ["  ".join(cell.rjust(w) if 0 < i < 5 else cell.ljust(w) for i, (cell, w) in
                        enumerate(zip(row, widths, strict=True))).rstrip() for row in rows]
     lines.insert(1, "-" * max(len(line) for line in lines))
     return "\n".join(lines)
@@ -139,48 +147,40 @@ def _json_floats(values: dict[str, float]) -> dict[str, float | None]:
     return {k: (v if math.isfinite(v) else None) for k, v in values.items()}
 
 
-def run_scenario(args: Args, scenario: str, policy: Callable[[dict], Any] | None = None) -> dict[str, Any]:
-    """Run ``args.episodes`` episodes of ``scenario``; returns the summary (a
-    :class:`rift_env.metrics.Summary`), the CBV releases by reason, the per-episode results and the wall
-    time [s]. ``policy`` None loads ``args.policy`` for this scenario."""
-    env = rift_env.parallel_env(scenario=scenario, max_cbvs=args.max_cbvs, reward_style=args.style)
+def _options(args: Args):
+    from rift_agents.evaluation import BootstrapConfig
+
+    if args.conventions not in CONVENTIONS:
+        raise ValueError(f"--conventions must be one of {list(CONVENTIONS)}, got {args.conventions!r}")
+    options = dataclasses.replace(CONVENTIONS[args.conventions], subsample_seed=args.metrics_seed)
+    return options, BootstrapConfig(resamples=args.resamples, seed=args.metrics_seed)
+
+
+def run_scenario(args: Args, scenario: str, policy: Callable[[dict], Any] | None = None):
+    """Run ``args.episodes`` episodes of ``scenario`` through :func:`rift_agents.evaluation.evaluate`;
+    returns its :class:`~rift_agents.evaluation.EvaluationReport` and the wall time [s]. ``policy``
+    None loads ``args.policy`` for this scenario (the built-in ones at its cruise speed)."""
+    from rift_agents.evaluation import evaluate
+    from rift_env.scenario import build_scenario, default_config
+
     if policy is None:
-        policy = load_policy(args.policy, env.sim.scenario.cruise_speed)
-    recorder = MetricsRecorder()
-    detach = recorder.attach(env.sim)
+        policy = load_policy(args.policy, build_scenario(scenario, default_config(scenario)).cruise_speed)
+    options, bootstrap = _options(args)
     start = time.time()
-    episodes = []
-    releases: dict[str, int] = {}  # how CBVs left: route_end (completed), collision, lost, truncated
-    try:
-        for i in range(args.episodes):
-            seed = args.seed_offset + i
-            obs, _ = env.reset(seed=seed)
-            steps = 0
-            while env.agents:
-                obs, _, terms, truncs, infos = env.step({agent: policy(obs[agent]) for agent in env.agents})
-                steps += 1
-                for agent in terms:
-                    if terms[agent] or truncs[agent]:
-                        reason = infos[agent].get("release_reason", "truncated")
-                        releases[reason] = releases.get(reason, 0) + 1
-            record = recorder.episodes[-1]
-            episode = {"seed": seed, "env_steps": steps, "sim_steps": env.sim.world.step_count,
-                       "end_reason": record.end_reason, "cbvs": len(env.sim.world.ever_cbv),
-                       "cbv_samples": record.num_samples, "cbv_collisions": record.cbv_collisions,
-                       "route_completion": record.route_completion, "driving_score": record.driving_score,
-                       "blocked": record.blocked}
-            episodes.append(episode)
-            if not args.quiet:
-                print(f"{scenario} seed {seed}: {episode['sim_steps']} steps, end {record.end_reason}, "
-                      f"{episode['cbvs']} CBVs ({record.num_samples} samples, {record.cbv_collisions} collisions), "
-                      f"route {record.route_completion:.1f} %, DS {record.driving_score:.1f}")
-    finally:
-        detach()
-        env.close()
-    if len(recorder.episodes) != args.episodes:
-        raise RuntimeError(f"recorded {len(recorder.episodes)} episodes for {args.episodes} run")
-    return {"summary": describe(recorder, np.random.default_rng(args.metrics_seed)), "releases": releases,
-            "episodes": episodes, "wall_s": time.time() - start}
+    seeds = range(args.seed_offset, args.seed_offset + args.episodes)
+    report = evaluate(policy, scenario, seeds, workers=args.workers, max_cbvs=args.max_cbvs,
+                      reward_style=args.style, options=options, bootstrap=bootstrap, name=args.policy)
+    if report.skipped:
+        raise RuntimeError(f"{scenario}: seeds {[e.seed for e in report.skipped]} selected no CBV")
+    return report, time.time() - start
+
+
+def _episode_rows(report) -> list[dict[str, Any]]:
+    return [{"scenario": e.scenario, "seed": e.seed, "end_reason": r.end_reason,
+             "cbvs": int(len(set(r.cbv_id.tolist()))), "cbv_samples": r.num_samples,
+             "cbv_collisions": r.cbv_collisions, "route_completion": r.route_completion,
+             "driving_score": r.driving_score, "blocked": r.blocked}
+            for e, r in zip(report.episodes, report.records, strict=True)]
 
 
 def open_loop(policy: Any, demos: str) -> dict[str, dict[str, float]]:
@@ -205,20 +205,22 @@ def open_loop(policy: Any, demos: str) -> dict[str, dict[str, float]]:
         return summarize_quality(open_loop_quality(planner, samples), samples["scenario"])
 
 
-def _scenario_row(result: dict[str, Any]) -> dict[str, Any]:
-    summary, releases = result["summary"], result["releases"]
+def _scenario_row(estimates, report, wall_s: float) -> dict[str, Any]:
+    releases = report.releases
     total = sum(releases.values())
-    return {"episodes": len(result["episodes"]), "cbvs": total,
-            **{key: summary.mean[key] for key in METRIC_KEYS},
-            "cbv_collisions": summary.count["CPK"], "cbv_samples": summary.count["ORR"],
-            "release_shares": {k: v / max(total, 1) for k, v in sorted(releases.items())},
-            "wall_s": result["wall_s"]}
+    return {"episodes": len(report.episodes), "cbvs": total,
+            **{key: estimates[key].mean for key in METRIC_KEYS},
+            "ci": {key: [estimates[key].ci_low, estimates[key].ci_high] for key in METRIC_KEYS},
+            "cbv_collisions": estimates["CPK"].samples, "cbv_samples": estimates["ORR"].samples,
+            "release_shares": {k: v / max(total, 1) for k, v in sorted(releases.items())}, "wall_s": wall_s}
 
 
-def _single_output(args: Args, result: dict[str, Any]) -> dict[str, Any]:
-    summary = result["summary"]
-    return {"args": dataclasses.asdict(args), "mean": _json_floats(summary.mean), "std": _json_floats(summary.std),
-            "count": summary.count, "cbv_releases": result["releases"], "episodes": result["episodes"]}
+def _single_output(args: Args, estimates, report) -> dict[str, Any]:
+    return {"args": dataclasses.asdict(args), "mean": _json_floats({k: e.mean for k, e in estimates.items()}),
+            "ci_low": _json_floats({k: e.ci_low for k, e in estimates.items()}),
+            "ci_high": _json_floats({k: e.ci_high for k, e in estimates.items()}),
+            "count": {k: e.samples for k, e in estimates.items()}, "cbv_releases": dict(report.releases),
+            "episodes": _episode_rows(report)}
 
 
 def _none_for_nan(value: Any) -> Any:
@@ -226,17 +228,21 @@ def _none_for_nan(value: Any) -> Any:
         return None
     if isinstance(value, dict):
         return {k: _none_for_nan(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_none_for_nan(v) for v in value]
     return value
 
 
 def main(args: Args) -> dict[str, float] | dict[str, dict[str, float]]:
-    """Run the evaluation; returns the metrics (the keys of :data:`rift_env.metrics.METRIC_KEYS`), or,
-    with several scenarios, those metrics per scenario."""
+    """Run the evaluation; returns the metric means (the keys of :data:`rift_env.metrics.METRIC_KEYS`), or,
+    with several scenarios, those means per scenario."""
+    from rift_agents.evaluation import report_of
     from rift_agents.scenarios import parse_scenarios
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     scenarios = parse_scenarios(args.scenario)
+    options, bootstrap = _options(args)
     if args.threads is not None:
         import torch
 
@@ -244,18 +250,31 @@ def main(args: Args) -> dict[str, float] | dict[str, dict[str, float]]:
     builtin = args.policy in BUILTIN_POLICIES
     shared = None if builtin else load_policy(args.policy)
     start = time.time()
-    results = {}
+    reports, walls = {}, {}
     for scenario in scenarios:
-        result = run_scenario(args, scenario, shared)
-        results[scenario] = result
+        report, wall = run_scenario(args, scenario, shared)
+        reports[scenario], walls[scenario] = report, wall
         if not args.quiet:
+            for row in _episode_rows(report):
+                print(f"{scenario} seed {row['seed']}: end {row['end_reason']}, {row['cbvs']} CBVs "
+                      f"({row['cbv_samples']} samples, {row['cbv_collisions']} collisions), "
+                      f"route {row['route_completion']:.1f} %, DS {row['driving_score']:.1f}")
             print(f"\n{scenario}: {args.episodes} episodes, policy {args.policy!r}, max_cbvs {args.max_cbvs}, "
-                  f"seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1} ({result['wall_s']:.1f} s wall)")
-            print(format_table(result["summary"]))
-            releases = result["releases"]
+                  f"seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1} ({wall:.1f} s wall), "
+                  f"{args.conventions} conventions, 95 % bootstrap intervals over episodes")
+            print(format_table(report.metrics))
+            releases = report.releases
             total = sum(releases.values())
             print(f"CBVs: {total}; " + ", ".join(f"{k} {v} ({100 * v / max(total, 1):.1f} %)"
                                                  for k, v in sorted(releases.items())))
+    combined = report_of([r for rep in reports.values() for r in rep.records],
+                         [e for rep in reports.values() for e in rep.episodes], options, bootstrap,
+                         policy=args.policy, releases={k: sum(rep.releases.get(k, 0) for rep in reports.values())
+                                                       for k in sorted({k for rep in reports.values()
+                                                                        for k in rep.releases})})
+    if len(scenarios) > 1 and not args.quiet:
+        print(f"\nall {len(scenarios)} scenarios ({len(combined.episodes)} episodes, stratified by scenario):")
+        print(format_table(combined.metrics))
     quality = open_loop(shared, args.demos) if args.demos is not None else {}
     if quality and not args.quiet:
         print("\nopen loop on " + args.demos + " (top-1 / best-of-G FDE at 8 s, constant-velocity baseline) [m]:")
@@ -266,24 +285,27 @@ def main(args: Args) -> dict[str, float] | dict[str, dict[str, float]]:
         path = Path(args.output)
         path.parent.mkdir(parents=True, exist_ok=True)
         if len(scenarios) == 1:
-            payload = _single_output(args, results[scenarios[0]])
+            payload = _single_output(args, reports[scenarios[0]].metrics, reports[scenarios[0]])
         else:
             payload = {"args": dataclasses.asdict(args),
-                       "scenarios": {name: _single_output(args, r) for name, r in results.items()}}
-        atomic_write_json(path, payload, indent=2)
+                       "scenarios": {name: _single_output(args, r.metrics, r) for name, r in reports.items()}}
+        payload["report"] = combined.to_dict(records=False)
+        atomic_write_json(path, _none_for_nan(payload), indent=2, allow_nan=False)
     if args.summary is not None:
         path = Path(args.summary)
         path.parent.mkdir(parents=True, exist_ok=True)
-        rows = {name: {**_scenario_row(r), **({"open_loop": quality[name]} if name in quality else {})}
-                for name, r in results.items()}
+        rows = {name: {**_scenario_row(r.metrics, r, walls[name]),
+                       **({"open_loop": quality[name]} if name in quality else {})}
+                for name, r in reports.items()}
         atomic_write_json(path, _none_for_nan({
             "policy": args.policy, "episodes_per_scenario": args.episodes, "max_cbvs": args.max_cbvs,
-            "seeds": [args.seed_offset, args.seed_offset + args.episodes - 1], "demos": args.demos,
-            "open_loop_all": quality.get("all"), "scenarios": rows, "wall_s": time.time() - start}),
+            "conventions": args.conventions, "seeds": [args.seed_offset, args.seed_offset + args.episodes - 1],
+            "demos": args.demos, "open_loop_all": quality.get("all"), "scenarios": rows,
+            "all": {key: combined.metrics[key].mean for key in METRIC_KEYS}, "wall_s": time.time() - start}),
             indent=2, allow_nan=False)
     if len(scenarios) == 1:
-        return results[scenarios[0]]["summary"].mean
-    return {name: r["summary"].mean for name, r in results.items()}
+        return reports[scenarios[0]].means
+    return {name: r.means for name, r in reports.items()}
 
 
 if __name__ == "__main__":

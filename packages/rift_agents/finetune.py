@@ -15,7 +15,8 @@ Files of ``output_dir`` (every one written atomically, :mod:`rift_env.io`; nothi
   planner, value head, optimizer, the minibatch generator's and torch's RNG states, history, the run's
   configuration and its elapsed time), a checksummed tensor file (:mod:`rift_agents.run_state`);
   ``state.prev.pt``: the state of the round before (a copy of the previous ``state.pt``);
-* ``evaluation_before.json`` / ``evaluation_after.json``: the evaluations (metrics, per-episode
+* ``evaluation_before.json`` / ``evaluation_after.json``: the evaluations (an
+  :class:`~rift_agents.evaluation.EvaluationReport` with bootstrap intervals and the per-episode
   records; :func:`save_evaluation`), and ``evaluation_before.data.pt``: the transitions of the
   evaluation before, which the paired return of the result is computed on;
 * ``results.json``: configuration, rounds, evaluations, paired return and minutes.
@@ -35,6 +36,7 @@ starts afresh: it first deletes the run state, evaluations and ``results.json`` 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -44,20 +46,19 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
+from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig, EvaluationReport
+from rift_agents.evaluation import evaluate as evaluate_policy
 from rift_agents.methods import MethodConfig, get_method
 from rift_agents.planner.model import PlutoPolicy
 from rift_agents.rollout import CollectConfig, Transitions, collect, load_transitions, save_transitions
 from rift_agents.run_state import CorruptFileError, RunState, canonical_json, load_run_state, save_run_state
-from rift_agents.scenarios import scenario_of
 from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
 from rift_agents.workers import RunnerPool
 from rift_env.io import atomic_path, atomic_write_json
-from rift_env.metrics import EpisodeRecord, describe
-from rift_env.metrics.recorder import episode_record_from_dict, episode_record_to_dict
+from rift_env.metrics import PAPER, EpisodeRecord, MetricOptions
 
 EVAL_SEED_OFFSET = 1_000_000
 SEEDS_PER_ROUND = 1000
@@ -65,7 +66,7 @@ STATE_FILE = "state.pt"
 PREVIOUS_STATE_FILE = "state.prev.pt"
 BEFORE_FILE = "evaluation_before.json"
 AFTER_FILE = "evaluation_after.json"
-EVALUATION_FORMAT = "rift-evaluation/1"
+EVALUATION_FORMAT = "rift-evaluation/2"
 RESUMABLE_FIELDS = frozenset({"rounds", "resume", "progress", "workers", "logdir", "output_dir"})
 """Configuration fields that may differ between the parts of a resumed run (``rounds``: extend it)."""
 
@@ -84,33 +85,46 @@ def evaluation_seeds(episodes: int) -> list[int]:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """A planner evaluated on held-out seeds: the mean forward-simulation return of the executed
-    candidates, the metrics suite (mean and std) and the per-episode records."""
+    """A planner evaluated on held-out seeds: the :class:`~rift_agents.evaluation.EvaluationReport`
+    (metrics with bootstrap intervals over the episodes, per scenario, the per-episode records and
+    the mean forward-simulation return of the executed candidates) and, where kept, the transitions."""
 
-    mean_executed_return: float
-    cbv_steps: int
-    metrics: dict[str, float]
-    metrics_std: dict[str, float]
-    records: list[EpisodeRecord] = field(repr=False, default_factory=list)
+    report: EvaluationReport
     data: Transitions | None = field(repr=False, default=None)
     """The evaluation's transitions (saved only where asked: :func:`save_evaluation`)."""
-    metrics_by_scenario: dict[str, dict[str, float]] = field(default_factory=dict)
-    """The metrics (means) of each scenario's episodes, when the evaluation ran several scenarios."""
+
+    @property
+    def mean_executed_return(self) -> float:
+        return self.report.executed_return
+
+    @property
+    def cbv_steps(self) -> int:
+        return self.report.cbv_steps
+
+    @property
+    def metrics(self) -> dict[str, float]:
+        """key -> mean over all episodes."""
+        return self.report.means
+
+    @property
+    def metrics_by_scenario(self) -> dict[str, dict[str, float]]:
+        """The metrics (means) of each scenario's episodes, when the evaluation ran several scenarios."""
+        return self.report.scenario_means() if len(self.report.per_scenario) > 1 else {}
+
+    @property
+    def records(self) -> list[EpisodeRecord]:
+        return list(self.report.records)
 
     def to_dict(self) -> dict:
+        """The results.json entry: ``metrics`` (means), ``metrics_ci`` (key -> [low, high]), the
+        executed return, and the whole report without its records under ``report``."""
         out = {"mean_executed_return": self.mean_executed_return, "cbv_steps": self.cbv_steps,
-               "metrics": self.metrics, "metrics_std": self.metrics_std}
+               "metrics": self.metrics,
+               "metrics_ci": {k: [e.ci_low, e.ci_high] for k, e in self.report.metrics.items()}}
         if self.metrics_by_scenario:
             out["metrics_by_scenario"] = self.metrics_by_scenario
+        out["report"] = self.report.to_dict(records=False)
         return out
-
-
-def _json_float(value: float) -> float | str:
-    """NaN and infinities as ``"NaN"``, ``"Infinity"``, ``"-Infinity"`` (``float()`` reads them back)."""
-    value = float(value)
-    if math.isfinite(value):
-        return value
-    return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
 
 
 def data_path(path: str | Path) -> Path:
@@ -121,7 +135,7 @@ def data_path(path: str | Path) -> Path:
 
 def save_evaluation(path: str | Path, evaluation: Evaluation, with_data: bool = True,
                     meta: dict[str, Any] | None = None) -> None:
-    """Write an evaluation as strict JSON (summary, metrics, per-episode records and ``meta``), and,
+    """Write an evaluation as strict JSON (its report with the per-episode records, and ``meta``), and,
     with ``with_data`` and transitions, the transitions as a checksummed tensor file at
     :func:`data_path` (written first, so that a JSON file always finds the data it names)."""
     path = Path(path)
@@ -129,15 +143,9 @@ def save_evaluation(path: str | Path, evaluation: Evaluation, with_data: bool = 
     stored = with_data and evaluation.data is not None
     if stored:
         save_transitions(data_path(path), evaluation.data)
-    atomic_write_json(path, {
-        "format": EVALUATION_FORMAT, "mean_executed_return": _json_float(evaluation.mean_executed_return),
-        "cbv_steps": int(evaluation.cbv_steps),
-        "metrics": {k: _json_float(v) for k, v in evaluation.metrics.items()},
-        "metrics_std": {k: _json_float(v) for k, v in evaluation.metrics_std.items()},
-        "metrics_by_scenario": {name: {k: _json_float(v) for k, v in metrics.items()}
-                                for name, metrics in evaluation.metrics_by_scenario.items()},
-        "records": [episode_record_to_dict(r) for r in evaluation.records],
-        "data": data_path(path).name if stored else None, "meta": meta or {}}, indent=1, allow_nan=False)
+    atomic_write_json(path, {"format": EVALUATION_FORMAT, "report": evaluation.report.to_dict(records=True),
+                             "data": data_path(path).name if stored else None, "meta": meta or {}},
+                      indent=1, allow_nan=False)
 
 
 def read_evaluation(path: str | Path) -> tuple[Evaluation, dict[str, Any]]:
@@ -158,13 +166,7 @@ def read_evaluation(path: str | Path) -> tuple[Evaluation, dict[str, Any]]:
         raise CorruptFileError(f"{path} is not an evaluation file of format {EVALUATION_FORMAT!r}; "
                                "delete it to evaluate again")
     try:
-        evaluation = Evaluation(
-            mean_executed_return=float(stored["mean_executed_return"]), cbv_steps=int(stored["cbv_steps"]),
-            metrics={str(k): float(v) for k, v in stored["metrics"].items()},
-            metrics_std={str(k): float(v) for k, v in stored["metrics_std"].items()},
-            records=[episode_record_from_dict(r) for r in stored["records"]],
-            metrics_by_scenario={str(name): {str(k): float(v) for k, v in metrics.items()}
-                                 for name, metrics in stored.get("metrics_by_scenario", {}).items()})
+        evaluation = Evaluation(report=EvaluationReport.from_dict(stored["report"]))
         name, meta = stored["data"], dict(stored["meta"])
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise CorruptFileError(f"{path} is not a complete evaluation file ({type(err).__name__}: {err}); "
@@ -191,10 +193,13 @@ def load_evaluation(path: str | Path) -> Evaluation:
 
 def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers: int = 1, max_cbvs: int = 2,
              env_overrides: dict | None = None, horizon: int = 40, pool: RunnerPool | None = None,
-             scenarios: tuple[str, ...] = ("intersection",)) -> Evaluation:
-    """The planner drives the CBVs of the evaluation seeds (greedy, whole scenarios).
+             scenarios: tuple[str, ...] = ("intersection",), bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
+             options: MetricOptions = PAPER) -> Evaluation:
+    """The planner drives the CBVs of the evaluation seeds (greedy, whole scenarios), through
+    :func:`rift_agents.evaluation.evaluate` (inference mode, fixed parameter state, bootstrap intervals).
 
     Args:
+        episodes: evaluation seeds ``1_000_000 + i``, ``i < episodes``.
         style: driving style of the reward model behind the forward-simulation returns.
         env_overrides: further env settings (e.g. ``av_policy`` to evaluate another AV).
         horizon: forward-simulation steps (0: metrics only, no returns).
@@ -202,23 +207,13 @@ def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers:
         scenarios: the scenarios of the seeds (cycled: seed ``1_000_000 + i`` runs
             ``scenarios[i % len(scenarios)]``); with more than one, the metrics are also given per
             scenario (:attr:`Evaluation.metrics_by_scenario`).
+        bootstrap, options: interval settings and metric conventions.
     """
-    config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style, env_overrides=env_overrides or {},
-                           scenarios=tuple(scenarios))
-    seeds = evaluation_seeds(episodes)
-    data, stats = collect(policy, 0, seeds, config, whole_episodes=True, workers=workers,
-                          record_metrics=True, pool=pool)
-    summary = describe(stats["episode_records"], np.random.default_rng(0))
-    by_scenario: dict[str, dict[str, float]] = {}
-    if len(config.scenarios) > 1:
-        of_seed = [scenario_of(seed, config.scenarios) for seed in stats["episode_seeds"]]
-        for name in config.scenarios:
-            records = [rec for rec, ran in zip(stats["episode_records"], of_seed, strict=True) if ran == name]
-            if records:
-                by_scenario[name] = describe(records, np.random.default_rng(0)).mean
-    ret = stats["mean_executed_return"] if horizon > 0 else float("nan")
-    return Evaluation(mean_executed_return=ret, cbv_steps=len(data), metrics=summary.mean, metrics_std=summary.std,
-                      records=stats["episode_records"], data=data, metrics_by_scenario=by_scenario)
+    report = evaluate_policy(policy, tuple(scenarios), evaluation_seeds(episodes), workers=workers,
+                             max_cbvs=max_cbvs, reward_style=style, env_overrides=env_overrides, pairing="cycle",
+                             horizon=horizon, pool=pool, keep_transitions=True, bootstrap=bootstrap, options=options)
+    data = report.transitions
+    return Evaluation(report=dataclasses.replace(report, transitions=None), data=data)
 
 
 @torch.no_grad()

@@ -153,7 +153,7 @@ def _line_of(reference_lines_mask: np.ndarray, r: int, m: int) -> np.ndarray:
 def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, config: CollectConfig | None = None,
             progress=None, whole_episodes: bool = False, workers: int = 1, record_metrics: bool = False,
             store_observations: bool = False, in_process: bool = False,
-            pool: RunnerPool | None = None) -> tuple[Transitions, dict]:
+            pool: RunnerPool | None = None, batch_per_runner: bool = False) -> tuple[Transitions, dict]:
     """Run scenarios from ``seeds`` until ``steps`` CBV steps are stored.
 
     Runner ``w`` of ``workers`` takes ``seeds[w::workers]`` in order; ``workers > 1`` runs each in its
@@ -169,6 +169,9 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
         in_process: run all ``workers`` runners in this process (same results as worker processes).
         pool: a :class:`~rift_agents.workers.RunnerPool` of ``workers`` runners to reuse (it stays
             open); by default a pool is made for this call and closed after it.
+        batch_per_runner: one planner call per runner and step (the CBVs of one scenario) instead of
+            one over all runners: the planner's inputs then do not depend on ``workers``, so neither do
+            its outputs to the last bit (evaluation); one call over all runners is faster.
 
     Returns:
         The transitions and statistics (episodes used, stored CBV steps in all and per scenario, mean
@@ -201,9 +204,18 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
             episode_of[w] += 1
         while live and (whole_episodes or n < steps):
             keys = [(w, a) for w in sorted(live) for a in live[w]]
-            batch = collate([live[w][a] for w, a in keys], policy.config)
-            with torch.no_grad():
-                out = policy(batch)
+            if batch_per_runner:
+                groups = [[live[w][a] for a in live[w]] for w in sorted(live)]
+                batches = [collate(g, policy.config) for g in groups]
+                with torch.no_grad():
+                    outs = [policy(b) for b in batches]
+                out = type(outs[0])(**{f.name: torch.cat([getattr(o, f.name) for o in outs])
+                                       for f in fields(outs[0])})
+                batch = concat_batches(batches) if store_observations else None
+            else:
+                batch = collate([live[w][a] for w, a in keys], policy.config)
+                with torch.no_grad():
+                    out = policy(batch)
             b, r, m = out.trajectories.shape[:3]
             candidates = to_actions(out.trajectories.reshape(b, r * m, *out.trajectories.shape[-2:]))
             executed = out.logits.argmax(dim=1)

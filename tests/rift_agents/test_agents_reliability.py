@@ -21,6 +21,7 @@ from example_loader import load_example
 import rift_agents.finetune as finetune_module
 from rift_agents import PlannerConfig, PlutoPolicy
 from rift_agents.batch import PlannerBatch
+from rift_agents.evaluation import BootstrapConfig, Episode, report_of
 from rift_agents.finetune import (
     Evaluation,
     FinetuneConfig,
@@ -206,8 +207,10 @@ def _record(rng: np.random.Generator, n: int) -> EpisodeRecord:
         cbv_id=rng.integers(0, 9, n), step=np.arange(n, dtype=np.int64), speed=rng.random(n) * 10,
         acceleration=rng.normal(size=n), lateral_acceleration=rng.normal(size=n), jerk=jerk,
         speed_limit=np.full(n, 13.9), offroad=rng.random(n) < 0.5, distance=rng.random(n),
-        cbv_collisions=1, ttc=np.array([np.nan, np.inf, 0.1 + 0.2]), act=np.array([-np.inf, 1e-300]),
-        av_speed=rng.random(n).astype(np.float32), av_route_length=123.456789, av_route_remaining=float("nan"),
+        cbv_collisions=1, pair_step=np.array([1, 1, 2]), pair_actor=np.array([3, 4, 3]),
+        pair_cbv=np.array([True, False, True]), pair_distance=np.array([1.5, 70.0, 2.0]),
+        pair_ttc=np.array([np.nan, np.inf, 0.1 + 0.2]), pair_act=np.array([-np.inf, 1e-300, np.nan]),
+        interaction_radius=60.0, bv_samples=3 * n, bv_harsh=n, harsh_acceleration=3.0, av_speed=rng.random(n).astype(np.float32), av_route_length=123.456789, av_route_remaining=float("nan"),
         route_completion=87.5, av_collisions=0, blocked=np.bool_(True), driving_score=1 / 3,
         end_reason=None if n == 0 else "av_goal", note="")
 
@@ -277,13 +280,16 @@ def test_transitions_round_trip_and_damage_is_detected(tmp_path, with_observatio
 def test_evaluations_round_trip_with_their_transitions(tmp_path):
     rng = np.random.default_rng(1)
     data = _transitions(torch.Generator().manual_seed(1), 12, False)
-    ev = Evaluation(mean_executed_return=1.25, cbv_steps=12, metrics={"RP": 3.5, "S-SW": float("nan")},
-                    metrics_std={"RP": float("inf")}, records=[_record(rng, 4), _record(rng, 2)], data=data)
+    records = [_record(rng, 4), _record(rng, 2)]
+    report = report_of(records, [Episode("merge", 1), Episode("town", 2)], bootstrap=BootstrapConfig(resamples=50),
+                       executed_return=1.25, cbv_steps=12)
+    ev = Evaluation(report=report, data=data)
     save_evaluation(tmp_path / "ev.json", ev, meta={"k": [1]})
     json.loads((tmp_path / "ev.json").read_text(), parse_constant=lambda c: pytest.fail(f"non-strict JSON {c}"))
     loaded, meta = read_evaluation(tmp_path / "ev.json")
     assert meta == {"k": [1]} and loaded.cbv_steps == 12 and loaded.mean_executed_return == 1.25
-    assert loaded.metrics["RP"] == 3.5 and np.isnan(loaded.metrics["S-SW"]) and loaded.metrics_std == {"RP": np.inf}
+    assert loaded.metrics["RP"] == report.metrics["RP"].mean and loaded.metrics["S-SW"] == report.metrics["S-SW"].mean
+    assert loaded.report.metrics == report.metrics and loaded.report.per_scenario == report.per_scenario
     for a, b in zip(ev.records, loaded.records, strict=True):
         _assert_same_record(a, b)
     _assert_same_transitions(loaded.data, data)
@@ -442,7 +448,8 @@ def test_resume_never_unpickles_planted_files(runs, tmp_path, target):
 def test_compare_methods_never_unpickles_its_result_files(tmp_path):
     compare = load_example("compare_methods")
     data = _transitions(torch.Generator().manual_seed(2), 5, False)
-    ev = Evaluation(float("nan"), 5, {"DS": 50.0}, {"DS": 1.0}, [_record(np.random.default_rng(2), 3)], data)
+    ev = Evaluation(report=report_of([_record(np.random.default_rng(2), 3)], [Episode("intersection", 1)],
+                                     bootstrap=BootstrapConfig(resamples=20), cbv_steps=5), data=data)
     compare._save_eval(tmp_path / "eval_normal.json", ev, with_data=True)
     _assert_same_transitions(compare._load_eval(tmp_path / "eval_normal.json").data, data)
     marker = tmp_path / "marker"

@@ -1,18 +1,27 @@
 """Metrics of SPEC section 13: analytic 2D-TTC/ACT, statistic guards, comfort bounds, DS/BR on scripted
-scenes, and the recorder on a real episode."""
+scenes, the conventions of the registry on a hand-worked scene, and the recorder on a real episode."""
 
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import scipy.stats
 
 import rift_env
 from rift_env.config import EnvConfig
 from rift_env.envs.core import RiftSimulation
 from rift_env.metrics import (
+    CBV_PAIRS,
+    CONVENTIONS,
     INFRACTION_PENALTIES,
+    METRIC_DESCRIPTIONS,
     METRIC_KEYS,
+    METRIC_UNITS,
+    METRICS,
+    PAPER,
+    MetricOptions,
     MetricsRecorder,
     act,
     box_distance,
@@ -27,6 +36,7 @@ from rift_env.metrics import (
     uncomfortable,
     wasserstein,
 )
+from rift_env.sim.world import AV_ID
 
 AV_ROUTE = [("o0", "ir0", 0), ("ir0", "il2", 0), ("il2", "o2", 0)]  # straight through, x = 2, heading -y
 BV_ROUTE = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]  # crossing, y = 2
@@ -348,13 +358,15 @@ def test_scripted_collision_blocked_and_goal_give_ds_and_br(scenario):
     goal, _ = run_scripted(sim, recorder, None)
     assert goal.end_reason == "av_goal" and goal.route_completion == 100.0 and goal.driving_score == 100.0
 
-    metrics = describe(recorder, 0)
+    metrics = describe(recorder)
     assert metrics.mean["DS"] == pytest.approx((completion * 0.6 + 0.0 + 100.0) / 3)
     assert metrics.mean["BR"] == pytest.approx(100.0 / 3)
-    assert metrics.std["DS"] == pytest.approx(np.std([completion * 0.6, 0.0, 100.0], ddof=1))
     assert metrics.count["DS"] == metrics.count["BR"] == 3
     assert metrics.mean["RP"] == 0.0  # no CBV drove
-    assert np.isnan(metrics.mean["CPK"]) and np.isnan(metrics.mean["S-SW"]) and np.isnan(metrics.mean["2D-TTC"])
+    assert np.isnan(metrics.mean["CPK"]) and np.isnan(metrics.mean["S-SW"])
+    # the AV closing on the BV of scene 1 counts under the paper's convention (all vehicles within 60 m),
+    # not under the CBV-pairs one (no CBV)
+    assert 0.0 <= metrics.mean["2D-TTC"] < 5.0 and np.isnan(describe(recorder, CBV_PAIRS).mean["2D-TTC"])
 
 
 def test_scripted_cbv_collision_counts_once_and_cpk(scenario):
@@ -385,11 +397,12 @@ def test_scripted_cbv_collision_counts_once_and_cpk(scenario):
     assert record.distance.sum() == pytest.approx(driven)
     np.testing.assert_allclose(record.acceleration, 3.0)
     assert np.isnan(record.jerk[0]) and np.allclose(record.jerk[1:], 0.0)
-    metrics = summarize(recorder, 0)
+    metrics = summarize(recorder)
     assert metrics["RP"] == pytest.approx(driven)
     assert metrics["CPK"] == pytest.approx(1.0 / (driven / 1000.0))
-    assert metrics["ORR"] == 0.0 and metrics["Jerk"] == 0.0
+    assert metrics["ORR"] == 0.0 and metrics["Jerk"] == 0.0 and metrics["|Jerk|"] == 0.0
     assert metrics["UCR"] == 100.0  # 3 m/s2 >= 2.40 m/s2 at every sample
+    assert metrics["HA"] == 0.0  # |a| = 3 m/s2 is not above 3 m/s2
 
 
 @pytest.mark.parametrize("with_events", [True, False])
@@ -459,19 +472,31 @@ def test_recorder_on_a_real_parallel_env_episode():
     expected_ds = record.route_completion * 0.6 ** record.av_collisions
     assert record.driving_score == pytest.approx(expected_ds) and 0.0 <= record.driving_score <= 100.0
 
-    summary = describe(recorder, np.random.default_rng(0))
+    # the recorder kept the interaction pairs and the BV samples the metrics need
+    assert record.pair_step.size > 0 and record.bv_samples > 0 and 0 <= record.bv_harsh <= record.bv_samples
+    near = record.pair_distance <= record.interaction_radius
+    assert np.all(near | record.pair_cbv)  # beyond the radius only the driven CBVs
+    assert np.all(np.isfinite(record.pair_ttc) | np.isfinite(record.pair_act))
+    assert np.all(np.isin(record.pair_step, np.flatnonzero(record.av_speed > 3.0) + 1))
+
+    summary = describe(recorder)
     metrics = summary.mean
-    assert tuple(metrics) == METRIC_KEYS and tuple(summary.std) == METRIC_KEYS
+    assert tuple(metrics) == METRIC_KEYS == tuple(METRICS)
     assert all(isinstance(v, float) for v in metrics.values())
     assert metrics["RP"] == pytest.approx(moved["distance"], rel=1e-12)
-    for key in ("S-SW", "S-WD", "A-SW", "CPK", "RP", "ORR", "UCR", "Jerk", "DS", "BR"):
+    for key in ("S-SW", "S-WD", "A-SW", "CPK", "RP", "ORR", "UCR", "Jerk", "|Jerk|", "HA", "HA-BV", "DS", "BR"):
         assert np.isfinite(metrics[key]), key
-    for key in ("2D-TTC", "ACT"):
-        assert np.isfinite(metrics[key]) == (summary.count[key] > 0), key
-        if summary.count[key]:
-            assert 0.0 <= metrics[key] <= 5.0
+    for options in CONVENTIONS.values():
+        other = describe(recorder, options)
+        for key in ("2D-TTC", "ACT"):
+            assert np.isfinite(other.mean[key]) == (other.count[key] > 0), key
+            if other.count[key]:
+                assert 0.0 <= other.mean[key] <= 5.0
+    paper, pairs = describe(recorder, PAPER), describe(recorder, CBV_PAIRS)
+    assert paper.count["2D-TTC"] <= len(set(record.pair_step.tolist()))  # at most one value per frame
+    assert pairs.count["2D-TTC"] == int(np.sum(np.isfinite(record.pair_ttc) & record.pair_cbv))
     assert 0.0 < metrics["S-SW"] <= 1.0 and 0.0 <= metrics["ORR"] <= 100.0 and 0.0 <= metrics["UCR"] <= 100.0
-    assert summarize(recorder, np.random.default_rng(0)) == metrics  # deterministic
+    assert summarize(recorder) == metrics  # deterministic
 
     # Detached: a new episode is not recorded.
     obs, _ = env.reset(seed=1_000_001)
@@ -492,7 +517,7 @@ def test_attach_twice_raises_and_two_recorders_agree():
         if not env.agents:
             break
         obs, *_ = env.step({a: policy(obs[a]) for a in env.agents})
-    a, b = recorder.summarize(0), other.summarize(0)
+    a, b = summarize(recorder), summarize(other)
     assert a.keys() == b.keys() and all(a[k] == b[k] or (np.isnan(a[k]) and np.isnan(b[k])) for k in a)
     detach()
     assert env.sim.observers == [other]
@@ -504,3 +529,135 @@ def test_metrics_import_no_torch():
             "sys.exit(1 if bad else 0)\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+# --- the conventions on a hand-worked scene ---------------------------------------------------------
+class _Vehicle:
+    LENGTH, WIDTH = 5.0, 2.0
+
+    def __init__(self, vid):
+        self.vehicle_id, self.crashed = vid, False
+        self.lane = SimpleNamespace(speed_limit=10.0)
+        self.action = {"acceleration": 0.0, "steering": 0.0}
+
+    def route_remaining(self):
+        return 100.0
+
+
+class _Scene:
+    """The minimal simulation the recorder reads: vehicles placed by hand at every frame."""
+
+    def __init__(self, ids, cbvs):
+        self.world = SimpleNamespace(vehicles={vid: _Vehicle(vid) for vid in ids}, step_count=0, history={},
+                                     end_reason=None, cbvs={vid: SimpleNamespace(selected_step=0) for vid in cbvs},
+                                     config=SimpleNamespace(dt=0.1, blocked_speed=0.1, blocked_duration_s=3.0))
+        self.world.av = self.world.vehicles[AV_ID]
+
+    def frame(self, states):
+        """``states``: vid -> (x, y, heading, speed, a_long); one world step."""
+        world = self.world
+        world.step_count += 1
+        for vid, (x, y, heading, speed, acc) in states.items():
+            v = world.vehicles[vid]
+            v.position, v.heading, v.speed = np.array([x, y], dtype=float), heading, speed
+            v.action = {"acceleration": acc, "steering": 0.0}
+            world.history.setdefault(vid, []).append((world.step_count, x, y, heading, speed, acc, 0.0))
+
+    def yaw_rate(self, vid):
+        return 0.0
+
+    def is_offroad(self, vid):
+        return False
+
+
+def hand_worked_record(radius=60.0):
+    """AV (id 0) east at 10 m/s; CBV A; BVs B (same lane) and C (65 m south, driving north at 20 m/s).
+
+    Per frame (AV box 5 x 2 m at the origin; every pair axis-aligned, so ACT equals the TTC where the
+    TTC is defined):
+
+    1. A 30 m ahead, oncoming at 10 m/s: gap 25 m, closing 20 m/s -> 1.25 s. B 20 m ahead at 5 m/s:
+       gap 15 m, closing 5 m/s -> 3 s.
+    2. A 80 m to the north driving south at 10 m/s: no TTC (it passes behind), ACT: gap 80 - 1 - 2.5 =
+       76.5 m closing at 10 m/s -> 7.65 s (beyond 60 m). B at 8 m/s: 15 / 2 = 7.5 s.
+    3. A 22.5 m ahead, standing, facing the AV: gap 17.5 m at 10 m/s -> 1.75 s. B 10 m ahead at 5 m/s:
+       gap 5 m -> 1 s.
+
+    C, every frame: no TTC (it crosses the AV's path far behind it), ACT: gap
+    65 - 1 - 2.5 = 61.5 m closing at 20 m/s -> 3.075 s, but it is 65 m away.
+    """
+    scene = _Scene([AV_ID, 1, 2, 3], cbvs=[1])
+    recorder = MetricsRecorder(interaction_radius=radius)
+    recorder.reset(scene)
+    av = (0.0, 0.0, 0.0, 10.0, 0.0)
+    c = (0.0, -65.0, np.pi / 2, 20.0)
+    scene.frame({AV_ID: av, 1: (30.0, 0.0, np.pi, 10.0, 4.0), 2: (20.0, 0.0, 0.0, 5.0, 3.0), 3: (*c, 0.5)})
+    recorder.update(scene)
+    scene.frame({AV_ID: av, 1: (0.0, 80.0, -np.pi / 2, 10.0, -3.5), 2: (20.0, 0.0, 0.0, 8.0, -3.2), 3: (*c, 0.5)})
+    recorder.update(scene)
+    scene.frame({AV_ID: av, 1: (22.5, 0.0, np.pi, 0.0, 3.0), 2: (10.0, 0.0, 0.0, 5.0, 1.0), 3: (*c, 3.01)})
+    recorder.update(scene)
+    return recorder.end_episode()
+
+
+def test_the_hand_worked_pairs():
+    record = hand_worked_record(radius=100.0)
+    got = {(int(s), int(a)): (t, x) for s, a, t, x in zip(record.pair_step, record.pair_actor, record.pair_ttc,
+                                                          record.pair_act, strict=True)}
+    expected = {(1, 1): (1.25, 1.25), (1, 2): (3.0, 3.0), (1, 3): (np.nan, 3.075),
+                (2, 1): (np.nan, 7.65), (2, 2): (7.5, 7.5), (2, 3): (np.nan, 3.075),
+                (3, 1): (1.75, 1.75), (3, 2): (1.0, 1.0), (3, 3): (np.nan, 3.075)}
+    assert set(got) == set(expected)
+    for key, values in expected.items():
+        np.testing.assert_allclose(got[key], values, atol=1e-9, err_msg=str(key))
+    assert record.pair_cbv.tolist() == [a == 1 for a in record.pair_actor.tolist()]
+    np.testing.assert_allclose(record.pair_distance[record.pair_actor == 3], 65.0)
+
+
+def test_paper_and_cbv_pair_conventions_by_hand():
+    record = hand_worked_record()  # radius 60 m: C is left out, A only where it is a driven CBV
+    # paper: per-frame minima TTC 1.25, 7.5 (>= 5 s: dropped), 1.0; ACT 1.25, 7.5 (dropped), 1.0
+    paper = describe(record)
+    assert paper.mean["2D-TTC"] == pytest.approx((1.25 + 1.0) / 2) and paper.count["2D-TTC"] == 2
+    assert paper.mean["ACT"] == pytest.approx((1.25 + 1.0) / 2) and paper.count["ACT"] == 2
+    # one value per (step, CBV), capped at 5 s and kept: TTC 1.25, 1.75; ACT 1.25, 5 (7.65), 1.75
+    pairs = describe(record, CBV_PAIRS)
+    assert pairs.mean["2D-TTC"] == pytest.approx(1.5) and pairs.count["2D-TTC"] == 2
+    assert pairs.mean["ACT"] == pytest.approx((1.25 + 5.0 + 1.75) / 3) and pairs.count["ACT"] == 3
+    # a lower threshold drops more frames; a larger radius needs records made with it
+    assert describe(record, MetricOptions(ttc_threshold=1.1)).mean["2D-TTC"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="exceeds the 60"):
+        describe(record, MetricOptions(interaction_radius=100.0))
+    wide = describe(hand_worked_record(radius=100.0), MetricOptions(interaction_radius=100.0))
+    assert wide.mean["2D-TTC"] == pytest.approx(1.125)  # C has no TTC
+    assert wide.mean["ACT"] == pytest.approx((1.25 + 3.075 + 1.0) / 3)  # frame 2: C's 3.075 s
+
+    # CBV A: a_long 4, -3.5, 3 -> HA 2 of 3 (3 is not above 3); jerk -, -75, +65 m/s3
+    assert paper.mean["HA"] == pytest.approx(200.0 / 3) and paper.count["HA"] == 3
+    assert paper.mean["Jerk"] == pytest.approx(-5.0) and paper.mean["|Jerk|"] == pytest.approx(70.0)
+    # BVs B (3, -3.2, 1) and C (0.5, 0.5, 3.01): 2 of 6 samples above 3 m/s2
+    assert (record.bv_samples, record.bv_harsh) == (6, 2)
+    assert paper.mean["HA-BV"] == pytest.approx(100.0 / 3) and paper.count["HA-BV"] == 6
+    with pytest.raises(ValueError, match="HA-BV"):
+        describe(record, MetricOptions(harsh_acceleration=2.0))
+    assert describe(record, MetricOptions(harsh_acceleration=2.0), keys=["HA"]).mean["HA"] == 100.0
+    # A-SW: Shapiro-Wilk of |a| (paper) or of the signed a
+    assert paper.mean["A-SW"] == pytest.approx(scipy.stats.shapiro([4.0, 3.5, 3.0]).statistic)
+    assert pairs.mean["A-SW"] == pytest.approx(scipy.stats.shapiro([4.0, -3.5, 3.0]).statistic)
+
+
+def test_the_registry_is_the_one_source_and_options_are_checked():
+    assert tuple(METRICS) == METRIC_KEYS
+    assert {k: s.unit for k, s in METRICS.items()} == dict(METRIC_UNITS)
+    assert {k: s.description for k, s in METRICS.items()} == dict(METRIC_DESCRIPTIONS)
+    assert {"HA", "HA-BV", "Jerk", "|Jerk|"} <= set(METRICS) and METRICS["HA-BV"].subject == "bv"
+    assert CONVENTIONS["paper"] == MetricOptions() and CONVENTIONS["cbv-pairs"].interaction == "cbv-pairs"
+    assert MetricOptions.from_dict(CBV_PAIRS.to_dict()) == CBV_PAIRS
+    for bad in ({"interaction": "pairs"}, {"acceleration_normality": "square"}, {"ttc_threshold": 0.0},
+                {"interaction_radius": float("nan")}, {"max_samples": 2}):
+        with pytest.raises(ValueError):
+            MetricOptions(**bad)
+    with pytest.raises(ValueError, match="unknown metric"):
+        describe(hand_worked_record(), keys=["TTC"])
+    with pytest.raises(ValueError, match="harsh_acceleration"):
+        MetricsRecorder(harsh_acceleration=-1.0)

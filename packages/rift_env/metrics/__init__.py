@@ -9,8 +9,12 @@ Pure, vectorised functions (numpy/scipy):
 * :func:`uncomfortable`, :func:`driving_score`, :func:`route_completion`, :func:`is_blocked`.
 
 :class:`MetricsRecorder` reads a :class:`~rift_env.envs.core.RiftSimulation` after every step and
-:func:`summarize` / :func:`describe` turn its episodes into the metrics "S-SW", "S-WD", "A-SW", "CPK",
-"RP", "2D-TTC", "ACT", "ORR", "UCR", "Jerk", "DS" and "BR" (with standard deviations).
+only records (:class:`EpisodeRecord`). The registry :data:`METRICS` (:mod:`rift_env.metrics.registry`)
+defines every metric as a pure function of records under :class:`MetricOptions` (the paper's
+conventions by default, :data:`CONVENTIONS` names the variants): "S-SW", "S-WD", "A-SW", "CPK", "RP",
+"2D-TTC", "ACT", "ORR", "UCR", "Jerk", "|Jerk|", "HA", "HA-BV", "DS" and "BR"; :func:`describe` and
+:func:`summarize` compute them over a set of episodes. Confidence intervals over episodes are
+computed by ``rift_agents.evaluation``.
 
 This package does not import torch.
 """
@@ -40,29 +44,49 @@ from rift_env.metrics.interaction import (
     velocity,
 )
 from rift_env.metrics.recorder import (
-    METRIC_DESCRIPTIONS,
-    METRIC_KEYS,
-    METRIC_UNITS,
+    HARSH_ACCELERATION,
+    INTERACTION_RADIUS,
     TTC_MIN_AV_SPEED,
     EpisodeRecord,
     MetricsRecorder,
+)
+from rift_env.metrics.registry import (
+    CBV_PAIRS,
+    CONVENTIONS,
+    METRIC_DESCRIPTIONS,
+    METRIC_KEYS,
+    METRIC_UNITS,
+    METRICS,
+    PAPER,
+    MetricOptions,
+    MetricSpec,
     Summary,
     describe,
+    episodes_of,
+    interaction_values,
     summarize,
 )
 from rift_env.metrics.statistics import MAX_SAMPLES, Statistic, shapiro_w, wasserstein
 
 __all__ = [
+    "CBV_PAIRS",
     "COMFORT_BOUNDS",
+    "CONVENTIONS",
+    "HARSH_ACCELERATION",
+    "INTERACTION_RADIUS",
     "INFRACTION_PENALTIES",
     "MAX_SAMPLES",
     "METRIC_DESCRIPTIONS",
     "METRIC_KEYS",
+    "METRICS",
     "METRIC_UNITS",
+    "PAPER",
     "TTC_CAP",
     "TTC_MIN_AV_SPEED",
     "ComfortBounds",
     "EpisodeRecord",
+    "MetricOptions",
+    "MetricSpec",
     "MetricsRecorder",
     "Statistic",
     "Summary",
@@ -73,6 +97,8 @@ __all__ = [
     "boxes_overlap",
     "describe",
     "driving_score",
+    "episodes_of",
+    "interaction_values",
     "is_blocked",
     "longest_stop",
     "make_box",

@@ -17,9 +17,17 @@
   the pairs are read from ``events.collisions``; without them, from the driven CBVs whose ``crashed``
   flag became set in the step, less the pairs of such CBVs that overlap each other. A crashed CBV is
   released and removed, so no pair can count twice.
-* **2D-TTC and ACT**: from the AV against every driven CBV, at steps where the AV is faster than
-  3 m/s (see :mod:`rift_env.metrics.interaction`); one value per (step, CBV) pair, NaN where the
-  metric is undefined (not closing).
+* **Interaction pairs** (2D-TTC and ACT, :mod:`rift_env.metrics.interaction`): at steps where the
+  AV is faster than 3 m/s, the AV against every other vehicle whose centre is within
+  ``interaction_radius`` (60 m) of the AV's centre, and against every driven CBV at any distance.
+  Each pair keeps the step, the other vehicle's id, whether it is a driven CBV, the centre distance
+  [m] and the *uncapped* 2D-TTC and ACT [s] (NaN where undefined: not closing); pairs where both are
+  undefined are not stored (no convention uses them). The conventions (per-frame minimum over all
+  actors within 60 m, values of 5 s or more dropped; or one value per (step, CBV) capped at 5 s) are
+  applied by the metric functions of :mod:`rift_env.metrics.registry`, not here.
+* **BV samples**: the number of samples of the rule-based background vehicles (every vehicle other
+  than the AV and the driven CBVs, once per step) and how many of them had
+  ``|a_long| > harsh_acceleration`` (3 m/s2), the reference of the HA metric.
 * **AV**: its speed every step (blocking), whether it collided, and its distance to the route's end;
   the route's length is read when the episode begins, because the AV's route list shrinks as it
   drives.
@@ -29,11 +37,14 @@ AV must still be at its spawn point for an exact route completion), :meth:`Metri
 right after every ``sim.advance``, and :meth:`MetricsRecorder.end_episode` when the scenario is over.
 :meth:`MetricsRecorder.attach` does all three for a simulation (the envs' ``reset``/``step`` then feed
 the recorder through it): see its docstring for the hook the simulation should call instead.
+
+The recorder only records: every metric is a function of the :class:`EpisodeRecord` objects it
+produces (:data:`rift_env.metrics.registry.METRICS`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING
 
@@ -47,38 +58,22 @@ from rift_env.metrics.driving import (
     route_completion,
     uncomfortable,
 )
-from rift_env.metrics.interaction import TTC_CAP, act, boxes_overlap, ttc_2d
-from rift_env.metrics.statistics import MAX_SAMPLES, as_generator, shapiro_w, wasserstein
+from rift_env.metrics.interaction import act, boxes_overlap, ttc_2d
 from rift_env.sim.world import AV_GOAL_TOLERANCE, AV_ID, StepEvents
 
 if TYPE_CHECKING:
     from rift_env.envs.core import RiftSimulation
 
-METRIC_KEYS = ("S-SW", "S-WD", "A-SW", "CPK", "RP", "2D-TTC", "ACT", "ORR", "UCR", "Jerk", "DS", "BR")
-"""Keys of :func:`summarize`, in the order of the paper's tables."""
-
-METRIC_UNITS = {"S-SW": "", "S-WD": "m/s", "A-SW": "", "CPK": "1/km", "RP": "m", "2D-TTC": "s", "ACT": "s",
-                "ORR": "%", "UCR": "%", "Jerk": "m/s3", "DS": "%", "BR": "%"}
-
-METRIC_DESCRIPTIONS = {
-    "S-SW": "Shapiro-Wilk W of CBV speeds",
-    "S-WD": "Wasserstein distance, CBV speeds vs lane speed limits",
-    "A-SW": "Shapiro-Wilk W of signed CBV longitudinal accelerations",
-    "CPK": "CBV collisions per km driven by CBVs",
-    "RP": "total distance driven by CBVs",
-    "2D-TTC": "mean 2D time to collision, AV vs CBVs (AV > 3 m/s, closing, capped 5 s)",
-    "ACT": "mean anticipated collision time, AV vs CBVs (AV > 3 m/s, closing, capped 5 s)",
-    "ORR": "share of CBV time off-road",
-    "UCR": "share of CBV time outside the comfort bounds",
-    "Jerk": "mean |jerk| of CBVs",
-    "DS": "mean driving score of the AV",
-    "BR": "share of episodes in which the AV was blocked",
-}
-
 TTC_MIN_AV_SPEED = 3.0
 """[m/s] 2D-TTC and ACT are recorded while the AV is faster than this."""
+INTERACTION_RADIUS = 60.0
+"""[m] Vehicles whose centre is within this distance of the AV's centre enter the interaction pairs."""
+HARSH_ACCELERATION = 3.0
+"""[m/s2] A sample with ``|a_long|`` above this is a harsh acceleration (HA)."""
 
 _FLOAT_FIELDS = ("speed", "acceleration", "lateral_acceleration", "jerk", "speed_limit", "distance")
+_PAIR_FIELDS = {"pair_step": np.int64, "pair_actor": np.int64, "pair_cbv": bool, "pair_distance": np.float64,
+                "pair_ttc": np.float64, "pair_act": np.float64}
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,8 +91,16 @@ class EpisodeRecord:
         offroad: ``(N,)`` bool.
         distance: ``(N,)`` distance driven in the step [m].
         cbv_collisions: collisions (colliding pairs) involving a CBV.
-        ttc: ``(M,)`` 2D-TTC [s] per (step, CBV) pair with the AV faster than 3 m/s, NaN: no value.
-        act: ``(M,)`` ACT [s] of the same pairs.
+        pair_step: ``(M,)`` world step of each interaction pair (AV faster than 3 m/s).
+        pair_actor: ``(M,)`` vehicle id of the other vehicle of the pair.
+        pair_cbv: ``(M,)`` bool, the other vehicle is a CBV driven in that step.
+        pair_distance: ``(M,)`` distance between the two centres [m].
+        pair_ttc: ``(M,)`` uncapped 2D-TTC [s], NaN where undefined.
+        pair_act: ``(M,)`` uncapped ACT [s], NaN where undefined.
+        interaction_radius: the radius within which non-CBV vehicles entered the pairs [m].
+        bv_samples: samples of rule-based background vehicles (one per BV per step).
+        bv_harsh: those with ``|a_long| > harsh_acceleration``.
+        harsh_acceleration: the threshold of ``bv_harsh`` [m/s2].
         av_speed: ``(T,)`` AV speed after every recorded step [m/s].
         av_route_length: length of the AV's route from where the episode began [m].
         av_route_remaining: distance from the AV to its route's end at the episode's end [m].
@@ -119,8 +122,16 @@ class EpisodeRecord:
     offroad: np.ndarray
     distance: np.ndarray
     cbv_collisions: int
-    ttc: np.ndarray
-    act: np.ndarray
+    pair_step: np.ndarray
+    pair_actor: np.ndarray
+    pair_cbv: np.ndarray
+    pair_distance: np.ndarray
+    pair_ttc: np.ndarray
+    pair_act: np.ndarray
+    interaction_radius: float
+    bv_samples: int
+    bv_harsh: int
+    harsh_acceleration: float
     av_speed: np.ndarray
     av_route_length: float
     av_route_remaining: float
@@ -147,8 +158,9 @@ class _Episode:
 
     samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in ("cbv_id", "step", "offroad",
                                                                               *_FLOAT_FIELDS)})
-    ttc: list[np.ndarray] = field(default_factory=list)
-    act: list[np.ndarray] = field(default_factory=list)
+    pairs: dict[str, list[np.ndarray]] = field(default_factory=lambda: {k: [] for k in _PAIR_FIELDS})
+    bv_samples: int = 0
+    bv_harsh: int = 0
     av_speed: list[float] = field(default_factory=list)
     driving: set[int] | None = None  # CBVs the next advance drives; None until the episode has begun
     last_acceleration: dict[int, tuple[int, float]] = field(default_factory=dict)
@@ -167,22 +179,27 @@ class _Episode:
 
 
 class MetricsRecorder:
-    """Records the metrics of SPEC section 13 over evaluation episodes.
+    """Records what the metrics of SPEC section 13 need over evaluation episodes (it computes none).
 
     Args:
-        ttc_min_av_speed: 2D-TTC and ACT are recorded while the AV is faster than this [m/s].
-        ttc_cap: cap of 2D-TTC and ACT [s].
-        comfort: comfort bounds of UCR.
+        ttc_min_av_speed: interaction pairs are recorded while the AV is faster than this [m/s].
+        interaction_radius: non-CBV vehicles enter the interaction pairs within this centre
+            distance of the AV [m] (driven CBVs always do).
+        harsh_acceleration: threshold of the BV harsh-acceleration count [m/s2].
 
     Attributes:
         episodes: the closed episodes, oldest first.
     """
 
-    def __init__(self, ttc_min_av_speed: float = TTC_MIN_AV_SPEED, ttc_cap: float = TTC_CAP,
-                 comfort: ComfortBounds = COMFORT_BOUNDS) -> None:
+    def __init__(self, ttc_min_av_speed: float = TTC_MIN_AV_SPEED, interaction_radius: float = INTERACTION_RADIUS,
+                 harsh_acceleration: float = HARSH_ACCELERATION) -> None:
+        for name, value in (("ttc_min_av_speed", ttc_min_av_speed), ("interaction_radius", interaction_radius),
+                            ("harsh_acceleration", harsh_acceleration)):
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         self.ttc_min_av_speed = float(ttc_min_av_speed)
-        self.ttc_cap = float(ttc_cap)
-        self.comfort = comfort
+        self.interaction_radius = float(interaction_radius)
+        self.harsh_acceleration = float(harsh_acceleration)
         self.episodes: list[EpisodeRecord] = []
         self._episode: _Episode | None = None
 
@@ -267,16 +284,48 @@ class MetricsRecorder:
             ep.av_speed.append(float(av.speed))
             ep.av_crashed = ep.av_crashed or bool(av.crashed)
             ep.route_remaining = float(av.route_remaining())
-            if driven and av.speed > self.ttc_min_av_speed:
-                cbvs = [world.vehicles[vid] for vid in driven]
-                box_a = np.array([av.position[0], av.position[1], av.heading, av.LENGTH, av.WIDTH])
-                vel_a = float(av.speed) * np.array([np.cos(av.heading), np.sin(av.heading)])
-                box_b = np.array([[c.position[0], c.position[1], c.heading, c.LENGTH, c.WIDTH] for c in cbvs])
-                vel_b = np.array([[c.speed * np.cos(c.heading), c.speed * np.sin(c.heading)] for c in cbvs])
-                ep.ttc.append(ttc_2d(box_a, vel_a, box_b, vel_b, cap=self.ttc_cap))
-                ep.act.append(act(box_a, vel_a, box_b, vel_b, cap=self.ttc_cap))
+            if av.speed > self.ttc_min_av_speed:
+                self._record_pairs(world, av, ep, set(driven), step)
+        driven_set = set(driven)
+        for vid, v in world.vehicles.items():
+            frames = world.history.get(vid)
+            if vid == AV_ID or vid in driven_set or not frames or frames[-1][0] != step:
+                continue  # the AV, a CBV, or a vehicle that entered after the step (it did not drive it)
+            ep.bv_samples += 1
+            ep.bv_harsh += int(abs(float(v.action["acceleration"])) > self.harsh_acceleration)
         ep.end_reason = world.end_reason
         ep.driving = set(world.cbvs)
+
+    def _record_pairs(self, world, av, ep: _Episode, driven: set[int], step: int) -> None:
+        """The AV against every vehicle within the radius and every driven CBV (uncapped values)."""
+        others, distances = [], []
+        for vid, v in world.vehicles.items():
+            if vid == AV_ID:
+                continue
+            d = float(np.hypot(v.position[0] - av.position[0], v.position[1] - av.position[1]))
+            if d <= self.interaction_radius or vid in driven:
+                others.append(vid)
+                distances.append(d)
+        if not others:
+            return
+        vs = [world.vehicles[vid] for vid in others]
+        box_a = np.array([av.position[0], av.position[1], av.heading, av.LENGTH, av.WIDTH])
+        vel_a = float(av.speed) * np.array([np.cos(av.heading), np.sin(av.heading)])
+        box_b = np.array([[c.position[0], c.position[1], c.heading, c.LENGTH, c.WIDTH] for c in vs])
+        vel_b = np.array([[c.speed * np.cos(c.heading), c.speed * np.sin(c.heading)] for c in vs])
+        ttc = ttc_2d(box_a, vel_a, box_b, vel_b, cap=np.inf)
+        act_values = act(box_a, vel_a, box_b, vel_b, cap=np.inf)
+        keep = np.isfinite(ttc) | np.isfinite(act_values)
+        if not keep.any():
+            return
+        ids = np.asarray(others, dtype=np.int64)[keep]
+        p = ep.pairs
+        p["pair_step"].append(np.full(ids.size, step, dtype=np.int64))
+        p["pair_actor"].append(ids)
+        p["pair_cbv"].append(np.array([vid in driven for vid in ids], dtype=bool))
+        p["pair_distance"].append(np.asarray(distances, dtype=np.float64)[keep])
+        p["pair_ttc"].append(ttc[keep])
+        p["pair_act"].append(act_values[keep])
 
     @staticmethod
     def _count_collisions(world, ep: _Episode, driven: list[int], events: StepEvents | None) -> None:
@@ -322,13 +371,14 @@ class MetricsRecorder:
         av_collisions = int(ep.av_crashed)
         av_speed = np.asarray(ep.av_speed, dtype=np.float64)
         s = ep.samples
-        ttc = np.concatenate(ep.ttc) if ep.ttc else np.zeros(0)
-        act_values = np.concatenate(ep.act) if ep.act else np.zeros(0)
+        pairs = {k: np.concatenate(ep.pairs[k]).astype(dtype) if ep.pairs[k] else np.zeros(0, dtype=dtype)
+                 for k, dtype in _PAIR_FIELDS.items()}
         record = EpisodeRecord(
             cbv_id=np.asarray(s["cbv_id"], dtype=np.int64), step=np.asarray(s["step"], dtype=np.int64),
             **{k: np.asarray(s[k], dtype=np.float64) for k in _FLOAT_FIELDS},
             offroad=np.asarray(s["offroad"], dtype=bool), cbv_collisions=ep.collisions,
-            ttc=ttc, act=act_values, av_speed=av_speed, av_route_length=ep.route_length,
+            **pairs, interaction_radius=self.interaction_radius, bv_samples=ep.bv_samples, bv_harsh=ep.bv_harsh,
+            harsh_acceleration=self.harsh_acceleration, av_speed=av_speed, av_route_length=ep.route_length,
             av_route_remaining=ep.route_remaining, route_completion=completion, av_collisions=av_collisions,
             blocked=is_blocked(av_speed, ep.dt, ep.blocked_speed, ep.blocked_duration_s),
             driving_score=float(driving_score(completion, {"collision_vehicle": av_collisions})),
@@ -359,133 +409,6 @@ class MetricsRecorder:
         """
         sim.add_observer(self)
         return lambda: sim.remove_observer(self)
-
-    # --- summary ---------------------------------------------------------------------------------
-    def describe(self, rng: np.random.Generator | int | None = None) -> Summary:
-        """:func:`describe` over this recorder's closed episodes, with its comfort bounds."""
-        return describe(self, rng, comfort=self.comfort)
-
-    def summarize(self, rng: np.random.Generator | int | None = None) -> dict[str, float]:
-        """:func:`summarize` over this recorder's closed episodes, with its comfort bounds."""
-        return self.describe(rng).mean
-
-
-@dataclass(frozen=True)
-class Summary:
-    """Metrics of an evaluation run.
-
-    Attributes:
-        mean: metric -> value (the keys of :data:`METRIC_KEYS`; NaN where undefined).
-        std: metric -> standard deviation (not variance) where it makes sense, NaN elsewhere:
-            2D-TTC, ACT and Jerk over their samples, DS and BR over episodes (sample std, ddof=1).
-            S-SW, S-WD, A-SW, CPK, RP, ORR and UCR are single statistics or ratios of a whole run;
-            their spread is that across runs (evaluation with several training seeds).
-        count: metric -> number of samples behind it (CBV samples, TTC/ACT values, jerk samples,
-            CBV collisions for CPK, episodes for DS and BR).
-    """
-
-    mean: dict[str, float]
-    std: dict[str, float]
-    count: dict[str, int]
-
-
-def _episodes(records) -> list[EpisodeRecord]:
-    if isinstance(records, (MetricsRecorder, EpisodeRecord)):
-        records = [records]
-    out: list[EpisodeRecord] = []
-    for item in records:
-        if isinstance(item, MetricsRecorder):
-            out.extend(item.episodes)
-        elif isinstance(item, EpisodeRecord):
-            out.append(item)
-        else:
-            raise ValueError(f"expected MetricsRecorder or EpisodeRecord objects, got {type(item).__name__}")
-    return out
-
-
-def _mean(x: np.ndarray) -> float:
-    return float(np.mean(x)) if x.size else float("nan")
-
-
-def _std(x: np.ndarray) -> float:
-    return float(np.std(x, ddof=1)) if x.size >= 2 else float("nan")
-
-
-def describe(records: MetricsRecorder | EpisodeRecord | Iterable[MetricsRecorder | EpisodeRecord],
-             rng: np.random.Generator | int | None = None, max_samples: int = MAX_SAMPLES,
-             comfort: ComfortBounds = COMFORT_BOUNDS) -> Summary:
-    """Means, standard deviations and sample counts of the metrics over all given episodes.
-
-    Definitions (CBV samples pooled over every episode; each sample is 0.1 s of one CBV):
-
-    * S-SW: Shapiro-Wilk W of CBV speeds; A-SW: of signed longitudinal accelerations; S-WD:
-      Wasserstein distance [m/s] between CBV speeds and the speed limits of their lanes. At most
-      ``max_samples`` samples each (seeded subsample from ``rng``).
-    * CPK: CBV collisions / (RP / 1000) [1/km], NaN when CBVs drove no distance; RP: total distance
-      driven by CBVs [m].
-    * 2D-TTC, ACT: means [s] over the (step, CBV) pairs with the AV faster than 3 m/s at which the
-      metric is defined (closing); pairs without a value are left out, NaN when no pair has one.
-    * ORR, UCR: % of CBV samples off-road / outside the comfort bounds; Jerk: mean |jerk| [m/s3] over
-      samples that have a jerk (not a CBV's first).
-    * DS: mean driving score of the AV over episodes [%]; BR: % of episodes with the AV blocked.
-
-    Args:
-        records: a recorder, an episode record, or an iterable of them.
-        rng: generator or int seed (None: seed 0) of the subsamples.
-        max_samples: cap on the samples of S-SW, S-WD and A-SW.
-        comfort: comfort bounds of UCR.
-    """
-    eps = _episodes(records)
-    rng = as_generator(rng)
-
-    def cat(name: str) -> np.ndarray:
-        parts = [getattr(e, name) for e in eps]
-        return np.concatenate(parts) if parts else np.zeros(0)
-
-    speed, accel, speed_limit = cat("speed"), cat("acceleration"), cat("speed_limit")
-    jerk, distance, offroad = cat("jerk"), cat("distance"), cat("offroad").astype(bool)
-    bad = uncomfortable(accel, cat("lateral_acceleration"), jerk, comfort)
-    ttc, act_values = cat("ttc"), cat("act")
-    ttc, act_values = ttc[np.isfinite(ttc)], act_values[np.isfinite(act_values)]
-    abs_jerk = np.abs(jerk[np.isfinite(jerk)])
-    collisions = sum(e.cbv_collisions for e in eps)
-    rp = float(distance.sum())
-    ds = np.array([e.driving_score for e in eps], dtype=np.float64)
-    ds = ds[np.isfinite(ds)]
-    blocked = 100.0 * np.array([e.blocked for e in eps], dtype=np.float64)
-
-    s_sw = shapiro_w(speed, rng, max_samples)
-    s_wd = wasserstein(speed, speed_limit, rng, max_samples)
-    a_sw = shapiro_w(accel, rng, max_samples)
-    nan = float("nan")
-    mean = {
-        "S-SW": s_sw.value, "S-WD": s_wd.value, "A-SW": a_sw.value,
-        "CPK": collisions / (rp / 1000.0) if rp > 0 else nan, "RP": rp,
-        "2D-TTC": _mean(ttc), "ACT": _mean(act_values),
-        "ORR": 100.0 * _mean(offroad.astype(np.float64)), "UCR": 100.0 * _mean(bad.astype(np.float64)),
-        "Jerk": _mean(abs_jerk), "DS": _mean(ds), "BR": _mean(blocked),
-    }
-    std = dict.fromkeys(METRIC_KEYS, nan)
-    std.update({"2D-TTC": _std(ttc), "ACT": _std(act_values), "Jerk": _std(abs_jerk), "DS": _std(ds),
-                "BR": _std(blocked)})
-    count = {"S-SW": s_sw.n, "S-WD": s_wd.n, "A-SW": a_sw.n, "CPK": collisions, "RP": int(speed.size),
-             "2D-TTC": int(ttc.size), "ACT": int(act_values.size), "ORR": int(speed.size), "UCR": int(speed.size),
-             "Jerk": int(abs_jerk.size), "DS": int(ds.size), "BR": len(eps)}
-    return Summary(mean={k: float(mean[k]) for k in METRIC_KEYS}, std=std, count=count)
-
-
-def summarize(records: MetricsRecorder | EpisodeRecord | Iterable[MetricsRecorder | EpisodeRecord],
-              rng: np.random.Generator | int | None = None, max_samples: int = MAX_SAMPLES) -> dict[str, float]:
-    """The metrics of :data:`METRIC_KEYS` (floats, NaN where undefined) over all given episodes.
-
-    See :func:`describe` for the definitions, and for the standard deviations and sample counts.
-
-    Args:
-        records: a recorder, an episode record, or an iterable of them.
-        rng: generator or int seed (None: seed 0) of the subsamples of S-SW, S-WD and A-SW.
-        max_samples: cap on the samples of those statistics.
-    """
-    return describe(records, rng, max_samples).mean
 
 
 # --- JSON codec of episode records -----------------------------------------------------------------
@@ -538,7 +461,8 @@ def episode_record_from_dict(data: dict[str, object]) -> EpisodeRecord:
     names = [f.name for f in fields(EpisodeRecord)]
     missing, unknown = [n for n in names if n not in data], sorted(set(data) - set(names))
     if missing or unknown:
-        raise ValueError(f"not an episode record: missing fields {missing}, unknown fields {unknown}")
+        raise ValueError(f"not an episode record: missing fields {missing}, unknown fields {unknown} "
+                         "(a record of an earlier format cannot be converted: evaluate again)")
     try:
         values = {f.name: _array_from_json(data[f.name]) if f.type == "np.ndarray"
                   else _SCALAR_CODECS[f.type][1](data[f.name]) for f in fields(EpisodeRecord)}

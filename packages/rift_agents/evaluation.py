@@ -1,0 +1,728 @@
+"""One evaluator for every caller: metrics with bootstrap confidence intervals over scenario instances.
+
+:func:`evaluate` runs a CBV policy on evaluation *episodes* (a scenario and a seed each), records
+every episode with :class:`rift_env.metrics.MetricsRecorder` and returns an :class:`EvaluationReport`:
+``report.metrics[KEY]`` and ``report.per_scenario[NAME][KEY]`` are :class:`Estimate` objects (``mean``,
+``ci_low``, ``ci_high``) for every metric of :data:`rift_env.metrics.METRICS`. :func:`paired_difference`
+compares two reports on identical episodes.
+
+Policies:
+
+* a planner (:class:`~rift_agents.planner.model.PlutoPolicy`, or a greedy
+  :class:`~rift_agents.agent.PlannerAgent`): the env workers step in parallel and the CBVs of each
+  are planned in one batched call per step (:func:`rift_agents.rollout.collect` with
+  ``batch_per_runner``, so the planner's inputs, and its outputs to the last bit, do not depend on the
+  number of workers), the greedy candidate is executed;
+  ``horizon > 0`` also forward-simulates every candidate for the mean executed return (a diagnostic);
+* any callable from one CBV observation to its action (e.g. :class:`rift_env.ReferenceLineFollower`,
+  a sampling :class:`~rift_agents.agent.PlannerAgent`, a Stable-Baselines3 ``predict`` wrapper with
+  ``env_overrides`` for its action and observation layout); with ``workers > 1`` it runs in ``spawn``
+  worker processes and must be picklable.
+
+Determinism: everything runs under ``torch.inference_mode()`` with the planner in eval mode and every
+parameter's ``requires_grad`` off for the duration (restored afterwards), so a planner gives the same
+numbers whatever its training state, wherever it is evaluated. A seeded reset determines a scenario, a
+planner's choices do not depend on how the episodes are split over workers, and the bootstrap is
+seeded: the same policy, episodes and settings give an identical report.
+
+Confidence intervals (:class:`BootstrapConfig`): percentile bootstrap over **episodes**, the
+resampling unit being one scenario instance (scenario, seed): a resample draws episodes with
+replacement and recomputes each metric from the drawn episodes' records exactly as the point estimate
+is computed (ratio metrics from summed per-episode totals, the distribution statistics from the pooled
+samples). The overall metrics resample within each scenario (stratified: each resample keeps the
+number of episodes per scenario, as the evaluation design fixes it); ``per_scenario`` resamples that
+scenario's episodes with the same draws. ``ci_low``/``ci_high`` are the ``(1 -+ confidence) / 2``
+quantiles (numpy's linear interpolation) of the resampled values that are defined; a metric undefined
+on a resample (e.g. 2D-TTC without any frame) is left out of it, and :attr:`Estimate.undefined` counts
+those resamples.
+
+Reports serialise to strict JSON (:meth:`EvaluationReport.save`, atomic, :mod:`rift_env.io`), with
+the per-episode records where asked (needed for :func:`paired_difference` after loading).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import zlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from rift_agents.planner.model import PlutoPolicy
+from rift_env.io import atomic_write_json
+from rift_env.metrics import METRICS, PAPER, EpisodeRecord, MetricOptions, MetricsRecorder
+from rift_env.metrics.recorder import episode_record_from_dict, episode_record_to_dict
+
+REPORT_FORMAT = "rift-evaluation-report/1"
+EVAL_SEED_OFFSET = 1_000_000
+"""Evaluation seeds start here, disjoint from the training seeds (below 1,000,000)."""
+
+
+# --- configuration and results ------------------------------------------------------------------
+@dataclass(frozen=True, order=True)
+class Episode:
+    """One scenario instance: the resampling unit of the confidence intervals."""
+
+    scenario: str
+    seed: int
+
+
+def episodes_for(scenarios: str | Sequence[str], seeds: Iterable[int],
+                 pairing: Literal["cross", "cycle"] = "cross") -> tuple[Episode, ...]:
+    """The episodes of an evaluation.
+
+    Args:
+        scenarios: a scenario name or several.
+        seeds: the seeds.
+        pairing: ``"cross"``: every scenario with every seed (``len(scenarios) x len(seeds)``
+            episodes, scenario-major); ``"cycle"``: seed ``s`` runs ``scenarios[s % len(scenarios)]``
+            (:func:`rift_agents.scenarios.scenario_of`, the convention of the fine-tuning collection).
+
+    Raises:
+        ValueError: an unknown or repeated scenario, no or repeated seeds, or another pairing.
+    """
+    from rift_agents.scenarios import check_scenarios, scenario_of
+
+    names = check_scenarios((scenarios,) if isinstance(scenarios, str) else tuple(scenarios), "scenarios")
+    seed_list = [int(s) for s in seeds]
+    if not seed_list:
+        raise ValueError("seeds must not be empty")
+    if len(set(seed_list)) != len(seed_list):
+        raise ValueError("seeds must not repeat")
+    if pairing == "cross":
+        return tuple(Episode(name, s) for name in names for s in seed_list)
+    if pairing == "cycle":
+        return tuple(Episode(scenario_of(s, names), s) for s in seed_list)
+    raise ValueError(f"pairing must be 'cross' or 'cycle', got {pairing!r}")
+
+
+@dataclass(frozen=True)
+class BootstrapConfig:
+    """How the confidence intervals are computed (see the module docstring)."""
+
+    resamples: int = 2000
+    """bootstrap resamples (0: no intervals, ``ci_low``/``ci_high`` NaN)"""
+    confidence: float = 0.95
+    """coverage of the interval"""
+    seed: int = 0
+    """seed of the resampling"""
+    stratified: bool = True
+    """resample the overall metrics within each scenario (False: over all episodes together)"""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.resamples, bool) or not isinstance(self.resamples, int) or self.resamples < 0:
+            raise ValueError(f"resamples must be an int >= 0, got {self.resamples!r}")
+        if not isinstance(self.confidence, (int, float)) or not 0.0 < self.confidence < 1.0:
+            raise ValueError(f"confidence must be in (0, 1), got {self.confidence!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"resamples": self.resamples, "confidence": self.confidence, "seed": self.seed,
+                "stratified": self.stratified}
+
+
+DEFAULT_BOOTSTRAP = BootstrapConfig()
+"""2000 percentile-bootstrap resamples, 95 %, seed 0, stratified by scenario."""
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """A metric over a set of episodes with its bootstrap confidence interval.
+
+    Attributes:
+        mean: the metric on all the episodes (NaN where undefined).
+        ci_low, ci_high: the interval's bounds (NaN without resamples or without a defined resample).
+        episodes: episodes behind it.
+        samples: samples behind ``mean`` (CBV samples, frames, ...; see the metric).
+        undefined: resamples on which the metric was undefined (left out of the interval).
+    """
+
+    mean: float
+    ci_low: float
+    ci_high: float
+    episodes: int
+    samples: int = 0
+    undefined: int = 0
+
+    def __eq__(self, other: object) -> bool:
+        """Field-wise equality in which NaN equals NaN (an undefined metric is reproduced exactly too)."""
+        if not isinstance(other, Estimate):
+            return NotImplemented
+        return all(a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+                   for a, b in zip(self._values(), other._values(), strict=True))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def _values(self) -> tuple:
+        return (float(self.mean), float(self.ci_low), float(self.ci_high), self.episodes, self.samples, self.undefined)
+
+    @property
+    def excludes_zero(self) -> bool:
+        """Whether the interval lies strictly on one side of 0 (for a difference: significant)."""
+        return bool(self.ci_low > 0.0 or self.ci_high < 0.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mean": _json_float(self.mean), "ci_low": _json_float(self.ci_low),
+                "ci_high": _json_float(self.ci_high), "episodes": self.episodes, "samples": self.samples,
+                "undefined": self.undefined}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Estimate:
+        return cls(mean=float(data["mean"]), ci_low=float(data["ci_low"]), ci_high=float(data["ci_high"]),
+                   episodes=int(data["episodes"]), samples=int(data.get("samples", 0)),
+                   undefined=int(data.get("undefined", 0)))
+
+
+def _json_float(value: float) -> float | str:
+    """NaN and infinities as ``"NaN"``, ``"Infinity"``, ``"-Infinity"`` (``float()`` reads them back)."""
+    value = float(value)
+    if math.isfinite(value):
+        return value
+    return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+
+
+@dataclass(frozen=True)
+class EvaluationReport:
+    """The result of :func:`evaluate` (or :func:`report_of`).
+
+    Attributes:
+        metrics: key -> :class:`Estimate` over all episodes.
+        per_scenario: scenario -> key -> :class:`Estimate` over that scenario's episodes.
+        episodes: the episodes that ran, in order (a seed whose reset selects no CBV runs none).
+        options: the metric conventions.
+        bootstrap: the interval settings.
+        records: the per-episode records, aligned with ``episodes`` (empty for a report loaded
+            without them).
+        policy: a name of the evaluated policy.
+        executed_return: mean forward-simulation return of the executed candidates over the CBV
+            steps (planner with ``horizon > 0``; NaN otherwise): a diagnostic.
+        cbv_steps: CBV steps planned (planner path; 0 otherwise).
+        releases: how CBVs left (callable path): route_end, collision, lost, truncated, ...
+        skipped: episodes requested that ran no CBV step (their reset selected no CBV).
+        meta: free JSON data of the caller.
+        transitions: the planner path's transitions (with ``keep_transitions``; never serialised).
+    """
+
+    metrics: Mapping[str, Estimate]
+    per_scenario: Mapping[str, Mapping[str, Estimate]]
+    episodes: tuple[Episode, ...]
+    options: MetricOptions = PAPER
+    bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP
+    records: tuple[EpisodeRecord, ...] = field(default=(), repr=False, compare=False)
+    policy: str = ""
+    executed_return: float = float("nan")
+    cbv_steps: int = 0
+    releases: Mapping[str, int] = field(default_factory=dict)
+    skipped: tuple[Episode, ...] = ()
+    meta: Mapping[str, Any] = field(default_factory=dict)
+    transitions: Any = field(default=None, repr=False, compare=False)
+
+    @property
+    def means(self) -> dict[str, float]:
+        """key -> mean over all episodes."""
+        return {k: e.mean for k, e in self.metrics.items()}
+
+    def scenario_means(self) -> dict[str, dict[str, float]]:
+        """scenario -> key -> mean."""
+        return {name: {k: e.mean for k, e in m.items()} for name, m in self.per_scenario.items()}
+
+    def records_of(self, scenario: str) -> list[EpisodeRecord]:
+        """The records of one scenario's episodes."""
+        return [r for e, r in zip(self.episodes, self.records, strict=True) if e.scenario == scenario]
+
+    def to_dict(self, records: bool = True) -> dict[str, Any]:
+        """Strict-JSON values of the report (with the per-episode records when ``records``)."""
+        return {
+            "format": REPORT_FORMAT, "policy": self.policy,
+            "episodes": [[e.scenario, e.seed] for e in self.episodes],
+            "skipped": [[e.scenario, e.seed] for e in self.skipped],
+            "options": self.options.to_dict(), "bootstrap": self.bootstrap.to_dict(),
+            "metrics": {k: e.to_dict() for k, e in self.metrics.items()},
+            "per_scenario": {name: {k: e.to_dict() for k, e in m.items()} for name, m in self.per_scenario.items()},
+            "executed_return": _json_float(self.executed_return), "cbv_steps": int(self.cbv_steps),
+            "releases": dict(self.releases), "meta": dict(self.meta),
+            "records": [episode_record_to_dict(r) for r in self.records] if records else None,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EvaluationReport:
+        """The report that :meth:`to_dict` wrote.
+
+        Raises:
+            ValueError: not a report of this format, or incomplete.
+        """
+        if not isinstance(data, Mapping) or data.get("format") != REPORT_FORMAT:
+            raise ValueError(f"not an evaluation report of format {REPORT_FORMAT!r}")
+        try:
+            episodes = tuple(Episode(str(s), int(seed)) for s, seed in data["episodes"])
+            records = tuple(episode_record_from_dict(r) for r in (data.get("records") or ()))
+            if records and len(records) != len(episodes):
+                raise ValueError(f"{len(records)} records for {len(episodes)} episodes")
+            return cls(
+                metrics=MappingProxyType({str(k): Estimate.from_dict(v) for k, v in data["metrics"].items()}),
+                per_scenario=MappingProxyType({str(n): MappingProxyType({str(k): Estimate.from_dict(v)
+                                                                         for k, v in m.items()})
+                                               for n, m in data["per_scenario"].items()}),
+                episodes=episodes, options=MetricOptions.from_dict(data["options"]),
+                bootstrap=BootstrapConfig(**data["bootstrap"]), records=records, policy=str(data.get("policy", "")),
+                executed_return=float(data.get("executed_return", "NaN")), cbv_steps=int(data.get("cbv_steps", 0)),
+                releases={str(k): int(v) for k, v in data.get("releases", {}).items()},
+                skipped=tuple(Episode(str(s), int(seed)) for s, seed in data.get("skipped", ())),
+                meta=dict(data.get("meta", {})))
+        except (KeyError, TypeError, AttributeError) as err:
+            raise ValueError(f"incomplete evaluation report ({type(err).__name__}: {err})") from None
+
+    def save(self, path: str | Path, records: bool = True) -> None:
+        """Write the report as strict JSON, atomically (the folder is created)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(path, self.to_dict(records), indent=1, allow_nan=False)
+
+    @classmethod
+    def load(cls, path: str | Path) -> EvaluationReport:
+        """A report written by :meth:`save` (plain JSON; nothing is unpickled).
+
+        Raises:
+            FileNotFoundError: no such file.
+            ValueError: the file is not a report of this format.
+        """
+        path = Path(path)
+        try:
+            data = json.loads(path.read_bytes().decode("utf-8"))
+        except (UnicodeDecodeError, ValueError) as err:
+            raise ValueError(f"{path} is not an evaluation report (not JSON: {type(err).__name__})") from None
+        try:
+            return cls.from_dict(data)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
+
+
+# --- the statistics -------------------------------------------------------------------------------
+def _stratum_draws(episodes: Sequence[Episode], config: BootstrapConfig) -> dict[str, np.ndarray]:
+    """scenario -> ``(B, n_s)`` indices into ``episodes`` of its resamples (its own seeded stream)."""
+    draws = {}
+    for name in dict.fromkeys(e.scenario for e in episodes):
+        members = np.array([i for i, e in enumerate(episodes) if e.scenario == name], dtype=np.int64)
+        rng = np.random.default_rng([config.seed, zlib.crc32(name.encode())])
+        draws[name] = members[rng.integers(0, members.size, size=(config.resamples, members.size))]
+    return draws
+
+
+def _overall_draws(episodes: Sequence[Episode], config: BootstrapConfig,
+                   strata: Mapping[str, np.ndarray]) -> np.ndarray:
+    if config.stratified:
+        return np.concatenate(list(strata.values()), axis=1) if strata else np.zeros((config.resamples, 0), np.int64)
+    rng = np.random.default_rng(config.seed)
+    return rng.integers(0, len(episodes), size=(config.resamples, len(episodes)))
+
+
+def metric_values(key: str, records: Sequence[EpisodeRecord], draws: np.ndarray,
+                  options: MetricOptions = PAPER) -> tuple[float, int, np.ndarray]:
+    """A metric on ``records`` and on each resample.
+
+    Args:
+        key: a key of :data:`rift_env.metrics.METRICS`.
+        records: the episodes.
+        draws: ``(B, m)`` indices into ``records``, one resample per row.
+        options: the conventions.
+
+    Returns:
+        ``(value, samples, resampled (B,))``.
+    """
+    spec = METRICS[key]
+    stat = spec.function(records, options)
+    if draws.shape[0] == 0:
+        return float(stat.value), stat.n, np.zeros(0)
+    if spec.additive:
+        totals = np.stack([np.asarray(spec.totals(r, options), dtype=np.float64) for r in records])
+        weights = np.stack([np.bincount(row, minlength=len(records)) for row in draws]).astype(np.float64)
+        resampled = np.asarray(spec.ratio(weights @ totals), dtype=np.float64)
+    else:
+        resampled = np.array([spec.function([records[i] for i in row], options).value for row in draws])
+    return float(stat.value), stat.n, resampled
+
+
+def _estimate(value: float, samples: int, resampled: np.ndarray, episodes: int,
+              config: BootstrapConfig) -> Estimate:
+    finite = resampled[np.isfinite(resampled)]
+    undefined = int(resampled.size - finite.size)
+    if finite.size == 0:
+        return Estimate(value, float("nan"), float("nan"), episodes, samples, undefined)
+    alpha = (1.0 - config.confidence) / 2.0
+    low, high = np.percentile(finite, [100.0 * alpha, 100.0 * (1.0 - alpha)])
+    return Estimate(value, float(low), float(high), episodes, samples, undefined)
+
+
+def _check_records(records: Sequence[EpisodeRecord], episodes: Sequence[Episode]) -> None:
+    if len(records) != len(episodes):
+        raise ValueError(f"{len(records)} records for {len(episodes)} episodes")
+    if len(set(episodes)) != len(episodes):
+        raise ValueError("episodes must not repeat")
+    if not episodes:
+        raise ValueError("no episodes to report on")
+
+
+def report_of(records: Sequence[EpisodeRecord], episodes: Sequence[Episode], options: MetricOptions = PAPER,
+              bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP, keys: Sequence[str] | None = None,
+              **info: Any) -> EvaluationReport:
+    """The :class:`EvaluationReport` of recorded episodes (pure: no simulation).
+
+    Args:
+        records: one record per episode.
+        episodes: the episodes, aligned with ``records``.
+        options: the metric conventions.
+        bootstrap: the interval settings.
+        keys: the metrics (default: all of :data:`rift_env.metrics.METRICS`).
+        info: further :class:`EvaluationReport` fields (policy, executed_return, releases, meta, ...).
+
+    Raises:
+        ValueError: misaligned or repeated episodes, an unknown key.
+    """
+    records, episodes = tuple(records), tuple(episodes)
+    _check_records(records, episodes)
+    keys = tuple(METRICS) if keys is None else tuple(keys)
+    unknown = [k for k in keys if k not in METRICS]
+    if unknown:
+        raise ValueError(f"unknown metric(s) {unknown}; known: {list(METRICS)}")
+    strata = _stratum_draws(episodes, bootstrap)
+    overall = _overall_draws(episodes, bootstrap, strata)
+    metrics = {}
+    for key in keys:
+        value, n, resampled = metric_values(key, records, overall, options)
+        metrics[key] = _estimate(value, n, resampled, len(records), bootstrap)
+    per_scenario = {}
+    for name, draws in strata.items():
+        members = [i for i, e in enumerate(episodes) if e.scenario == name]
+        local = {g: k for k, g in enumerate(members)}
+        sub = [records[i] for i in members]
+        remapped = np.vectorize(local.__getitem__, otypes=[np.int64])(draws) if draws.size else draws
+        per_scenario[name] = MappingProxyType({
+            key: _estimate(*metric_values(key, sub, remapped, options)[:3], len(sub), bootstrap)
+            for key in keys})
+    return EvaluationReport(metrics=MappingProxyType(metrics), per_scenario=MappingProxyType(per_scenario),
+                            episodes=episodes, options=options, bootstrap=bootstrap, records=records, **info)
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """``a - b`` of two reports on identical episodes (see :func:`paired_difference`).
+
+    Attributes:
+        metrics: key -> :class:`Estimate` of the difference over all episodes.
+        per_scenario: scenario -> key -> the same over that scenario's episodes.
+        episodes: the common episodes.
+    """
+
+    metrics: Mapping[str, Estimate]
+    per_scenario: Mapping[str, Mapping[str, Estimate]]
+    episodes: tuple[Episode, ...]
+
+    def significant(self) -> dict[str, bool]:
+        """key -> whether the interval of the difference excludes 0."""
+        return {k: e.excludes_zero for k, e in self.metrics.items()}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"episodes": [[e.scenario, e.seed] for e in self.episodes],
+                "metrics": {k: e.to_dict() for k, e in self.metrics.items()},
+                "per_scenario": {n: {k: e.to_dict() for k, e in m.items()} for n, m in self.per_scenario.items()}}
+
+
+def paired_difference(a: EvaluationReport, b: EvaluationReport, keys: Sequence[str] | None = None,
+                      bootstrap: BootstrapConfig | None = None) -> PairedDifference:
+    """``metric(a) - metric(b)`` on identical episodes, with a paired bootstrap interval.
+
+    Each resample draws the same episodes for both reports (stratified by scenario as in
+    :func:`report_of`) and takes the difference of the two metrics computed on them, so the
+    scenario-to-scenario variation common to both cancels.
+
+    Args:
+        a, b: reports with records over the same episodes (the order may differ) and equal options.
+        keys: the metrics (default: those both reports have).
+        bootstrap: the interval settings (default: ``a``'s).
+
+    Raises:
+        ValueError: different episodes or options, or a report without records.
+    """
+    if not a.records or not b.records:
+        raise ValueError("paired_difference needs the per-episode records of both reports "
+                         "(save them with EvaluationReport.save(path, records=True))")
+    if set(a.episodes) != set(b.episodes):
+        only_a, only_b = sorted(set(a.episodes) - set(b.episodes)), sorted(set(b.episodes) - set(a.episodes))
+        raise ValueError(f"the reports cover different episodes (only in a: {only_a[:5]}, only in b: {only_b[:5]}); "
+                         "a paired difference needs identical seeds")
+    if a.options != b.options:
+        raise ValueError(f"the reports use different metric options ({a.options} vs {b.options})")
+    config = bootstrap or a.bootstrap
+    episodes = tuple(sorted(a.episodes))
+    rec_a = dict(zip(a.episodes, a.records, strict=True))
+    rec_b = dict(zip(b.episodes, b.records, strict=True))
+    ra, rb = [rec_a[e] for e in episodes], [rec_b[e] for e in episodes]
+    keys = [k for k in a.metrics if k in b.metrics] if keys is None else list(keys)
+    strata = _stratum_draws(episodes, config)
+    overall = _overall_draws(episodes, config, strata)
+
+    def diff(key, xa, xb, draws, n):
+        va, _, sa = metric_values(key, xa, draws, a.options)
+        vb, _, sb = metric_values(key, xb, draws, a.options)
+        return _estimate(va - vb, 0, sa - sb, n, config)
+
+    metrics = {k: diff(k, ra, rb, overall, len(episodes)) for k in keys}
+    per_scenario = {}
+    for name, draws in strata.items():
+        members = [i for i, e in enumerate(episodes) if e.scenario == name]
+        local = {g: k for k, g in enumerate(members)}
+        remapped = np.vectorize(local.__getitem__, otypes=[np.int64])(draws) if draws.size else draws
+        per_scenario[name] = MappingProxyType({k: diff(k, [ra[i] for i in members], [rb[i] for i in members],
+                                                       remapped, len(members)) for k in keys})
+    return PairedDifference(MappingProxyType(metrics), MappingProxyType(per_scenario), episodes)
+
+
+# --- running the episodes -------------------------------------------------------------------------
+def as_planner(policy: Any) -> PlutoPolicy | None:
+    """The planner behind ``policy`` when it is one (a PlutoPolicy, or a greedy PlannerAgent), else None."""
+    from rift_agents.agent import PlannerAgent
+
+    if isinstance(policy, PlutoPolicy):
+        return policy
+    if isinstance(policy, PlannerAgent) and policy.deterministic:
+        return policy.policy
+    return None
+
+
+@contextmanager
+def fixed_parameter_state(policy: torch.nn.Module):
+    """Eval mode and ``requires_grad`` off for every parameter, inside ``torch.inference_mode()``;
+    the previous modes and flags are restored on exit."""
+    modes = {m: m.training for m in policy.modules()}
+    flags = {p: p.requires_grad for p in policy.parameters()}
+    policy.eval()
+    policy.requires_grad_(False)
+    try:
+        with torch.inference_mode():
+            yield policy
+    finally:
+        for module, mode in modes.items():
+            module.training = mode
+        for parameter, flag in flags.items():
+            parameter.requires_grad_(flag)
+
+
+def _clone_out_of_inference(data):
+    """Transitions made under inference mode, as ordinary tensors (usable with autograd later)."""
+    import dataclasses
+
+    from rift_agents.batch import PlannerBatch
+
+    values = {}
+    for f in dataclasses.fields(data):
+        value = getattr(data, f.name)
+        if isinstance(value, torch.Tensor):
+            value = value.clone()
+        elif isinstance(value, PlannerBatch):
+            value = PlannerBatch(**{g.name: getattr(value, g.name).clone() for g in dataclasses.fields(value)})
+        values[f.name] = value
+    return type(data)(**values)
+
+
+def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[str, Any], horizon: int,
+                 workers: int, pool, keep_transitions: bool):
+    from rift_agents.rollout import CollectConfig, Transitions, collect
+    from rift_agents.scenarios import scenario_of
+    from rift_agents.workers import RunnerPool
+
+    max_cbvs = env.pop("max_cbvs")
+    style = env.pop("reward_style")
+    groups: dict[tuple[str, ...], list[int]] = {}
+    names = tuple(dict.fromkeys(e.scenario for e in episodes))
+    cycled = all(scenario_of(e.seed, names) == e.scenario for e in episodes)
+    if cycled:  # one collection over every scenario (seed s runs names[s % n])
+        groups[names] = [e.seed for e in episodes]
+    else:
+        for e in episodes:
+            groups.setdefault((e.scenario,), []).append(e.seed)
+    own = pool is None and workers > 1
+    if own:
+        pool = RunnerPool(CollectConfig(max_cbvs=max_cbvs, reward_style=style, env_overrides=env,
+                                        horizon=horizon).runner_config(True), [[] for _ in range(workers)], True)
+    by_episode: dict[Episode, EpisodeRecord] = {}
+    parts, returns = [], []
+    try:
+        with fixed_parameter_state(planner):
+            for group, seeds in groups.items():
+                config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style, env_overrides=env,
+                                       scenarios=group)
+                data, stats = collect(planner, 0, seeds, config, whole_episodes=True, workers=workers,
+                                      record_metrics=True, pool=pool, batch_per_runner=True)
+                for seed, record in zip(stats["episode_seeds"], stats["episode_records"], strict=True):
+                    by_episode[Episode(scenario_of(seed, group), seed)] = record
+                parts.append(data)
+                returns.append(data.executed_returns)
+    finally:
+        if own:
+            pool.close()
+    steps = sum(len(d) for d in parts)
+    executed = float(torch.cat(returns).mean()) if horizon > 0 and steps else float("nan")
+    transitions = None
+    if keep_transitions:
+        import dataclasses
+
+        merged = parts[0] if len(parts) == 1 else Transitions(
+            **{f.name: torch.cat([getattr(d, f.name) for d in parts]) for f in dataclasses.fields(Transitions)
+               if f.name != "observations"})
+        transitions = _clone_out_of_inference(merged)
+    return by_episode, {}, executed, steps, transitions
+
+
+_WORKER_ENVS: dict[tuple, Any] = {}
+
+
+def _callable_episode(policy: Callable, env_kwargs: dict[str, Any], episode: Episode
+                      ) -> tuple[EpisodeRecord | None, dict[str, int]]:
+    """Run one episode with a per-observation policy (in this process); None when no CBV ran."""
+    import rift_env
+
+    key = (episode.scenario, id(env_kwargs))
+    entry = _WORKER_ENVS.get(key)
+    if entry is None:
+        env = rift_env.parallel_env(scenario=episode.scenario, **env_kwargs)
+        recorder = MetricsRecorder()
+        recorder.attach(env.sim)
+        entry = _WORKER_ENVS[key] = (env, recorder, env_kwargs)
+    env, recorder, _ = entry
+    recorder.clear()
+    releases: dict[str, int] = {}
+    obs, _ = env.reset(seed=episode.seed)
+    ran = bool(env.agents)
+    while env.agents:
+        obs, _, terms, truncs, infos = env.step({agent: policy(obs[agent]) for agent in env.agents})
+        for agent in terms:
+            if terms[agent] or truncs[agent]:
+                reason = infos[agent].get("release_reason", "truncated")
+                releases[reason] = releases.get(reason, 0) + 1
+    if not ran or not recorder.episodes:
+        return None, releases
+    return recorder.episodes[-1], releases
+
+
+def _callable_chunk(policy: Callable, env_kwargs: dict[str, Any], episodes: list[Episode]):
+    with torch.inference_mode():
+        out = [_callable_episode(policy, env_kwargs, e) for e in episodes]
+    for env, _, kwargs in list(_WORKER_ENVS.values()):
+        if kwargs is env_kwargs:
+            env.close()
+    for key in [k for k, v in _WORKER_ENVS.items() if v[2] is env_kwargs]:
+        del _WORKER_ENVS[key]
+    return out
+
+
+def _run_callable(policy: Callable, episodes: Sequence[Episode], env: dict[str, Any], workers: int):
+    chunks = [list(episodes[w::workers]) for w in range(workers)]
+    if workers == 1:
+        results = [_callable_chunk(policy, env, chunks[0])]
+    else:
+        import concurrent.futures
+        import multiprocessing as mp
+
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+            try:
+                results = list(ex.map(_callable_chunk, [policy] * workers, [env] * workers, chunks))
+            except Exception as err:
+                if "pickl" not in f"{type(err).__name__} {err}".lower():
+                    raise
+                raise ValueError(f"workers > 1 runs the policy in worker processes, so it and the env settings "
+                                 f"must be picklable ({type(err).__name__}: {err}); use workers=1") from None
+    by_episode, releases = {}, {}
+    for chunk, out in zip(chunks, results, strict=True):
+        for episode, (record, rel) in zip(chunk, out, strict=True):
+            for k, v in rel.items():
+                releases[k] = releases.get(k, 0) + v
+            if record is not None:
+                by_episode[episode] = record
+    return by_episode, dict(sorted(releases.items())), float("nan"), 0, None
+
+
+def policy_name(policy: Any) -> str:
+    """A readable name of a policy (its class, or its ``__name__``)."""
+    planner = as_planner(policy)
+    if planner is not None:
+        return type(policy).__name__ if planner is not policy else "PlutoPolicy"
+    return getattr(policy, "__name__", None) or type(policy).__name__
+
+
+def evaluate(policy: Any, scenarios: str | Sequence[str], seeds: Iterable[int], *, workers: int = 1,
+             av_policy: Any = None, max_cbvs: int = 2, reward_style: str = "normal",
+             env_overrides: Mapping[str, Any] | None = None, pairing: Literal["cross", "cycle"] = "cross",
+             horizon: int = 0, options: MetricOptions = PAPER, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
+             pool=None, keep_transitions: bool = False, name: str | None = None,
+             meta: Mapping[str, Any] | None = None) -> EvaluationReport:
+    """Evaluate a CBV policy on seeded episodes; metrics with bootstrap intervals (module docstring).
+
+    Args:
+        policy: a planner (PlutoPolicy, greedy PlannerAgent) or a callable observation -> action.
+        scenarios: a scenario name or several.
+        seeds: the seeds (e.g. ``range(1_000_000, 1_000_200)``).
+        workers: env worker processes (1: all in this process); results do not depend on it.
+        av_policy: the AV's policy (None: the rule-based AV), an ``EnvConfig.av_policy`` value.
+        max_cbvs: CBVs at a time (2 for evaluation in the paper).
+        reward_style: the env's reward style (it changes the CBVs' rewards and the forward-simulation
+            returns, not the metrics).
+        env_overrides: further :func:`rift_env.parallel_env` settings (not the scenario).
+        pairing: how scenarios and seeds make episodes (:func:`episodes_for`).
+        horizon: planner path: forward-simulation steps for the executed return (0: none).
+        options: metric conventions (default: the paper's).
+        bootstrap: interval settings.
+        pool: planner path: a :class:`~rift_agents.workers.RunnerPool` of ``workers`` runners to reuse.
+        keep_transitions: planner path: keep the transitions in ``report.transitions``.
+        name: the policy's name in the report (default: from its type).
+        meta: free JSON data stored in the report.
+
+    Raises:
+        ValueError: bad arguments, or no episode ran a CBV step.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 0:
+        raise ValueError(f"horizon must be an int >= 0, got {horizon!r}")
+    if not isinstance(options, MetricOptions) or not isinstance(bootstrap, BootstrapConfig):
+        raise ValueError("options must be a MetricOptions and bootstrap a BootstrapConfig")
+    env = dict(env_overrides or {})
+    for reserved in ("scenario", "scenario_config"):
+        if reserved in env:
+            raise ValueError(f"env_overrides must not name {reserved!r}: give the scenarios")
+    if av_policy is not None:
+        env["av_policy"] = av_policy
+    episodes = episodes_for(scenarios, seeds, pairing)
+    planner = as_planner(policy)
+    if planner is not None:
+        env.update(max_cbvs=max_cbvs, reward_style=reward_style)
+        ran, releases, executed, steps, transitions = _run_planner(planner, episodes, env, horizon, workers, pool,
+                                                                   keep_transitions)
+    elif callable(policy):
+        if horizon:
+            raise ValueError("horizon > 0 needs a planner policy (a callable has no candidates to forward-simulate)")
+        ran, releases, executed, steps, transitions = _run_callable(
+            policy, episodes, {"max_cbvs": max_cbvs, "reward_style": reward_style, **env}, workers)
+    else:
+        raise ValueError(f"policy must be a PlutoPolicy, a PlannerAgent or a callable, got {type(policy).__name__}")
+    done = tuple(e for e in episodes if e in ran)
+    if not done:
+        raise ValueError(f"none of the {len(episodes)} episodes ran a CBV step")
+    return report_of([ran[e] for e in done], done, options, bootstrap, policy=name or policy_name(policy),
+                     executed_return=executed, cbv_steps=steps, releases=releases,
+                     skipped=tuple(e for e in episodes if e not in ran), meta=dict(meta or {}),
+                     transitions=transitions)
+
+
+def evaluation_seeds(count: int, offset: int = EVAL_SEED_OFFSET) -> list[int]:
+    """``count`` held-out seeds from ``offset`` (1,000,000) on."""
+    if count < 0:
+        raise ValueError(f"count must be >= 0, got {count}")
+    return list(range(offset, offset + count))

@@ -1,0 +1,195 @@
+"""The evaluator: bootstrap intervals against scipy, paired differences, determinism (seeds, workers,
+requires_grad), a callable and a planner policy, and the JSON report."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+
+import rift_env
+from rift_agents import PlannerConfig, PlutoPolicy
+from rift_agents.agent import PlannerAgent
+from rift_agents.evaluation import (
+    BootstrapConfig,
+    Episode,
+    EvaluationReport,
+    episodes_for,
+    evaluate,
+    paired_difference,
+    report_of,
+)
+from rift_env.metrics import METRIC_KEYS, EpisodeRecord, MetricsRecorder, describe
+
+SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
+                      fourier_frequencies=8)
+SEEDS = [1_000_000, 1_000_001]
+
+
+def synthetic(rng: np.random.Generator, n: int, ds: float | None = None) -> EpisodeRecord:
+    """A record of ``n`` CBV samples with random kinematics (no simulation)."""
+    empty_f, empty_i = np.zeros(0), np.zeros(0, dtype=np.int64)
+    return EpisodeRecord(
+        cbv_id=np.zeros(n, dtype=np.int64), step=np.arange(n, dtype=np.int64), speed=rng.random(n) * 10,
+        acceleration=rng.normal(size=n) * 2, lateral_acceleration=np.zeros(n), jerk=rng.normal(size=n),
+        speed_limit=np.full(n, 10.0), offroad=rng.random(n) < rng.random(), distance=rng.random(n),
+        cbv_collisions=int(rng.integers(0, 3)), pair_step=empty_i, pair_actor=empty_i, pair_cbv=np.zeros(0, bool),
+        pair_distance=empty_f, pair_ttc=empty_f, pair_act=empty_f, interaction_radius=60.0, bv_samples=10 * n,
+        bv_harsh=int(rng.integers(0, n + 1)), harsh_acceleration=3.0, av_speed=np.full(5, 5.0), av_route_length=100.0,
+        av_route_remaining=0.0, route_completion=100.0, av_collisions=0, blocked=bool(rng.random() < 0.3),
+        driving_score=float(rng.random() * 100) if ds is None else ds, end_reason="av_goal")
+
+
+def test_intervals_agree_with_scipy_bootstrap():
+    rng = np.random.default_rng(0)
+    records = [synthetic(rng, int(rng.integers(20, 80))) for _ in range(30)]
+    episodes = [Episode("merge", 5 + i) for i in range(30)]
+    report = report_of(records, episodes, bootstrap=BootstrapConfig(resamples=8000, seed=3), keys=("ORR", "DS"))
+    # ORR: a ratio of per-episode totals (off-road samples / samples), resampled in pairs
+    off = np.array([r.offroad.sum() for r in records], dtype=float)
+    n = np.array([r.num_samples for r in records], dtype=float)
+    assert report.metrics["ORR"].mean == pytest.approx(100 * off.sum() / n.sum())
+    ref = scipy.stats.bootstrap((off, n), lambda a, b, axis: 100 * a.sum(axis) / b.sum(axis), paired=True,
+                                vectorized=True, n_resamples=8000, method="percentile", random_state=1)
+    for mine, theirs in ((report.metrics["ORR"].ci_low, ref.confidence_interval.low),
+                         (report.metrics["ORR"].ci_high, ref.confidence_interval.high)):
+        assert mine == pytest.approx(theirs, abs=0.08 * (ref.confidence_interval.high - ref.confidence_interval.low))
+    # DS: a mean over episodes
+    ds = np.array([r.driving_score for r in records])
+    ref = scipy.stats.bootstrap((ds,), np.mean, n_resamples=8000, method="percentile", random_state=1)
+    est = report.metrics["DS"]
+    assert est.mean == pytest.approx(ds.mean()) and est.episodes == 30
+    width = ref.confidence_interval.high - ref.confidence_interval.low
+    assert est.ci_low == pytest.approx(ref.confidence_interval.low, abs=0.08 * width)
+    assert est.ci_high == pytest.approx(ref.confidence_interval.high, abs=0.08 * width)
+    # a distribution statistic is recomputed on each resample of pooled samples: S-SW's interval holds W
+    s_sw = report_of(records, episodes, bootstrap=BootstrapConfig(resamples=200), keys=("S-SW",)).metrics["S-SW"]
+    assert s_sw.ci_low <= s_sw.mean <= s_sw.ci_high and s_sw.undefined == 0
+    assert s_sw.mean == describe(records).mean["S-SW"]
+
+
+def test_per_scenario_intervals_and_the_stratified_overall_one():
+    rng = np.random.default_rng(1)
+    records = [synthetic(rng, 30) for _ in range(12)]
+    episodes = episodes_for(("merge", "town"), range(6))
+    config = BootstrapConfig(resamples=500)
+    report = report_of(records, episodes, bootstrap=config)
+    assert set(report.per_scenario) == {"merge", "town"}
+    # a scenario's estimates are those of a report of its episodes alone (same seeded draws)
+    alone = report_of(records[:6], episodes[:6], bootstrap=config)
+    assert report.per_scenario["merge"] == alone.metrics
+    for key in METRIC_KEYS:
+        e = report.metrics[key]
+        if np.isfinite(e.mean) and np.isfinite(e.ci_low):
+            assert e.ci_low <= e.ci_high
+    # one episode per scenario: no spread
+    one = report_of(records[:1], episodes[:1], bootstrap=config)
+    assert one.metrics["DS"].ci_low == one.metrics["DS"].ci_high == one.metrics["DS"].mean
+    with pytest.raises(ValueError, match="records for"):
+        report_of(records[:3], episodes[:2])
+    with pytest.raises(ValueError, match="resamples"):
+        BootstrapConfig(resamples=-1)
+
+
+def test_paired_difference_cancels_what_both_share():
+    rng = np.random.default_rng(2)
+    base = [synthetic(rng, 20) for _ in range(15)]
+    shifted = [synthetic(np.random.default_rng(9), 20, ds=r.driving_score - 10.0) for r in base]
+    episodes = [Episode("merge", i) for i in range(15)]
+    a = report_of(base, episodes, bootstrap=BootstrapConfig(resamples=400))
+    b = report_of(shifted, episodes[::-1][::-1], bootstrap=BootstrapConfig(resamples=400))
+    diff = paired_difference(a, b, keys=("DS", "RP", "CPK", "S-SW"))
+    # DS of b is DS of a minus 10 on every episode: the paired difference is exactly 10, no spread
+    assert diff.metrics["DS"].mean == pytest.approx(10.0)
+    assert diff.metrics["DS"].ci_low == pytest.approx(10.0) and diff.metrics["DS"].ci_high == pytest.approx(10.0)
+    assert diff.significant()["DS"] and a.metrics["DS"].ci_high - a.metrics["DS"].ci_low > 5.0
+    same = paired_difference(a, a, keys=("DS", "RP", "HA", "S-SW"))
+    assert all(e.mean == 0.0 or np.isnan(e.mean) for e in same.metrics.values())
+    assert set(diff.per_scenario) == {"merge"}
+    # the order of the episodes does not matter; different episodes or options do
+    reordered = report_of(shifted[::-1], episodes[::-1], bootstrap=BootstrapConfig(resamples=400))
+    assert paired_difference(a, reordered, keys=("DS",)).metrics["DS"].mean == pytest.approx(10.0)
+    with pytest.raises(ValueError, match="identical seeds"):
+        paired_difference(a, report_of(base[:3], episodes[:3]))
+
+
+def manual_records(policy, scenario, seeds):
+    """Independent loop: the env, a recorder, the policy on every CBV."""
+    env = rift_env.parallel_env(scenario=scenario, max_cbvs=2)
+    recorder = MetricsRecorder()
+    recorder.attach(env.sim)
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            obs, *_ = env.step({a: policy(obs[a]) for a in env.agents})
+    env.close()
+    return recorder.episodes
+
+
+def test_a_callable_policy_and_the_json_report(tmp_path):
+    follower = rift_env.ReferenceLineFollower()
+    config = BootstrapConfig(resamples=200)
+    report = evaluate(follower, "intersection", SEEDS[:1], bootstrap=config)
+    assert report.episodes == (Episode("intersection", SEEDS[0]),) and report.policy == "ReferenceLineFollower"
+    expected = report_of(manual_records(follower, "intersection", SEEDS[:1]), report.episodes, bootstrap=config)
+    assert report.metrics == expected.metrics and sum(report.releases.values()) > 0
+    assert tuple(report.metrics) == METRIC_KEYS and np.isnan(report.executed_return)
+    report.save(tmp_path / "r.json")
+    json.loads((tmp_path / "r.json").read_text(), parse_constant=lambda c: pytest.fail(f"non-strict JSON {c}"))
+    loaded = EvaluationReport.load(tmp_path / "r.json")
+    assert loaded.to_dict() == report.to_dict() and loaded.metrics == report.metrics and len(loaded.records) == 1
+    assert paired_difference(loaded, report).metrics["RP"].mean == 0.0
+    with pytest.raises(ValueError, match="planner"):
+        evaluate(follower, "intersection", SEEDS[:1], horizon=5)
+    with pytest.raises(ValueError, match="must not repeat"):
+        evaluate(follower, "intersection", [1, 1])
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny planner: threads only contend with the env
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def planner_report(one_torch_thread):
+    torch.manual_seed(0)
+    policy = PlutoPolicy(SMALL)
+    return policy, evaluate(policy, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200))
+
+
+def test_a_planner_gives_the_same_report_for_any_workers_and_parameter_state(planner_report):
+    policy, report = planner_report
+    assert len(report.episodes) == 2 and report.cbv_steps > 0 and report.policy == "PlutoPolicy"
+    again = evaluate(policy, "intersection", SEEDS, workers=2, bootstrap=BootstrapConfig(resamples=200))
+    assert again.metrics == report.metrics and again.per_scenario == report.per_scenario
+    # training mode and requires_grad on part of it: the same numbers, and the state is given back
+    policy.train()
+    policy.requires_grad_(False)
+    policy.scorer.requires_grad_(True)
+    frozen = evaluate(policy, "intersection", SEEDS[:1], bootstrap=BootstrapConfig(resamples=200))
+    assert frozen.metrics == report_of(report.records[:1], report.episodes[:1],
+                                       bootstrap=BootstrapConfig(resamples=200)).metrics
+    assert policy.training and all(p.requires_grad for p in policy.scorer.parameters())
+    assert not any(p.requires_grad for p in policy.generator.parameters())
+    policy.requires_grad_(True)
+    policy.eval()
+
+
+def test_a_greedy_planner_agent_is_the_planner(planner_report):
+    policy, report = planner_report
+    agent = PlannerAgent(policy)
+    as_agent = evaluate(agent, "intersection", SEEDS[:1], bootstrap=BootstrapConfig(resamples=200))
+    alone = report_of(report.records[:1], report.episodes[:1], bootstrap=BootstrapConfig(resamples=200))
+    assert as_agent.metrics == alone.metrics and as_agent.policy == "PlannerAgent"
+    # the planner's own actions through the env, one observation at a time, give the same episode (up to
+    # the last bits of batched arithmetic)
+    manual, planned = describe(manual_records(agent, "intersection", SEEDS[:1])), describe(report.records[:1])
+    assert manual.count == planned.count
+    for key in METRIC_KEYS:
+        assert manual.mean[key] == pytest.approx(planned.mean[key], rel=1e-6, nan_ok=True), key
