@@ -51,7 +51,7 @@ import tyro
 
 import rift_env
 from rift_env.io import atomic_write_json
-from rift_env.metrics import CONVENTIONS, METRIC_KEYS, METRICS
+from rift_env.metrics import CONVENTIONS, METRIC_KEYS, METRICS, metric_description
 
 BUILTIN_POLICIES = ("rule", "follow")
 
@@ -125,17 +125,19 @@ def _fmt(x: float) -> str:
     return "nan" if not math.isfinite(x) else f"{x:.4g}" if abs(x) < 1e4 else f"{x:.0f}"
 
 
-def format_table(estimates) -> str:
+def format_table(estimates, options=None) -> str:
     """The metrics as a plain-text table: metric, mean, 95 % interval, samples, unit, description.
 
     Args:
         estimates: key -> :class:`rift_agents.evaluation.Estimate` (``report.metrics`` or one scenario's).
+        options: the :class:`rift_env.metrics.MetricOptions` the descriptions name (default: the paper's).
     """
+    options = options if options is not None else CONVENTIONS["paper"]
     rows = [("metric", "mean", "ci_low", "ci_high", "n", "unit", "definition")]
     for key in METRIC_KEYS:
         e = estimates[key]
         rows.append((key, _fmt(e.mean), _fmt(e.ci_low), _fmt(e.ci_high), str(e.samples), METRICS[key].unit or "-",
-                     METRICS[key].description))
+                     metric_description(key, options)))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.rjust(w) if 0 < i < 5 else cell.ljust(w) for i, (cell, w) in
                        enumerate(zip(row, widths, strict=True))).rstrip() for row in rows]
@@ -262,7 +264,7 @@ def main(args: Args) -> dict[str, float] | dict[str, dict[str, float]]:
             print(f"\n{scenario}: {args.episodes} episodes, policy {args.policy!r}, max_cbvs {args.max_cbvs}, "
                   f"seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1} ({wall:.1f} s wall), "
                   f"{args.conventions} conventions, 95 % bootstrap intervals over episodes")
-            print(format_table(report.metrics))
+            print(format_table(report.metrics, options))
             releases = report.releases
             total = sum(releases.values())
             print(f"CBVs: {total}; " + ", ".join(f"{k} {v} ({100 * v / max(total, 1):.1f} %)"
@@ -274,7 +276,7 @@ def main(args: Args) -> dict[str, float] | dict[str, dict[str, float]]:
                                                                         for k in rep.releases})})
     if len(scenarios) > 1 and not args.quiet:
         print(f"\nall {len(scenarios)} scenarios ({len(combined.episodes)} episodes, stratified by scenario):")
-        print(format_table(combined.metrics))
+        print(format_table(combined.metrics, options))
     quality = open_loop(shared, args.demos) if args.demos is not None else {}
     if quality and not args.quiet:
         print("\nopen loop on " + args.demos + " (top-1 / best-of-G FDE at 8 s, constant-velocity baseline) [m]:")

@@ -94,6 +94,18 @@ def test_per_scenario_intervals_and_the_stratified_overall_one():
         BootstrapConfig(resamples=-1)
 
 
+def test_episodes_pair_scenarios_and_seeds():
+    assert episodes_for(("merge", "town"), [3, 4]) == (Episode("merge", 3), Episode("merge", 4),
+                                                       Episode("town", 3), Episode("town", 4))
+    assert episodes_for(("merge", "town"), [3, 4], "cycle") == (Episode("town", 3), Episode("merge", 4))
+    assert episodes_for("merge", range(2)) == (Episode("merge", 0), Episode("merge", 1))
+    for bad in ((("merge",), []), (("merge", "merge"), [1]), (("moon",), [1])):
+        with pytest.raises(ValueError):
+            episodes_for(*bad)
+    with pytest.raises(ValueError, match="pairing"):
+        episodes_for("merge", [1], "zip")
+
+
 def test_paired_difference_cancels_what_both_share():
     rng = np.random.default_rng(2)
     base = [synthetic(rng, 20) for _ in range(15)]

@@ -29,6 +29,7 @@ from rift_env.metrics import (
     describe,
     driving_score,
     is_blocked,
+    metric_description,
     shapiro_w,
     summarize,
     ttc_2d,
@@ -659,5 +660,8 @@ def test_the_registry_is_the_one_source_and_options_are_checked():
             MetricOptions(**bad)
     with pytest.raises(ValueError, match="unknown metric"):
         describe(hand_worked_record(), keys=["TTC"])
+    # the descriptions name the convention in use
+    assert "within 60 m" in metric_description("2D-TTC") and "driven CBV" in metric_description("ACT", CBV_PAIRS)
+    assert "|a_long|" in metric_description("A-SW") and "signed" in metric_description("A-SW", CBV_PAIRS)
     with pytest.raises(ValueError, match="harsh_acceleration"):
         MetricsRecorder(harsh_acceleration=-1.0)

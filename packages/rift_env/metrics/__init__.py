@@ -64,6 +64,7 @@ from rift_env.metrics.registry import (
     describe,
     episodes_of,
     interaction_values,
+    metric_description,
     summarize,
 )
 from rift_env.metrics.statistics import MAX_SAMPLES, Statistic, shapiro_w, wasserstein
@@ -102,6 +103,7 @@ __all__ = [
     "is_blocked",
     "longest_stop",
     "make_box",
+    "metric_description",
     "route_completion",
     "shapiro_w",
     "summarize",

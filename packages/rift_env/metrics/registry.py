@@ -266,7 +266,7 @@ def _count(mask: np.ndarray) -> np.ndarray:
 METRICS: Mapping[str, MetricSpec] = MappingProxyType({
     "S-SW": MetricSpec(_s_sw, "", "Shapiro-Wilk W of CBV speeds", "higher"),
     "S-WD": MetricSpec(_s_wd, "m/s", "Wasserstein distance, CBV speeds vs lane speed limits", "lower"),
-    "A-SW": MetricSpec(_a_sw, "", "Shapiro-Wilk W of CBV longitudinal accelerations (|a| by default)", "higher"),
+    "A-SW": MetricSpec(_a_sw, "", "Shapiro-Wilk W of CBV |a_long| (the paper's; signed a_long under the variant)", "higher"),
     "CPK": _ratio_metric(lambda r, o: np.array([r.cbv_collisions, r.distance.sum()]), _cpk, 0, "1/km",
                          "CBV collisions per km driven by CBVs", "lower"),
     "RP": _ratio_metric(lambda r, o: np.array([r.distance.sum(), r.num_samples]), lambda t: t[..., 0], 1, "m",
@@ -300,6 +300,24 @@ METRIC_KEYS: tuple[str, ...] = tuple(METRICS)
 """The keys of :data:`METRICS`, in table order."""
 METRIC_UNITS: Mapping[str, str] = MappingProxyType({k: s.unit for k, s in METRICS.items()})
 METRIC_DESCRIPTIONS: Mapping[str, str] = MappingProxyType({k: s.description for k, s in METRICS.items()})
+
+
+def metric_description(key: str, options: MetricOptions = PAPER) -> str:
+    """The one-line description of metric ``key`` under ``options`` (2D-TTC, ACT and A-SW name the
+    convention in use; the others are as in :data:`METRICS`)."""
+    spec = METRICS[key]
+    if key in ("2D-TTC", "ACT"):
+        what = "2D time to collision" if key == "2D-TTC" else "anticipated collision time"
+        if options.interaction == "cbv-pairs":
+            return f"mean {what}, AV vs each driven CBV (AV > 3 m/s, capped at {options.ttc_threshold:g} s)"
+        return (f"mean per-frame {what} of the AV (min over vehicles within {options.interaction_radius:g} m, "
+                f"AV > 3 m/s, values >= {options.ttc_threshold:g} s dropped)")
+    if key == "A-SW":
+        which = "|a_long|" if options.acceleration_normality == "abs" else "signed a_long"
+        return f"Shapiro-Wilk W of CBV {which}"
+    if key == "HA":
+        return f"share of CBV time with |a_long| > {options.harsh_acceleration:g} m/s2"
+    return spec.description
 
 
 @dataclass(frozen=True)
