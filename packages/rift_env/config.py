@@ -40,6 +40,7 @@ POLICY_FIELDS = ("candidate_generator", "av_policy", "background_cbv_policy")
 :func:`resolve_callable`)."""
 TRAJECTORY_CHANNELS = (2, 6)
 REWARD_STYLES = ("normal", "aggressive")
+TRAFFIC_BACKENDS = ("python", "compiled")
 
 
 def _check_scenario_name(value: Any) -> None:
@@ -77,6 +78,10 @@ class EnvConfig:
     """A new BV enters only if the entrance is free over this distance [m]."""
     max_vehicle_ids: int = 400
     """Cap on vehicles spawned in one episode; sizes ``possible_agents`` of the PettingZoo env."""
+    traffic_backend: str = "python"
+    """How :class:`rift_env.sim.world.World` steps the traffic: "python" (highway-env vehicle objects) or
+    "compiled" (the array core :mod:`rift_env.sim.core`, numba kernels; the vehicle objects are
+    refreshed from the arrays after every step). Both give the same episodes (docs/performance.md)."""
 
     # --- CBV selection (SPEC section 4) -----------------------------------------------------------
     max_cbvs: int = 2
@@ -186,6 +191,7 @@ class EnvConfig:
         set_("bv_politeness", check_interval("bv_politeness", self.bv_politeness, 0.0, 1.0))
         set_("spawn_min_gap", check_range("spawn_min_gap", self.spawn_min_gap, 6.0, 200.0))
         set_("max_vehicle_ids", check_int("max_vehicle_ids", self.max_vehicle_ids, self.num_vehicles + 2, 100_000))
+        set_("traffic_backend", check_choice("traffic_backend", self.traffic_backend, TRAFFIC_BACKENDS))
         set_("max_cbvs", check_int("max_cbvs", self.max_cbvs, 1, 16))
         set_("cbv_selection_interval", check_int("cbv_selection_interval", self.cbv_selection_interval, 1))
         set_("cbv_warmup_s", check_range("cbv_warmup_s", self.cbv_warmup_s, 0.0))
@@ -406,6 +412,7 @@ def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
     return dataclasses.replace(base, scenario_config=scenario_config, **env_overrides)
 
 
-__all__ = ["ACTION_TYPES", "AGENT_IDS", "AV_ACTION_TYPES", "OBSERVATION_LAYOUTS", "POLICY_FIELDS", "UnknownFieldError",
+__all__ = ["ACTION_TYPES", "AGENT_IDS", "AV_ACTION_TYPES", "OBSERVATION_LAYOUTS", "POLICY_FIELDS", "TRAFFIC_BACKENDS",
+           "UnknownFieldError",
            "resolve_callable", "SCENARIOS", "EnvConfig", "IntersectionConfig",
            "cbv_selection_problems", "check_cbv_selection", "first_selection_step", "make_config"]

@@ -303,3 +303,33 @@ def test_bench_traffic_smoke(capsys):
     spec.loader.exec_module(bench)
     assert bench.main(["--steps", "3", "--repeats", "1", "--cases", "intersection:6", "--no-sumo"]) == 0
     assert "| intersection | 6 |" in capsys.readouterr().out
+
+
+def test_core_takes_cbv_controls_and_refuses_bad_ones():
+    """A core built from a world with CBVs needs a control for each of them; an external AV is flagged."""
+    from rift_env.config import make_config
+    from rift_env.sim.core.stepper import TrafficCore
+    from rift_env.sim.world import World
+
+    cfg = make_config(scenario="intersection")
+    world = World(cfg, build_scenario(cfg.scenario, cfg.scenario_config))
+    world.reset(3)
+    while not world.cbvs:
+        world.advance({})
+    core = TrafficCore.from_world(world)
+    assert list(core.cbvs) == list(world.cbvs) and core.ever_cbv == world.ever_cbv
+    vid = next(iter(core.cbvs))
+    with pytest.raises(ValueError, match=f"no control given for CBV\\(s\\) \\[{vid}\\]"):
+        core.advance({})
+    with pytest.raises(ValueError, match="must be a pair"):
+        core.advance({v: "fast" for v in core.cbvs})
+    with pytest.raises(ValueError, match="the AV"):
+        core.advance({v: (0.0, 0.0) for v in core.cbvs}, av_control=(1.0,))
+    controls = {v: (1.0, 0.05) for v in core.cbvs}
+    events, world_events = core.advance(controls, av_control=(0.5, 0.0)), world.advance(controls, av_control=(0.5, 0.0))
+    assert core.av_external and world.av_external
+    assert events.released == world_events.released and events.new_cbvs == world_events.new_cbvs
+    snap = core.snapshot()
+    for v in world.road.vehicles:
+        assert snap[v.vehicle_id][4] == v.lane_index
+        np.testing.assert_allclose(snap[v.vehicle_id][:4], [*v.position, v.heading, v.speed], atol=TRAJECTORY_TOL)

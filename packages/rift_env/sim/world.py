@@ -12,6 +12,13 @@ CBVs and their selection data, episode end). One :meth:`World.advance` is one ``
    leave it and new BVs enter at the entrances while fewer than ``num_vehicles`` are on the road;
 5. every ``cbv_selection_interval`` steps after the warm-up, new CBVs are selected (SPEC section 4);
 6. the scenario ends at the time limit, when the AV reaches its goal, collides or is blocked.
+
+With ``config.traffic_backend == "compiled"`` the same step runs on the array core
+(:class:`rift_env.sim.core.stepper.TrafficCore`, built from the world at its first step after a reset
+or a hand-built change) and the world mirrors the arrays into its read API after every step: the
+vehicle objects (position, heading, speed, action, lane, route, role, ...), ``history``, ``cbvs``,
+the junction's holders and requests and the counters. The objects are then a read-only view: a vehicle
+edited by hand between steps is seen by the traffic only after :meth:`World.invalidate_core`.
 """
 
 from __future__ import annotations
@@ -97,6 +104,9 @@ class World:
         self.end_reason: str | None = None
         self._next_id = 0
         self._to_remove: list[int] = []
+        self._core = None
+        """The compiled traffic (``traffic_backend="compiled"``), None until the next step builds it."""
+        self._route_keys: dict[int, bytes] = {}
 
     # --- properties ------------------------------------------------------------------------------
     @property
@@ -114,6 +124,16 @@ class World:
         """Whether a vehicle was released this step as crashed or lost: still observable (its agent reads
         its final state) but no longer part of the traffic; it is removed at the next step."""
         return vehicle_id in self._to_remove
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the traffic steps on the array core (``config.traffic_backend == "compiled"``)."""
+        return self.config.traffic_backend == "compiled"
+
+    def invalidate_core(self) -> None:
+        """Rebuild the compiled traffic from the vehicle objects at the next step (after a change made by
+        hand; :meth:`reset`, :meth:`place` and :meth:`select_new_cbvs` do it themselves)."""
+        self._core = None
 
     def traffic(self) -> list[RouteVehicle]:
         """The vehicles on the road that take part in the traffic (without those :meth:`is_leaving`)."""
@@ -133,6 +153,7 @@ class World:
         self.step_count, self.av_blocked_s, self.scenario_over, self.end_reason = 0, 0.0, False, None
         self._next_id = 0
         self._to_remove = []
+        self._core, self._route_keys = None, {}
         if not populate:
             return
         av_route = self.scenario.av_route(self.rng)
@@ -156,6 +177,7 @@ class World:
         vehicle = self._add_vehicle(list(route), float(s), float(speed), role=role, params=params or DriverParams())
         assert vehicle is not None
         self.road.refresh_index()
+        self._core = None
         return vehicle
 
     def _driver_params(self) -> DriverParams:
@@ -242,6 +264,8 @@ class World:
         missing = sorted(set(self.cbvs) - set(cbv_controls))
         if missing:
             raise ValueError(f"no control given for CBV(s) {missing}")
+        if self.compiled:
+            return self._advance_compiled(cbv_controls, av_control)
         cfg, dt = self.config, self.config.dt
         road = self.road
         road.refresh_index()
@@ -305,6 +329,7 @@ class World:
         v = self.vehicles.pop(vehicle_id)
         self.road.vehicles.remove(v)
         self.history.pop(vehicle_id, None)
+        self._route_keys.pop(vehicle_id, None)
 
     def flush_removals(self) -> None:
         """Remove the CBVs released this step as crashed or lost (kept until now for a last look)."""
@@ -312,6 +337,107 @@ class World:
             if vid in self.vehicles:
                 self._remove(vid)
         self._to_remove = []
+        if self._core is not None:
+            self._core.flush_removals()
+
+    # --- the compiled backend -------------------------------------------------------------------
+    def _advance_compiled(self, cbv_controls: dict[int, tuple[float, float]],
+                          av_control: tuple[float, float] | None) -> StepEvents:
+        """:meth:`advance` on the array core, then the read API refreshed from the arrays."""
+        from rift_env.sim.core.stepper import TrafficCore
+
+        if self._core is None:
+            self._core = TrafficCore.from_world(self, copy_rng=False)
+        stepped = list(self.cbvs)
+        self.av_external = av_control is not None
+        core_events = self._core.advance(cbv_controls, av_control)
+        self._sync_from_core(core_events, stepped)
+        return StepEvents(collisions=core_events.collisions, new_cbvs=core_events.new_cbvs,
+                          released=core_events.released, scenario_over=core_events.scenario_over,
+                          end_reason=core_events.end_reason)
+
+    def _sync_from_core(self, events, stepped: list[int]) -> None:
+        """Mirror the core's arrays into the vehicle objects, histories, CBV states, junction and counters
+        (everything :meth:`TrafficCore.from_world` reads, so that a core rebuilt from the world continues
+        the same episode)."""
+        from rift_env.sim.core import state as cs
+        from rift_env.sim.junction import Request
+
+        core = self._core
+        st, n = core.state, core.n
+        indices, lanes = core.net.lanes.indices, self.graph.lanes
+        for vid in events.left:
+            if vid in self.vehicles:
+                self._remove(vid)
+            self._route_keys.pop(vid, None)
+        fr, ir = st.f[:, :n].T.tolist(), st.i[:, :n].T.tolist()
+        for vid in events.entered:
+            k = core.column(vid)
+            a = fr[k]
+            params = DriverParams(speed_factor=a[cs.F_SPEED_FACTOR], time_headway=a[cs.F_TIME_HEADWAY],
+                                  politeness=a[cs.F_POLITENESS], delta=a[cs.F_DELTA])
+            route = [indices[j] for j in st.lane_route(k).tolist()]
+            vehicle = RouteVehicle(self.road, route, a[cs.F_S], a[cs.F_SPEED], vehicle_id=vid, role="bv", params=params)
+            goal = ir[k][cs.I_GOAL]
+            if goal >= 0:
+                vehicle.set_goal(indices[goal], self.scenario.goal_lanes(indices[goal]))
+            self.vehicles[vid] = vehicle
+            self.history[vid] = deque(maxlen=self.config.history_frames)
+        self.step_count = step = core.step_count
+        vehicles, history, route_keys = self.vehicles, self.history, self._route_keys
+        road_vehicles = []
+        holders, requests = {}, {}
+        names = ("av", "bv", "cbv")
+        for k in range(n):
+            a, b = fr[k], ir[k]
+            vid = b[cs.I_ID]
+            v = vehicles[vid]
+            road_vehicles.append(v)
+            position = v.position
+            position[0], position[1] = a[cs.F_X], a[cs.F_Y]
+            v.heading, v.speed, v.s, v.lateral = a[cs.F_HEADING], a[cs.F_SPEED], a[cs.F_S], a[cs.F_R]
+            v.target_speed, v.timer = a[cs.F_TARGET_SPEED], a[cs.F_TIMER]
+            stop = a[cs.F_STOP]
+            v.stop_distance = None if stop != stop else stop
+            action = v.action
+            action["acceleration"], action["steering"] = a[cs.F_ACC], a[cs.F_STEER]
+            lane = indices[b[cs.I_LANE]]
+            if lane != v.lane_index:
+                v.lane_index, v.lane = lane, lanes[lane]
+            v.target_lane_index = indices[b[cs.I_TARGET]]
+            key = st.route[k, :b[cs.I_ROUTE_LEN]].tobytes()
+            if route_keys.get(vid) != key:
+                route_keys[vid] = key
+                v.route = [indices[j] for j in st.route[k, :b[cs.I_ROUTE_LEN]].tolist()]
+            role = names[b[cs.I_ROLE]]
+            if role != v.role:
+                v.role, v.color = role, ROLE_COLORS[role]
+            v.enable_lane_change = bool(b[cs.I_LANE_CHANGE])
+            v.crashed = bool(b[cs.I_CRASHED])
+            if b[cs.I_GOAL] < 0 and v.goal is not None:
+                v.set_goal(None, None)
+            if b[cs.I_HOLDER] >= 0:
+                holders[vid] = indices[b[cs.I_HOLDER]]
+            if b[cs.I_REQUEST] >= 0:
+                requests[vid] = Request(vid, indices[b[cs.I_REQUEST]], b[cs.I_REQUEST_STEP])
+            history[vid].append((step, a[cs.F_X], a[cs.F_Y], a[cs.F_HEADING], a[cs.F_SPEED], a[cs.F_ACC],
+                                 a[cs.F_STEER]))
+        self.road.vehicles[:] = road_vehicles
+        self.junction.holders, self.junction.requests = holders, requests
+        for vid in events.released:
+            self.cbvs.pop(vid, None)
+        for vid in stepped:
+            state = self.cbvs.get(vid)
+            if state is not None:
+                state.trail.append(self.vehicles[vid].position.copy())
+                state.goal_road = core.cbvs[vid].goal_road
+        for vid in events.new_cbvs:
+            record = core.cbvs[vid]
+            self.cbvs[vid] = CBVState(vid, record.selection, record.selected_step, goal_road=record.goal_road)
+        self.ever_cbv.update(events.new_cbvs)
+        self._to_remove = list(core.leaving)
+        self._next_id, self.av_blocked_s = core.next_id, core.av_blocked_s
+        self.scenario_over, self.end_reason = core.scenario_over, core.end_reason
 
     def _handle_collisions(self, events: StepEvents) -> None:
         crashed = {i for pair in events.collisions for i in pair}
@@ -381,6 +507,7 @@ class World:
 
     def select_new_cbvs(self) -> list[int]:
         """Run the selection and turn the best candidates into CBVs, up to ``max_cbvs``."""
+        self._core = None  # the objects change: a compiled traffic is rebuilt from them
         cfg, av = self.config, self.av
         room = cfg.max_cbvs - len(self.cbvs)
         candidates = self.cbv_candidates()

@@ -1,29 +1,40 @@
-"""The stepper: rule-based traffic of a scenario on the array core.
+"""The stepper: a scenario's closed-loop traffic on the array core.
 
 :class:`TrafficCore` steps the traffic of a :class:`~rift_env.sim.world.World` (the AV driven by its
-rule-based planner, the BVs by IDM/MOBIL on their routes, junction right of way) with one compiled
-:func:`rift_env.sim.core.kernels.step` per ``dt``, then does in Python what happens a few times per
-simulated second, exactly as :meth:`World.advance` does and with the same random generator:
+rule-based planner or from outside, the BVs by IDM/MOBIL on their routes, junction right of way, the
+CBVs from the controls given each step) with one compiled :func:`rift_env.sim.core.kernels.step` per
+``dt``, then does in Python what happens a few times per simulated second, exactly as
+:meth:`World.advance` does and with the same random generator, in the same order:
 
-1. crashed vehicles leave the road (a crashed AV ends the scenario);
-2. BV routes running short are extended (seeded choice at forks), BVs at the end of the road leave;
-3. a new BV enters at a free entrance while fewer than ``num_vehicles`` are on the road;
-4. the scenario ends at the time limit, when the AV reaches its goal or is blocked.
+1. the CBVs released last step as crashed or lost leave the road (:meth:`TrafficCore.flush_removals`);
+2. after the kernel step, a CBV whose route no longer ends on its goal road (it took another branch of
+   a fork, changed onto a lane that does not reach it) gets a new route from its lane;
+3. crashed BVs leave the road, crashed CBVs are released (``"collision"``) and kept until the next
+   step so that their final state can be observed; a crashed AV ends the scenario;
+4. CBVs at the end of their route are handed back to the rule-based driver (``"route_end"``), CBVs far
+   off every lane are released as ``"lost"`` (kept until the next step, too);
+5. BV routes running short are extended (seeded choice at forks), BVs at the end of the road leave;
+   a new BV enters at a free entrance while fewer than ``num_vehicles`` are on the road;
+6. the scenario ends at the time limit, when the AV reaches its goal or is blocked;
+7. every ``cbv_selection_interval`` steps after the warm-up, new CBVs are selected with
+   :func:`rift_env.cbv.selection.select_cbvs` (the world's candidates, read from the arrays).
 
-Built with :meth:`TrafficCore.from_world` from a world just reset (or at any step), it continues that
-world's episode: stepping both gives the same traffic (``tests/rift_env/test_traffic_core.py`` states
-the tolerances). CBV selection and externally driven vehicles are not part of this stepper yet (see
-``docs/performance.md``).
+Built with :meth:`TrafficCore.from_world` from a world just reset (or at any step, CBVs included), it
+continues that world's episode: stepping both with the same controls gives the same traffic
+(``tests/rift_env/test_traffic_core.py`` states the tolerances). ``World(traffic_backend="compiled")``
+steps its episode on a core and mirrors the arrays into its vehicle objects after every step.
 """
 
 from __future__ import annotations
 
 import copy
 import weakref
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from rift_env.cbv.selection import CBVCandidate, CBVSelection, interaction_points, select_cbvs
 from rift_env.config import EnvConfig
 from rift_env.scenario.base import Scenario
 from rift_env.sim.core import kernels
@@ -59,12 +70,20 @@ from rift_env.sim.core.state import (
     I_TARGET,
     ROLE_AV,
     ROLE_BV,
+    ROLE_CBV,
     ROLES,
     TrafficState,
 )
 from rift_env.sim.junction import JunctionManager
+from rift_env.sim.kinematics import MAX_SPEED, MIN_SPEED
 from rift_env.sim.vehicles import DriverParams
-from rift_env.sim.world import AV_GOAL_TOLERANCE, AV_ID, ROUTE_EXTENSION
+from rift_env.sim.world import (
+    AV_GOAL_TOLERANCE,
+    AV_ID,
+    CBV_LOST_DISTANCE,
+    CBV_ROUTE_END_TOLERANCE,
+    ROUTE_EXTENSION,
+)
 
 ROUTE_CAPACITY = 64  # initial route capacity (lanes); grown when a route needs more
 
@@ -99,19 +118,53 @@ def compile_network(scenario: Scenario) -> CompiledNetwork:
     return cached
 
 
+@dataclass(frozen=True)
+class CBVRecord:
+    """A CBV of the core: why and when it was selected, and the road where its route ends (None: where
+    it ends at its next step), as :class:`rift_env.sim.world.CBVState` keeps them."""
+
+    vehicle_id: int
+    selection: CBVSelection
+    selected_step: int
+    goal_road: tuple[str, str] | None = None
+
+
 @dataclass
 class CoreEvents:
-    """What happened in one :meth:`TrafficCore.advance` (vehicle ids)."""
+    """What happened in one :meth:`TrafficCore.advance` (vehicle ids).
+
+    Attributes:
+        collisions: id pairs whose boxes overlapped this step, in road order.
+        entered: BVs that entered the road.
+        left: vehicles taken off the road (crashed BVs, BVs at the end of the road, the CBVs released
+            as crashed or lost at the previous step), in the order they were taken off.
+        new_cbvs: ids selected as CBVs this step.
+        released: CBV id -> reason ("collision", "route_end", "lost").
+        rerouted: CBVs that left their route and got a new one.
+        scenario_over, end_reason: as :class:`rift_env.sim.world.StepEvents`.
+    """
 
     collisions: list[tuple[int, int]] = field(default_factory=list)
     entered: list[int] = field(default_factory=list)
     left: list[int] = field(default_factory=list)
+    new_cbvs: list[int] = field(default_factory=list)
+    released: dict[int, str] = field(default_factory=dict)
+    rerouted: list[int] = field(default_factory=list)
     scenario_over: bool = False
     end_reason: str | None = None
 
 
+def _check_control(what: str, control) -> tuple[float, float]:
+    try:
+        acc, steer = control
+        return float(acc), float(steer)
+    except (TypeError, ValueError):
+        raise ValueError(f"the control of {what} must be a pair (acceleration [m/s2], steering [rad]), "
+                         f"got {control!r}") from None
+
+
 class TrafficCore:
-    """Rule-based traffic of one scenario on arrays (see the module docstring)."""
+    """The closed-loop traffic of one scenario on arrays (see the module docstring)."""
 
     def __init__(self, config: EnvConfig, scenario: Scenario, capacity: int | None = None) -> None:
         self.config = config
@@ -128,6 +181,14 @@ class TrafficCore:
         self.av_blocked_s = 0.0
         self.scenario_over = False
         self.end_reason: str | None = None
+        self.cbvs: dict[int, CBVRecord] = {}
+        """The current CBVs, in the order they were selected."""
+        self.ever_cbv: set[int] = set()
+        self.leaving: list[int] = []
+        """CBVs released this step as crashed or lost: still on the road (observable), no longer part of
+        the traffic; they leave at the start of the next step."""
+        self.av_external = False
+        """Whether the AV was driven from outside at the last step."""
         la = self.net.lanes
         self._succ_count = np.diff(la.succ_ptr)
         self._lengths = la.params[:, P_LENGTH].copy()
@@ -135,11 +196,10 @@ class TrafficCore:
 
     # --- building -------------------------------------------------------------------------------------
     @classmethod
-    def from_world(cls, world) -> TrafficCore:
-        """The traffic of ``world`` (a :class:`~rift_env.sim.world.World`) as it is now, with a copy of
-        its random generator, junction reservations and counters; the world is not changed."""
-        if world.cbvs or world.av_external:
-            raise ValueError("the traffic core steps rule-based traffic only (no CBVs, no external AV) so far")
+    def from_world(cls, world, copy_rng: bool = True) -> TrafficCore:
+        """The traffic of ``world`` (a :class:`~rift_env.sim.world.World`) as it is now, CBVs included, with
+        its random generator (a copy, or the world's own object with ``copy_rng=False``), junction
+        reservations and counters; the world is not changed."""
         core = cls(world.config, world.scenario, capacity=max(len(world.road.vehicles), world.config.num_vehicles) + 8)
         ids = core.net.lanes.ids
         for v in world.road.vehicles:
@@ -158,6 +218,7 @@ class TrafficCore:
             i[I_ID, k], i[I_ROLE, k] = v.vehicle_id, ROLES[v.role]
             i[I_LANE, k], i[I_TARGET, k] = ids[v.lane_index], ids[v.target_lane_index]
             i[I_ROUTE_LEN, k] = len(route)
+            core.state.route[k, :] = -1
             core.state.route[k, :len(route)] = route
             i[I_GOAL, k] = ids[v.goal] if v.goal is not None else -1
             i[I_CRASHED, k], i[I_LANE_CHANGE, k] = int(v.crashed), int(v.enable_lane_change)
@@ -167,9 +228,13 @@ class TrafficCore:
             i[I_REQUEST_STEP, k] = request.since_step if request is not None else -1
             i[I_EXTERNAL, k] = 0
             core.n += 1
-        core.rng = copy.deepcopy(world.rng)
+        core.rng = copy.deepcopy(world.rng) if copy_rng else world.rng
         core.step_count, core.next_id = world.step_count, world._next_id
         core.av_blocked_s, core.scenario_over, core.end_reason = world.av_blocked_s, world.scenario_over, world.end_reason
+        core.cbvs = {vid: CBVRecord(vid, s.selection, s.selected_step, s.goal_road) for vid, s in world.cbvs.items()}
+        core.ever_cbv = set(world.ever_cbv)
+        core.leaving = [vid for vid in world._to_remove if vid in world.vehicles]
+        core.av_external = world.av_external
         return core
 
     def _ensure(self, capacity: int, route_capacity: int) -> None:
@@ -192,6 +257,10 @@ class TrafficCore:
             raise KeyError(vehicle_id)
         return int(hits[0])
 
+    def columns(self) -> dict[int, int]:
+        """Vehicle id -> column of every vehicle on the road."""
+        return {vid: k for k, vid in enumerate(self.ids.tolist())}
+
     def snapshot(self) -> dict[int, tuple]:
         """Vehicle id -> ``(x, y, heading, speed, lane index)`` of every vehicle on the road."""
         f, i, lanes = self.state.f, self.state.i, self.net.lanes.indices
@@ -202,24 +271,119 @@ class TrafficCore:
         k = self.column(vehicle_id)
         return [self.net.lanes.indices[j] for j in self.state.lane_route(k)]
 
+    def route_remaining(self, k: int) -> float:
+        """Distance from vehicle column ``k`` to the end of its route [m], summed as
+        :meth:`rift_env.sim.vehicles.RouteVehicle.route_remaining` sums it."""
+        route = self.state.lane_route(k)
+        return float(self._lengths[route[0]] - self.state.f[F_S, k] + sum(float(self._lengths[j]) for j in route[1:]))
+
     # --- stepping -------------------------------------------------------------------------------------
-    def advance(self) -> CoreEvents:
-        """One simulation step of ``config.dt`` (see the module docstring)."""
+    def flush_removals(self, events: CoreEvents | None = None) -> list[int]:
+        """Take the CBVs released as crashed or lost off the road (:attr:`leaving`); returns their ids."""
+        gone = self.leaving
+        self.leaving = []
+        if gone:
+            keep = ~np.isin(self.ids, np.array(gone, dtype=np.int64))
+            self.n = self.state.compact(self.n, keep)
+            if events is not None:
+                events.left.extend(gone)
+        return gone
+
+    def advance(self, cbv_controls: Mapping[int, tuple[float, float]] | None = None,
+                av_control: tuple[float, float] | None = None) -> CoreEvents:
+        """One simulation step of ``config.dt`` (see the module docstring).
+
+        Args:
+            cbv_controls: acceleration [m/s2] and steering [rad] of every current CBV (other ids are
+                ignored, as by :meth:`rift_env.sim.world.World.advance`).
+            av_control: acceleration and steering of the AV, or None for its rule-based planner.
+
+        Raises:
+            RuntimeError: after the end of the scenario.
+            ValueError: for a CBV without a control or a control that is not a pair of numbers.
+        """
         if self.scenario_over:
             raise RuntimeError("the scenario is over; build a new core")
-        st = self.state
-        pairs, remaining = kernels.step(self.n, self.step_count, self.config.dt, st.f, st.i, st.route, *self._args)
+        cbv_controls = cbv_controls or {}
+        missing = sorted(set(self.cbvs) - set(cbv_controls))
+        if missing:
+            raise ValueError(f"no control given for CBV(s) {missing}")
+        controls = {vid: _check_control(f"CBV {vid}", cbv_controls[vid]) for vid in self.cbvs}
+        av = _check_control("the AV", av_control) if av_control is not None else None
         events = CoreEvents()
+        self.flush_removals(events)
+        st = self.state
+        f, i, n = st.f, st.i, self.n
+        i[I_EXTERNAL, :n] = 0
+        columns = self.columns() if self.cbvs or av is not None else {}
+        for vid, record in self.cbvs.items():
+            k = columns[vid]
+            f[F_ACC, k], f[F_STEER, k] = controls[vid]
+            i[I_EXTERNAL, k] = 1
+            if record.goal_road is None:  # the road where its route ends now, before the step
+                self.cbvs[vid] = replace(record, goal_road=self.net.lanes.indices[st.route[k, i[I_ROUTE_LEN, k] - 1]][:2])
+        self.av_external = av is not None
+        if av is not None:
+            k = columns[AV_ID]
+            f[F_ACC, k], f[F_STEER, k] = av
+            i[I_EXTERNAL, k] = 1
+        speed = f[F_SPEED, :n].copy()
+        pairs, remaining = kernels.step(n, self.step_count, self.config.dt, st.f, st.i, st.route, *self._args)
+        self._limit_recorded_acceleration(speed)
         self.step_count += 1
+        if self.cbvs:
+            self._reroute_cbvs(columns, events)
         if pairs.shape[0]:
-            self._handle_collisions(pairs, events)
-            remaining = _route_remaining(self)
+            remaining = self._handle_collisions(pairs, remaining, events)
+        if self.cbvs:
+            self._release_cbvs(events)
         self._maintain_traffic(remaining, events)
         self._check_end(events)
+        cfg = self.config
+        if (self.step_count % cfg.cbv_selection_interval == 0 and self.time_s >= cfg.cbv_warmup_s - 1e-9
+                and len(self.cbvs) < cfg.max_cbvs and not self.scenario_over):
+            events.new_cbvs = self.select_new_cbvs()
         events.scenario_over, events.end_reason = self.scenario_over, self.end_reason
         return events
 
-    def _handle_collisions(self, pairs: np.ndarray, events: CoreEvents) -> None:
+    def _limit_recorded_acceleration(self, speed: np.ndarray) -> None:
+        """The acceleration of the vehicles that highway-env steps, as its ``clip_actions`` leaves it (the
+        kernel limits it inside the bicycle model only; a CBV keeps its given control, as in the world).
+
+        Args:
+            speed: ``(n,)`` speeds before the step [m/s].
+        """
+        fast = np.flatnonzero(((speed > MAX_SPEED) | (speed < MIN_SPEED)) & (self.state.i[I_ROLE, :self.n] != ROLE_CBV))
+        f = self.state.f
+        for k in fast:
+            if speed[k] > MAX_SPEED:
+                f[F_ACC, k] = min(f[F_ACC, k], MAX_SPEED - speed[k])
+            else:
+                f[F_ACC, k] = max(f[F_ACC, k], MIN_SPEED - speed[k])
+
+    def _reroute_cbvs(self, columns: dict[int, int], events: CoreEvents) -> None:
+        """``World._step_cbvs``: a CBV whose route stopped ending on its goal road gets a new route."""
+        st, lanes = self.state, self.net.lanes
+        for vid, record in list(self.cbvs.items()):
+            k = columns[vid]
+            last = lanes.indices[st.route[k, st.i[I_ROUTE_LEN, k] - 1]]
+            if last[:2] == record.goal_road:
+                continue
+            route = [lanes.indices[j] for j in st.lane_route(k)]
+            route = self.graph.extend_route(route, float(st.f[F_S, k]), self.config.cbv_route_length, self.rng)
+            self._set_route(k, route)
+            self.cbvs[vid] = replace(record, goal_road=route[-1][:2])
+            events.rerouted.append(vid)
+
+    def _set_route(self, k: int, route: list) -> None:
+        ids = self.net.lanes.ids
+        self._ensure(self.state.capacity, len(route))
+        st = self.state
+        st.route[k, :] = -1
+        st.route[k, :len(route)] = [ids[idx] for idx in route]
+        st.i[I_ROUTE_LEN, k] = len(route)
+
+    def _handle_collisions(self, pairs: np.ndarray, remaining: np.ndarray, events: CoreEvents) -> np.ndarray:
         ids = self.ids
         crashed = set()
         for a, b in pairs:
@@ -227,27 +391,57 @@ class TrafficCore:
             crashed |= {int(ids[a]), int(ids[b])}
         if AV_ID in crashed:
             self.scenario_over, self.end_reason = True, "av_collision"
-        keep = ~np.isin(ids, np.array(sorted(crashed - {AV_ID}), dtype=np.int64))
-        events.left.extend(sorted(crashed - {AV_ID}))
+        removed = []
+        for vid in sorted(crashed - {AV_ID}):
+            if vid in self.cbvs:  # kept until the next step so that its agent reads its final state
+                events.released[vid] = "collision"
+                del self.cbvs[vid]
+                self.leaving.append(vid)
+            else:
+                removed.append(vid)
+        if not removed:
+            return remaining
+        keep = ~np.isin(ids, np.array(removed, dtype=np.int64))
+        events.left.extend(removed)
         self.n = self.state.compact(self.n, keep)
+        return remaining[keep]
+
+    def _release_cbvs(self, events: CoreEvents) -> None:
+        """``World._release_cbvs``: CBVs at their route's end go back to the rule-based driver, CBVs far off
+        every lane near them are released as lost."""
+        columns = self.columns()
+        st = self.state
+        for vid in list(self.cbvs):
+            k = columns[vid]
+            if self.route_remaining(k) < CBV_ROUTE_END_TOLERANCE:
+                events.released[vid] = "route_end"
+                del self.cbvs[vid]
+                i = st.i
+                i[I_ROLE, k], i[I_LANE_CHANGE, k], i[I_TARGET, k] = ROLE_BV, 1, i[I_LANE, k]
+                lane = self.net.lanes.indices[i[I_LANE, k]]
+                self._set_route(k, self.graph.extend_route([lane], float(st.f[F_S, k]), ROUTE_EXTENSION, self.rng))
+                st = self.state
+            elif abs(st.f[F_R, k]) > CBV_LOST_DISTANCE:
+                events.released[vid] = "lost"
+                del self.cbvs[vid]
+                self.leaving.append(vid)
 
     def _maintain_traffic(self, remaining: np.ndarray, events: CoreEvents) -> None:
         st, n = self.state, self.n
         f, i = st.f, st.i
         bv = i[I_ROLE, :n] == ROLE_BV
+        skip = self.leaving + list(events.released)
+        if skip:
+            bv &= ~np.isin(i[I_ID, :n], np.array(skip, dtype=np.int64))
         last = st.route[np.arange(n), i[I_ROUTE_LEN, :n] - 1]
         extend = np.flatnonzero(bv & (remaining < ROUTE_EXTENSION) & (self._succ_count[last] > 0))
         if extend.size:
             lanes = self.net.lanes
             for k in extend:  # in road order: the seeded choices at forks come in the world's order
                 route = [lanes.indices[j] for j in st.lane_route(k)]
-                route = self.graph.extend_route(route, float(f[F_S, k]), ROUTE_EXTENSION * 2, self.rng)
-                self._ensure(self.state.capacity, len(route))
+                self._set_route(k, self.graph.extend_route(route, float(f[F_S, k]), ROUTE_EXTENSION * 2, self.rng))
                 st = self.state
-                st.route[k, :len(route)] = [lanes.ids[idx] for idx in route]
-                i = st.i
-                i[I_ROUTE_LEN, k] = len(route)
-            f = st.f
+            f, i = st.f, st.i
         lane = i[I_LANE, :n]
         leave = bv & (self._succ_count[lane] == 0) & (f[F_S, :n] > self._lengths[lane] - 1.0)
         if leave.any():
@@ -318,21 +512,70 @@ class TrafficCore:
         k = 0 if self.n and self.state.i[I_ID, 0] == AV_ID else self.column(AV_ID)  # the AV entered first
         speed = self.state.f[F_SPEED, k]
         self.av_blocked_s = self.av_blocked_s + cfg.dt if abs(speed) < cfg.blocked_speed else 0.0
-        route = self.state.lane_route(k)
-        remaining = self._lengths[route[0]] - self.state.f[F_S, k] + sum(float(self._lengths[j]) for j in route[1:])
-        if remaining < AV_GOAL_TOLERANCE:
+        if self.route_remaining(k) < AV_GOAL_TOLERANCE:
             self.scenario_over, self.end_reason = True, "av_goal"
         elif self.av_blocked_s > cfg.blocked_duration_s + 1e-9:
             self.scenario_over, self.end_reason = True, "av_blocked"
         elif self.step_count >= cfg.episode_steps:
             self.scenario_over, self.end_reason = True, "time_limit"
 
+    # --- CBV selection ----------------------------------------------------------------------------------
+    def cbv_candidates(self) -> list[CBVCandidate]:
+        """``World.cbv_candidates``: BVs at ``cbv_distance_range`` from the AV that are not and never were
+        CBVs (nor crashed or leaving), in road order."""
+        low, high = self.config.cbv_distance_range
+        st, n, lanes = self.state, self.n, self.net.lanes
+        f, i = st.f, st.i
+        k_av = self.column(AV_ID)
+        pos = np.stack([f[F_X, :n], f[F_Y, :n]], axis=1)
+        dist = np.linalg.norm(pos - pos[k_av], axis=1)
+        ok = (i[I_ROLE, :n] == ROLE_BV) & (i[I_CRASHED, :n] == 0) & (dist >= low) & (dist <= high)
+        out = []
+        for k in np.flatnonzero(ok):
+            vid = int(i[I_ID, k])
+            if vid in self.ever_cbv or vid in self.leaving:
+                continue
+            lane = int(i[I_LANE, k])
+            out.append(CBVCandidate(vid, lanes.indices[lane], float(np.clip(f[F_S, k], 0.0, self._lengths[lane])),
+                                    pos[k].copy(), float(f[F_HEADING, k])))
+        return out
+
+    def select_new_cbvs(self) -> list[int]:
+        """``World.select_new_cbvs``: run the selection and turn the best candidates into CBVs, up to
+        ``max_cbvs``; returns their ids."""
+        cfg = self.config
+        room = cfg.max_cbvs - len(self.cbvs)
+        candidates = self.cbv_candidates()
+        if room <= 0 or not candidates:
+            return []
+        st, lanes = self.state, self.net.lanes
+        k_av = self.column(AV_ID)
+        av_lane = int(st.i[I_LANE, k_av])
+        av_position = np.array([st.f[F_X, k_av], st.f[F_Y, k_av]])
+        points = interaction_points(self.graph, self.route_lanes(AV_ID),
+                                    float(np.clip(st.f[F_S, k_av], 0.0, self._lengths[av_lane])),
+                                    cfg.interaction_horizon, cfg.interaction_spacing)
+        selections = select_cbvs(self.graph, av_position, points, candidates, delta=cfg.delta,
+                                 max_distance=cfg.interaction_max_distance, cone_deg=cfg.interaction_cone_deg,
+                                 route_length=cfg.cbv_route_length, rng=self.rng, limit=room)
+        new = []
+        columns = self.columns()
+        for sel in selections:
+            k = columns[sel.vehicle_id]
+            i = self.state.i
+            lane = lanes.indices[i[I_LANE, k]]
+            route = list(sel.route) if sel.route[0] == lane else [lane] + list(sel.route)
+            if sel.route[0] != lane and sel.route[0][:2] == lane[:2]:
+                route = list(sel.route)  # starts on the side lane the A* path chose
+            i[I_ROLE, k], i[I_GOAL, k], i[I_LANE_CHANGE, k] = ROLE_CBV, -1, 0
+            self._set_route(k, route)
+            self.state.f[F_STOP, k] = np.nan
+            self.cbvs[sel.vehicle_id] = CBVRecord(sel.vehicle_id, sel, self.step_count, goal_road=route[-1][:2])
+            self.ever_cbv.add(sel.vehicle_id)
+            new.append(sel.vehicle_id)
+        return new
+
 
 def _route_remaining(core: TrafficCore) -> np.ndarray:
     """Distance from each vehicle to the end of its route [m] ``(n,)``."""
-    st, n = core.state, core.n
-    out = np.empty(n)
-    for k in range(n):
-        route = st.lane_route(k)
-        out[k] = core._lengths[route[0]] - st.f[F_S, k] + sum(float(core._lengths[j]) for j in route[1:])
-    return out
+    return np.array([core.route_remaining(k) for k in range(core.n)])
