@@ -64,6 +64,7 @@ nav:
       - The environment: environment.md
       - Scenarios: scenarios.md
       - Training an AV: av_training.md
+      - External RL libraries: integrations.md
       - Forward simulation: forward_simulation.md
       - Metrics: metrics.md
       - The planner: planner.md

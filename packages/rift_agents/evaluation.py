@@ -444,7 +444,8 @@ def paired_difference(a: EvaluationReport, b: EvaluationReport, keys: Sequence[s
     scenario-to-scenario variation common to both cancels.
 
     Args:
-        a, b: reports with records over the same episodes (the order may differ) and equal options.
+        a: a report with records (the minuend).
+        b: a report with records over the same episodes as ``a`` (the order may differ) and equal options.
         keys: the metrics (default: those both reports have).
         bootstrap: the interval settings (default: ``a``'s).
 
