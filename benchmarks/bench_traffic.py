@@ -1,6 +1,7 @@
-"""Steps per second of rule-based traffic: the object-based world, the array traffic core and SUMO.
+"""Steps per second of rule-based traffic (the object-based world, the array traffic core, SUMO) and of
+the full PettingZoo step on both traffic backends.
 
-In one run, for each case (scenario, vehicle count):
+In one run, for each traffic case (scenario, vehicle count):
 
 * **world**: ``World.advance({})`` of ``make_config(scenario=NAME, num_vehicles=N, cbv_warmup_s=1e5)``
   (rule-based AV and BVs, junction reservations, collisions, vehicles leaving and entering; no CBV
@@ -14,11 +15,21 @@ In one run, for each case (scenario, vehicle count):
   following (Krauss) and lane changing (LC2013), N vehicles on random routes (``simulation.findRoute``
   between random edges); vehicles that arrive are replaced outside the timer, so that N drive.
 
+and for each env case (scenario, vehicle count), ``RiftParallelEnv.step`` (actions converted and
+tracked, the world step, the fast-forward to the next CBV when none is left, observations with
+reference lines, rewards and infos of every agent) of ``rift_env.parallel_env(scenario=NAME,
+num_vehicles=N, traffic_backend=B)`` for ``B`` = ``"python"`` and ``"compiled"``, the CBVs driven by
+:class:`rift_env.ReferenceLineFollower` (its actions computed outside the timer), reset with the next
+seed outside the timer when the episode ends. Besides env steps/s it reports simulated seconds per
+wall second (world steps x dt over the timed time) and, per world step, the time of ``World.advance``
+and, on the compiled backend, of the core's step and of the mirroring of the arrays into the vehicle
+objects (``World._sync_from_core``).
+
 The columns are interleaved per repeat so that machine load hits them alike; each figure is the median
 over the repeats of timed steps / summed ``time.perf_counter`` of the timed calls only.
 
-    .venv/bin/python benchmarks/bench_traffic.py                 # intersection 20, 40; town 200
-    .venv/bin/python benchmarks/bench_traffic.py --steps 100 --repeats 1 --cases intersection:20
+    .venv/bin/python benchmarks/bench_traffic.py                 # intersection 20, 40; town 200; env cases
+    .venv/bin/python benchmarks/bench_traffic.py --steps 100 --repeats 1 --cases intersection:20 --env-cases
 """
 
 from __future__ import annotations
@@ -85,6 +96,80 @@ def time_core(case: Case, steps: int, seed: int) -> tuple[float, float]:
         done += 1
         count += core.n
     return done / total, count / done
+
+
+class _Timer:
+    """Summed wall time of the calls of a wrapped function."""
+
+    def __init__(self) -> None:
+        self.total, self.calls = 0.0, 0
+
+    def wrap(self, fn):
+        def timed(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.total += time.perf_counter() - t
+                self.calls += 1
+        return timed
+
+
+@dataclass(frozen=True)
+class EnvTiming:
+    steps_per_s: float
+    sim_s_per_s: float
+    advance_ms: float
+    """``World.advance`` per world step [ms]."""
+    core_ms: float
+    """``TrafficCore.advance`` per world step [ms] (compiled backend, else NaN)."""
+    sync_ms: float
+    """``World._sync_from_core`` per world step [ms] (compiled backend, else NaN)."""
+    vehicles: float
+
+
+def time_env(case: Case, backend: str, steps: int, seed: int) -> EnvTiming:
+    """Full PettingZoo steps of ``case`` on ``backend`` (see the module docstring)."""
+    import rift_env
+    from rift_env.sim.core import stepper
+    from rift_env.sim.world import World
+
+    timers = {name: _Timer() for name in ("advance", "core", "sync")}
+    saved = World.advance, stepper.TrafficCore.advance, World._sync_from_core
+    World.advance = timers["advance"].wrap(saved[0])
+    stepper.TrafficCore.advance = timers["core"].wrap(saved[1])
+    World._sync_from_core = timers["sync"].wrap(saved[2])
+    try:
+        env = rift_env.parallel_env(scenario=case.scenario, num_vehicles=case.vehicles, traffic_backend=backend)
+        policy = rift_env.ReferenceLineFollower()
+        obs, _ = env.reset(seed=seed)
+        total, done, world_steps, count = 0.0, 0, 0, 0
+        for timer in timers.values():
+            timer.total, timer.calls = 0.0, 0
+        while done < steps:
+            if not env.agents:
+                seed += 1
+                saved_totals = [(t.total, t.calls) for t in timers.values()]
+                obs, _ = env.reset(seed=seed)
+                for t, (tot, calls) in zip(timers.values(), saved_totals, strict=True):
+                    t.total, t.calls = tot, calls
+                continue
+            actions = {a: policy(obs[a]) for a in env.agents}
+            before = env.sim.world.step_count
+            t = time.perf_counter()
+            obs, _, _, _, _ = env.step(actions)
+            total += time.perf_counter() - t
+            done += 1
+            world_steps += env.sim.world.step_count - before
+            count += len(env.sim.world.road.vehicles)
+    finally:
+        World.advance, stepper.TrafficCore.advance, World._sync_from_core = saved
+    per_step = {name: 1e3 * t.total / max(t.calls if name != "sync" else timers["advance"].calls, 1)
+                for name, t in timers.items()}
+    compiled = backend == "compiled"
+    return EnvTiming(done / total, world_steps * DT / total, per_step["advance"],
+                     per_step["core"] if compiled else float("nan"), per_step["sync"] if compiled else float("nan"),
+                     count / done)
 
 
 class SumoGrid:
@@ -155,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-sumo", action="store_true", help="skip SUMO (e.g. where it is not installed)")
+    parser.add_argument("--env-cases", nargs="*", default=["intersection:20", "roundabout:24", "town:60"],
+                        help="SCENARIO:VEHICLES of the full PettingZoo step on both backends (none: skip)")
     args = parser.parse_args(argv)
     cases = [Case(c.split(":")[0], int(c.split(":")[1])) for c in args.cases]
     try:
@@ -190,7 +277,28 @@ def main(argv: list[str] | None = None) -> int:
         ratio = f"{c[0] / s[0]:.2f}" if s else "n/a"
         print(f"| {case.scenario} | {case.vehicles} | {w[0]:,.0f} ({w[1]:.0f}) | {c[0]:,.0f} ({c[1]:.0f}) | {sumo_txt} "
               f"| {c[0] / w[0]:.1f} | {ratio} |")
-    print(f"\nload at the end {os.getloadavg()[0]:.2f}; (veh): mean vehicles on the road during the timed steps")
+    print(f"\nload {os.getloadavg()[0]:.2f}; (veh): mean vehicles on the road during the timed steps")
+    env_cases = [Case(c.split(":")[0], int(c.split(":")[1])) for c in args.env_cases]
+    if env_cases:
+        env_rows = []
+        for case in env_cases:
+            res: dict[str, list[EnvTiming]] = {"python": [], "compiled": []}
+            for r in range(args.repeats):
+                for backend in res:
+                    res[backend].append(time_env(case, backend, args.steps, args.seed + 1000 * r))
+            env_rows.append((case, {b: EnvTiming(*(float(np.median([getattr(x, f) for x in v]))
+                                                   for f in EnvTiming.__dataclass_fields__)) for b, v in res.items()}))
+        print()
+        print("| scenario | N | python env steps/s (sim s/s) | compiled env steps/s (sim s/s) | compiled / python "
+              "| World.advance python / compiled [ms] | of which core / sync [ms] | veh |")
+        print("|---|---|---|---|---|---|---|---|")
+        for case, med in env_rows:
+            p, c = med["python"], med["compiled"]
+            print(f"| {case.scenario} | {case.vehicles} | {p.steps_per_s:,.1f} ({p.sim_s_per_s:.1f}) "
+                  f"| {c.steps_per_s:,.1f} ({c.sim_s_per_s:.1f}) | {c.steps_per_s / p.steps_per_s:.2f} "
+                  f"| {p.advance_ms:.2f} / {c.advance_ms:.2f} | {c.core_ms:.2f} / {c.sync_ms:.2f} | {c.vehicles:.0f} |")
+        print(f"\nload at the end {os.getloadavg()[0]:.2f}; env steps: RiftParallelEnv.step calls (a step may "
+              "advance the world several times to reach the next CBV); sim s/s: simulated seconds per wall second")
     return 0
 
 

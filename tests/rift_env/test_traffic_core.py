@@ -301,8 +301,10 @@ def test_bench_traffic_smoke(capsys):
     bench = importlib.util.module_from_spec(spec)
     sys.modules.setdefault("bench_traffic", bench)
     spec.loader.exec_module(bench)
-    assert bench.main(["--steps", "3", "--repeats", "1", "--cases", "intersection:6", "--no-sumo"]) == 0
-    assert "| intersection | 6 |" in capsys.readouterr().out
+    assert bench.main(["--steps", "3", "--repeats", "1", "--cases", "intersection:6", "--no-sumo",
+                       "--env-cases", "intersection:6"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("| intersection | 6 |") == 2 and "compiled / python" in out
 
 
 def test_core_takes_cbv_controls_and_refuses_bad_ones():

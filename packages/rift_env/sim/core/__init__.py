@@ -18,8 +18,9 @@ The data flows through four stages, one module each:
    speed controllers, the bicycle model of highway-env's ``Vehicle.step``, lane bookkeeping along
    routes and collisions.
 4. :mod:`~rift_env.sim.core.stepper`: :class:`~rift_env.sim.core.stepper.TrafficCore`, one
-   :meth:`~rift_env.sim.core.stepper.TrafficCore.advance` per ``dt`` that calls the step kernel and
-   does the rare, seeded bookkeeping of :class:`~rift_env.sim.world.World` (vehicles leaving, route
-   extension, vehicles entering) with the same random generator, so that it reproduces a world's
-   episode.
+   :meth:`~rift_env.sim.core.stepper.TrafficCore.advance` per ``dt`` (with the CBVs' and optionally the
+   AV's controls) that calls the step kernel and does the rare, seeded bookkeeping of
+   :class:`~rift_env.sim.world.World` (CBV re-routing, release and deferred removal, vehicles leaving,
+   route extension, vehicles entering, CBV selection) with the same random generator, so that it
+   reproduces a world's episode. ``EnvConfig(traffic_backend="compiled")`` makes the world step on it.
 """
