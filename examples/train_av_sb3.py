@@ -5,7 +5,9 @@ default CBV policy (rule-based, :class:`rift_env.ReferenceLineFollower`) or by `
 module:attr``. The default action type is ``candidates``: a discrete meta action that picks one of the
 lattice trajectories (reference line x target speed) for the tracking controller. ``--compact`` shrinks
 the observation (fewer neighbours, history frames, map segments and a shorter candidate horizon) so
-that a few minutes on a laptop CPU are enough to learn something.
+that a few minutes on a laptop CPU are enough to learn something. Observations and rewards are
+normalised by running statistics with ``--normalize`` (Stable-Baselines3's ``VecNormalize``); the
+statistics are then saved next to the model and applied, frozen, in the evaluation.
 
 The learning curve is read from the training episodes (the stochastic policy, as PPO collects them):
 at the end of every rollout, the share of the rollout's finished episodes that reached the goal, their
@@ -15,9 +17,8 @@ JSON file, ``--plot`` as a PNG.
 
 Usage::
 
-    python examples/train_av_sb3.py                                     # about 8 minutes on 1 core
-    python examples/train_av_sb3.py --total-timesteps 30000 --curve docs/data/av_training_curve.json \\
-        --plot docs/images/av_training_curve.png
+    python examples/train_av_sb3.py --curve docs/data/av_training_curve.json \\
+        --plot docs/images/av_training_curve.png                     # about 10 minutes on 1 core
     python examples/train_av_sb3.py --scenario roundabout --action-type continuous
 
 Needs the ``agents`` extra (torch, stable-baselines3, matplotlib for ``--plot``).
@@ -35,6 +36,7 @@ import torch
 import tyro
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 import rift_env  # noqa: F401  (registers the RIFT-<Scenario>-AV-v0 ids)
 from rift_env.envs.registration import av_env_ids
@@ -43,7 +45,7 @@ from rift_env.io import atomic_path, atomic_write_json
 COMPACT = {"max_agents": 8, "history_frames": 5, "max_polylines": 12, "polyline_points": 5,
            "reference_line_points": 60, "trajectory_length": 30, "n_lon": 8}
 """Observation and candidate sizes of ``--compact`` (see :class:`rift_env.EnvConfig`)."""
-SMOOTHING = 5
+SMOOTHING = 8
 """Rollouts averaged by the plot's line."""
 
 
@@ -57,9 +59,11 @@ class Args:
     """import path 'module:attr' of the CBV policy (default: the rule-based ReferenceLineFollower)"""
     compact: bool = True
     """small observation and candidate sizes (COMPACT), for fast training on a CPU"""
+    normalize: bool = False
+    """running normalisation of observations and rewards (Stable-Baselines3's VecNormalize)"""
     max_episode_steps: int | None = None
     """cut every episode after this many steps (the env's max_cycles; None: the scenario's own end)"""
-    total_timesteps: int = 30_000
+    total_timesteps: int = 50_000
     """total environment steps of training"""
     seed: int = 1
     """seed of PPO (torch, numpy) and of the training env's first reset"""
@@ -118,9 +122,9 @@ class EpisodeLog(BaseCallback):
         self._start = time.time()
 
     def _on_step(self) -> bool:
-        self._return += float(self.locals["rewards"][0])
+        info = self.locals["infos"][0]
+        self._return += sum(info["reward_terms"].values())  # the env's reward, also under VecNormalize
         if self.locals["dones"][0]:
-            info = self.locals["infos"][0]
             self.episodes.append({"timesteps": self.num_timesteps, "return": self._return,
                                   "success": bool(info.get("is_success", False)),
                                   "route_completion": float(info["route_completion"]),
@@ -199,8 +203,9 @@ def main(args: Args) -> dict:
     output_dir = Path(args.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
 
-    env = make_env(args)
-    env.reset(seed=args.seed)
+    env = DummyVecEnv([lambda: make_env(args)])
+    if args.normalize:
+        env = VecNormalize(env, norm_obs=True, norm_reward=True, gamma=args.gamma)
     model = PPO("MultiInputPolicy", env, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
                 learning_rate=args.learning_rate, gamma=args.gamma, ent_coef=args.ent_coef, seed=args.seed,
                 device="cpu", verbose=args.verbose)
@@ -211,11 +216,19 @@ def main(args: Args) -> dict:
     model_path = output_dir / f"ppo_av_{args.scenario}.zip"
     with atomic_path(model_path) as temporary:
         model.save(temporary)
+    if args.normalize:
+        env.training = False  # frozen statistics from here on
+        with atomic_path(output_dir / f"vecnormalize_av_{args.scenario}.pkl") as temporary:
+            env.save(temporary)
     print(f"trained {model.num_timesteps} steps ({len(log.episodes)} episodes) in {train_s:.0f} s; saved {model_path}")
 
+    def trained_policy(obs):
+        if args.normalize:
+            obs = env.normalize_obs(obs)
+        return model.predict(obs, deterministic=True)[0]
+
     eval_env = make_env(args)
-    trained = evaluate(eval_env, lambda obs: model.predict(obs, deterministic=True)[0], args.eval_episodes,
-                       args.eval_seed)
+    trained = evaluate(eval_env, trained_policy, args.eval_episodes, args.eval_seed)
     eval_env.action_space.seed(args.seed)
     random = evaluate(eval_env, lambda obs: eval_env.action_space.sample(), args.eval_episodes, args.eval_seed)
     eval_env.close()

@@ -15,11 +15,12 @@ def test_train_av_sb3_trains_evaluates_and_writes_the_curve(tmp_path):
     train_av = load_example("train_av_sb3")
     curve, plot = tmp_path / "curve.json", tmp_path / "curve.png"
     args = train_av.parse_args(["--total-timesteps", "64", "--n-steps", "32", "--batch-size", "16",
-                                "--n-epochs", "1", "--eval-episodes", "2", "--max-episode-steps", "12",
+                                "--n-epochs", "1", "--eval-episodes", "2", "--max-episode-steps", "12", "--normalize",
                                 "--output-dir", str(tmp_path / "run"), "--curve", str(curve), "--plot", str(plot)])
     result = train_av.main(args)
 
     assert (tmp_path / "run" / "ppo_av_intersection.zip").is_file()
+    assert (tmp_path / "run" / "vecnormalize_av_intersection.pkl").is_file()
     saved = json.loads(curve.read_text())
     assert saved["args"]["total_timesteps"] == 64 and saved["compact"] == train_av.COMPACT
     # 64 steps of 12-step episodes: 5 finished training episodes, one curve point per 32-step rollout.
