@@ -347,3 +347,18 @@ def test_rgb_array_render():
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.shape == (720, 720, 3) and frame.std() > 1.0
     env.close()
+
+
+def test_the_compiled_traffic_backend_gives_the_same_episode():
+    def rollout(backend: str):
+        env = make(action_type="candidates", traffic_backend=backend)
+        env.reset(seed=0)
+        rows = []
+        for _ in range(60):
+            _, reward, terminated, truncated, info = env.step(2)
+            rows.append((reward, info["progress"], len(info["cbvs"]), terminated, truncated))
+            if terminated or truncated:
+                break
+        return rows
+
+    assert rollout("compiled") == rollout("python")
