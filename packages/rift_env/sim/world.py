@@ -46,6 +46,20 @@ ROUTE_EXTENSION = 60.0  # [m] BV routes are extended when they have less than th
 TRAIL_LENGTH = 30  # executed positions kept per CBV, for rendering
 
 
+def scenario_end(cfg: EnvConfig, blocked_s: float, av_speed: float, av_remaining: float,
+                 step_count: int) -> tuple[float, str | None]:
+    """The end rule after a step (no collision): the AV's updated blocked time [s] and the end reason
+    ("av_goal", "av_blocked", "time_limit"), or None while the scenario goes on."""
+    blocked_s = blocked_s + cfg.dt if abs(av_speed) < cfg.blocked_speed else 0.0
+    if av_remaining < AV_GOAL_TOLERANCE:
+        return blocked_s, "av_goal"
+    if blocked_s > cfg.blocked_duration_s + 1e-9:
+        return blocked_s, "av_blocked"
+    if step_count >= cfg.episode_steps:
+        return blocked_s, "time_limit"
+    return blocked_s, None
+
+
 @dataclass
 class CBVState:
     """A CBV's controller memory, selection data and recent motion."""
@@ -481,14 +495,11 @@ class World:
     def _check_end(self, events: StepEvents) -> None:
         if self.scenario_over:
             return
-        cfg, av = self.config, self.av
-        self.av_blocked_s = self.av_blocked_s + cfg.dt if abs(av.speed) < cfg.blocked_speed else 0.0
-        if av.route_remaining() < AV_GOAL_TOLERANCE:
-            self.scenario_over, self.end_reason = True, "av_goal"
-        elif self.av_blocked_s > cfg.blocked_duration_s + 1e-9:
-            self.scenario_over, self.end_reason = True, "av_blocked"
-        elif self.step_count >= cfg.episode_steps:
-            self.scenario_over, self.end_reason = True, "time_limit"
+        av = self.av
+        self.av_blocked_s, reason = scenario_end(self.config, self.av_blocked_s, av.speed, av.route_remaining(),
+                                                 self.step_count)
+        if reason is not None:
+            self.scenario_over, self.end_reason = True, reason
 
     # --- CBV selection ---------------------------------------------------------------------------
     def cbv_candidates(self) -> list[CBVCandidate]:

@@ -78,11 +78,11 @@ from rift_env.sim.junction import JunctionManager
 from rift_env.sim.kinematics import MAX_SPEED, MIN_SPEED
 from rift_env.sim.vehicles import DriverParams
 from rift_env.sim.world import (
-    AV_GOAL_TOLERANCE,
     AV_ID,
     CBV_LOST_DISTANCE,
     CBV_ROUTE_END_TOLERANCE,
     ROUTE_EXTENSION,
+    scenario_end,
 )
 
 ROUTE_CAPACITY = 64  # initial route capacity (lanes); grown when a route needs more
@@ -508,16 +508,11 @@ class TrafficCore:
     def _check_end(self, events: CoreEvents) -> None:
         if self.scenario_over:
             return
-        cfg = self.config
         k = 0 if self.n and self.state.i[I_ID, 0] == AV_ID else self.column(AV_ID)  # the AV entered first
-        speed = self.state.f[F_SPEED, k]
-        self.av_blocked_s = self.av_blocked_s + cfg.dt if abs(speed) < cfg.blocked_speed else 0.0
-        if self.route_remaining(k) < AV_GOAL_TOLERANCE:
-            self.scenario_over, self.end_reason = True, "av_goal"
-        elif self.av_blocked_s > cfg.blocked_duration_s + 1e-9:
-            self.scenario_over, self.end_reason = True, "av_blocked"
-        elif self.step_count >= cfg.episode_steps:
-            self.scenario_over, self.end_reason = True, "time_limit"
+        self.av_blocked_s, reason = scenario_end(self.config, self.av_blocked_s, self.state.f[F_SPEED, k],
+                                                 self.route_remaining(k), self.step_count)
+        if reason is not None:
+            self.scenario_over, self.end_reason = True, reason
 
     # --- CBV selection ----------------------------------------------------------------------------------
     def cbv_candidates(self) -> list[CBVCandidate]:
