@@ -363,7 +363,8 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
     generator = torch.Generator().manual_seed(cfg.seed)
     collect_cfg = replace(cfg.collect, reward_style=method.reward_style,
                           teacher_speed=cfg.collect.teacher_speed if method.teacher_speed is None else method.teacher_speed,
-                          exploration=method.exploration, exploration_seed=cfg.seed)
+                          exploration=method.exploration, exploration_seed=cfg.seed,
+                          record_av_context=method.adversarial is not None)
     history: list[dict] = []
     if state is not None:
         policy.load_state_dict(state.policy)

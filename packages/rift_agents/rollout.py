@@ -211,6 +211,10 @@ class CollectConfig:
     from their softmax); :attr:`rift_agents.methods.MethodConfig.exploration`."""
     exploration_seed: int = 0
     """Seed of the draws (with each scenario's seed); the fine-tuning run's seed."""
+    record_av_context: bool = False
+    """Record every step as the AV sees it (the ``av_*`` fields of :class:`Transitions`), which the
+    adversarial methods need (:attr:`rift_agents.methods.MethodConfig.adversarial`); the fine-tuning
+    run sets it for them. False: the fields keep their empty defaults (about 2 ms less per env step)."""
     env_overrides: dict[str, Any] = field(default_factory=dict)
     """Further :class:`rift_env.EnvConfig` overrides for every scenario (e.g. ``av_policy``); not the
     scenario itself (``scenarios``)."""
@@ -223,7 +227,7 @@ class CollectConfig:
         env = {"max_cbvs": self.max_cbvs, "reward_style": self.reward_style, **self.env_overrides}
         return RunnerConfig(env=env, horizon=self.horizon, gamma=self.gamma, teacher_speed=self.teacher_speed,
                             record_metrics=record_metrics, scenarios=tuple(self.scenarios),
-                            exploration_seed=int(self.exploration_seed))
+                            exploration_seed=int(self.exploration_seed), record_av_context=self.record_av_context)
 
 
 def _store_av_context(store: dict[str, list], contexts: list) -> None:

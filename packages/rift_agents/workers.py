@@ -45,6 +45,8 @@ class RunnerConfig:
         scenarios: the scenarios of the seeds (:func:`~rift_agents.scenarios.scenario_of`).
         exploration_seed: with the scenario seed, the seed of the draws of executed candidates
             (plans with ``probabilities``).
+        record_av_context: record every step as the AV sees it (:class:`AgentStep.av`, for the
+            adversarial methods' rewards; about 2 ms per env step); False: ``AgentStep.av`` is None.
     """
 
     env: dict[str, Any] = field(default_factory=dict)
@@ -54,8 +56,11 @@ class RunnerConfig:
     record_metrics: bool = False
     scenarios: tuple[str, ...] = ("intersection",)
     exploration_seed: int = 0
+    record_av_context: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.record_av_context, bool):
+            raise ValueError(f"record_av_context must be a bool, got {self.record_av_context!r}")
         object.__setattr__(self, "scenarios", check_scenarios(self.scenarios, "RunnerConfig.scenarios"))
         if isinstance(self.exploration_seed, bool) or not isinstance(self.exploration_seed, int) \
                 or self.exploration_seed < 0:
@@ -191,14 +196,16 @@ class ScenarioRunner:
             actions[agent] = plan.candidates[executed[agent]]
         world = self.env.sim.world
         vehicles = {agent: self.env.vehicle_of(agent) for agent in plans}
-        before = av_scene(world)
+        before = av_scene(world) if cfg.record_av_context else None
         obs, rewards, terms, truncs, infos = self.env.step(actions)
-        after = av_scene(world)
-        context = {agent: AVContext(features=features(before, vid), next_features=features(after, vid),
-                                    distance=distance_to(before, vid), next_distance=distance_to(after, vid),
-                                    collision=bool(infos[agent].get("collision", False)) and touching(after, vid),
-                                    gap=smallest_gap(before), next_gap=smallest_gap(after))
-                   for agent, vid in vehicles.items()}
+        context = dict.fromkeys(plans)
+        if before is not None:
+            after = av_scene(world)
+            context = {agent: AVContext(features=features(before, vid), next_features=features(after, vid),
+                                        distance=distance_to(before, vid), next_distance=distance_to(after, vid),
+                                        collision=bool(infos[agent].get("collision", False)) and touching(after, vid),
+                                        gap=smallest_gap(before), next_gap=smallest_gap(after))
+                       for agent, vid in vehicles.items()}
         steps = [AgentStep(agent=a, scenario=self.scenario, returns=returns[a], teacher_speed=teacher[a], reward=float(rewards[a]),
                            collision=bool(infos[a].get("collision", False)), offroad=bool(infos[a].get("offroad", False)),
                            terminated=bool(terms[a]), truncated=bool(truncs[a]), executed=int(executed[a]),

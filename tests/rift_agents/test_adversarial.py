@@ -32,7 +32,7 @@ from rift_agents.finetune import (
 )
 from rift_agents.methods import ADVERSARIAL, METHODS, MethodConfig, get_method
 from rift_agents.returns import successor_index
-from rift_agents.rollout import collect, load_transitions, save_transitions
+from rift_agents.rollout import CollectConfig, collect, load_transitions, save_transitions
 from rift_agents.run_state import CorruptFileError, load_run_state
 from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
 from rift_env.av_context import FEATURE_SIZE, RADIUS
@@ -190,7 +190,7 @@ def test_the_methods_are_registered_and_bad_configs_are_named():
 def collected():
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
-    data, _ = collect(policy, 64, seeds=[3, 4, 5, 6], config=None)
+    data, _ = collect(policy, 64, seeds=[3, 4, 5, 6], config=CollectConfig(record_av_context=True))
     return policy, data
 
 
@@ -215,6 +215,15 @@ def test_a_collection_records_the_av_context(collected, tmp_path):
     for name in ("av_features", "av_next_features", "av_distance", "av_next_distance", "av_collision", "av_gap",
                  "av_next_gap"):
         assert torch.equal(getattr(loaded, name), getattr(data, name)), name
+
+
+def test_only_a_collection_that_asks_records_the_av_context(collected):
+    policy, data = collected
+    plain, _ = collect(policy, 8, seeds=[3])
+    assert not plain.has_av_context and torch.all(torch.isinf(plain.av_distance))
+    # the same steps as the recording collection: the recording changes nothing else
+    assert torch.equal(plain.env_reward, data.env_reward[:len(plain)])
+    assert torch.equal(plain.returns, data.returns[:len(plain)])
 
 
 def test_transitions_without_an_av_context_are_refused(collected):

@@ -23,7 +23,8 @@ def check_av_context(data: Transitions) -> None:
     """Raise a ``ValueError`` for transitions without the AV context the adversarial rewards read."""
     if not data.has_av_context:
         raise ValueError("the adversarial methods need transitions with an AV context (av_features etc., recorded "
-                         "by rift_agents.rollout.collect); these were collected or stored without one")
+                         "by rift_agents.rollout.collect with CollectConfig(record_av_context=True)); these were "
+                         "collected or stored without one")
 
 
 def step_rewards(data: Transitions, config: AdversarialConfig,
