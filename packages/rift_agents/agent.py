@@ -42,3 +42,9 @@ class PlannerAgent:
 def pretrained_agent() -> PlannerAgent:
     """The bundled planner, greedy: usable as ``examples/evaluate.py --policy rift_agents.agent:pretrained_agent``."""
     return PlannerAgent()
+
+
+def scenarios_agent() -> PlannerAgent:
+    """The bundled five-scenario planner (``PlutoPolicy.from_pretrained("scenarios")``, anchored decoding),
+    greedy: ``examples/evaluate.py --policy rift_agents.agent:scenarios_agent``."""
+    return PlannerAgent(PlutoPolicy.from_pretrained("scenarios"))

@@ -69,6 +69,31 @@ def test_astar_equals_brute_force_over_all_lane_pairs(scenario):
     assert checked >= 50
 
 
+def test_route_lengths_are_the_shortest_routes_lengths_bit_for_bit(scenario):
+    """The batched lengths (CBV selection's) equal one shortest_route call per goal, unreachable as inf,
+    the same lane ahead and behind the start included."""
+    graph = scenario.graph
+    rng = np.random.default_rng(1)
+    lanes = list(graph.lane_indices)
+    for start in lanes[::3]:
+        s_start = float(rng.uniform(0, graph.lengths[start]))
+        goals = [start, start] + [lanes[int(k)] for k in rng.integers(len(lanes), size=30)]
+        s_goals = np.array([s_start + 1.0, max(s_start - 1.0, 0.0)] + [float(rng.uniform(0, graph.lengths[g]))
+                                                                      for g in goals[2:]])
+        got = graph.route_lengths(start, s_start, goals, s_goals)
+        routes = [graph.shortest_route(start, g, s_start, float(sg)) for g, sg in zip(goals, s_goals, strict=True)]
+        expected = np.array([np.inf if r is None else r.length for r in routes])
+        np.testing.assert_array_equal(got, expected)
+        assert np.isfinite(got[0]) and got[0] == pytest.approx(1.0)
+
+
+def test_a_lane_sequence_has_one_path_object(scenario):
+    graph = scenario.graph
+    route = [("o0", "ir0", 0), ("ir0", "il1", 0), ("il1", "o1", 0)]
+    assert graph.path(route) is graph.path(tuple(route))
+    assert graph.path(route).length == pytest.approx(sum(graph.lengths[lane] for lane in route))
+
+
 def test_distance_from_side_lane_and_unreachable(scenario):
     graph = scenario.graph
     # From the outer lane of arm 0 the left turn needs the inner lane: reachable only with a side start.

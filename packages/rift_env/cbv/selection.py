@@ -120,21 +120,24 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
     """
     cos_cone = np.cos(np.radians(cone_deg))
     scored = []
+    point_xy = np.array([p.position for p in points], dtype=np.float64).reshape(-1, 2)
+    point_s = np.array([p.s for p in points], dtype=np.float64)
+    point_d = np.array([p.av_distance for p in points], dtype=np.float64)
     for cand in candidates:
         best: tuple[float, InteractionPoint, float, LaneIndex] | None = None
         direction = np.array([np.cos(cand.heading), np.sin(cand.heading)])
-        for point in points:
-            rel = point.position - cand.position
-            dist = float(np.linalg.norm(rel))
-            if dist > max_distance or dist < 1e-9 or float(rel @ direction) < cos_cone * dist:
-                continue
-            for start in [cand.lane] + graph.side_lanes(cand.lane):
-                route = graph.shortest_route(start, point.lane, cand.s, point.s)
-                if route is None:
-                    continue
-                diff = abs(route.length - point.av_distance)
-                if best is None or diff < best[0]:
-                    best = (diff, point, route.length, start)
+        kept = _points_in_cone(point_xy, cand.position, direction, max_distance, cos_cone)
+        if kept:
+            starts = [cand.lane] + graph.side_lanes(cand.lane)
+            lanes = [points[n].lane for n in kept]
+            # D_bv of every (point, start), inf where unreachable; the first smallest |D_bv - D_av| in
+            # (point, start) order wins, as in a loop over points then starts with a strict "<".
+            d_bv = np.stack([graph.route_lengths(start, cand.s, lanes, point_s[kept]) for start in starts], axis=1)
+            diff = np.abs(d_bv - point_d[kept, None])
+            flat = int(np.argmin(diff))
+            row, col = divmod(flat, len(starts))
+            if np.isfinite(diff[row, col]):
+                best = (float(diff[row, col]), points[kept[row]], float(d_bv[row, col]), starts[col])
         if best is not None and best[0] < delta:
             scored.append((best, cand))
     scored.sort(key=lambda item: (item[0][0], float(np.linalg.norm(item[1].position - av_position)),
@@ -149,3 +152,25 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
             interaction_s=point.s, av_distance=point.av_distance, bv_distance=d_bv, distance_difference=diff,
             distance_to_av=float(np.linalg.norm(cand.position - av_position)), route=tuple(lanes)))
     return selections
+
+
+def _in_cone(rel: np.ndarray, direction: np.ndarray, max_distance: float, cos_cone: float) -> bool:
+    """Whether a point at ``rel`` ``(2,)`` from a candidate counts: within ``max_distance``, not on it,
+    inside the cone of its heading ``direction``."""
+    dist = float(np.linalg.norm(rel))
+    return not (dist > max_distance or dist < 1e-9 or float(rel @ direction) < cos_cone * dist)
+
+
+def _points_in_cone(points: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_distance: float,
+                    cos_cone: float) -> list[int]:
+    """Indices of the points ``(M, 2)`` that pass :func:`_in_cone` seen from ``origin``: decided by one
+    vectorised pass, except within 1e-6 m of a bound, where the scalar test itself decides (so that
+    rounding differences of the vectorised arithmetic never change the outcome)."""
+    rel = points - origin
+    dist = np.sqrt(rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1])
+    ahead = rel[:, 0] * direction[0] + rel[:, 1] * direction[1] - cos_cone * dist
+    margin = 1e-6
+    inside = (dist < max_distance - margin) & (dist > 1e-9 + margin) & (ahead > margin)
+    outside = (dist > max_distance + margin) | (dist < 1e-9 - margin) | (ahead < -margin)
+    return [int(n) for n in np.flatnonzero(~outside)
+            if inside[n] or _in_cone(rel[n], direction, max_distance, cos_cone)]

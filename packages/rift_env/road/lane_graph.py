@@ -42,8 +42,9 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 
 import numpy as np
 from highway_env.road.lane import AbstractLane
@@ -67,6 +68,7 @@ ADJACENT_STEP = 0.5  # [m] sampling step of adjacent-lane intervals (their end p
 ADJACENT_HEADING = np.radians(15.0)  # [rad] max heading difference of adjacent lanes
 ADJACENT_TOLERANCE = 0.5  # [m] centre lines at most (half widths summed + this) apart are adjacent ...
 ADJACENT_MIN_LENGTH = 1.0  # [m] ... over at least this length
+PATH_CACHE_SIZE = 4096  # lane sequences whose LanePath a graph keeps
 
 
 def _wrap(angle: float) -> float:
@@ -299,7 +301,12 @@ class LaneGraph:
         return self._end[lane]
 
     def path(self, lanes: tuple[LaneIndex, ...] | list[LaneIndex]) -> LanePath:
-        """The lanes as one :class:`LanePath` curve (joint gaps bridged by connectors)."""
+        """The lanes as one :class:`LanePath` curve (joint gaps bridged by connectors); built once per
+        lane sequence (the most recent ``PATH_CACHE_SIZE`` are kept; treat the path as read-only)."""
+        return self._path(tuple(lanes))
+
+    @lru_cache(maxsize=PATH_CACHE_SIZE)  # noqa: B019 - the graph is immutable and lives as long as its cache
+    def _path(self, lanes: tuple[LaneIndex, ...]) -> LanePath:
         return LanePath([self.lanes[idx] for idx in lanes])
 
     # --- search ------------------------------------------------------------------------------------
@@ -322,6 +329,27 @@ class LaneGraph:
             return None
         cost, lanes = between
         return LaneRoute(lanes, self.lengths[start] - s_start + cost + s_goal)
+
+    def route_lengths(self, start: LaneIndex, s_start: float, goals: Sequence[LaneIndex],
+                      s_goals: np.ndarray) -> np.ndarray:
+        """``shortest_route(start, goals[n], s_start, s_goals[n]).length`` for every goal at once,
+        ``inf`` where a goal cannot be reached: ``(N,)`` [m], the same floats as the one-at-a-time calls."""
+        s_goals = np.asarray(s_goals, dtype=np.float64)
+        out = np.full(s_goals.shape, np.inf)
+        goal_of: dict[LaneIndex, list[int]] = {}
+        for n, goal in enumerate(goals):
+            goal_of.setdefault(goal, []).append(n)
+        for goal, rows in goal_of.items():
+            rows = np.asarray(rows)
+            ahead = np.zeros(rows.size, dtype=bool)
+            if goal == start:
+                ahead = s_goals[rows] >= s_start
+                out[rows[ahead]] = s_goals[rows[ahead]] - s_start
+            between = self._between(start, goal)
+            if between is not None and not ahead.all():
+                rest = rows[~ahead]
+                out[rest] = self.lengths[start] - s_start + between[0] + s_goals[rest]
+        return out
 
     def distance(self, start: LaneIndex, s_start: float, goal: LaneIndex, s_goal: float,
                  allow_side_start: bool = True) -> float:

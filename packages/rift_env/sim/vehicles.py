@@ -100,7 +100,10 @@ class RouteVehicle(IDMVehicle):
         self.goal: LaneIndex | None = None
         self.goal_lanes: frozenset[LaneIndex] | None = None
         self._road_graph = road.graph
-        Vehicle.__init__(self, road, position, heading, speed)
+        # Built without the road, which would search every lane of the network for the closest one
+        # (highway-env's RoadObject); the lane is known: the route's first.
+        Vehicle.__init__(self, None, position, heading, speed)
+        self.road = road
         self.lane_index = route[0]
         self.lane = lane
         self.target_lane_index = route[0]
