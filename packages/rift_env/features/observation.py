@@ -141,6 +141,21 @@ class MapPolylines:
                 lanes.append(idx)
         return cls(np.stack(points), np.stack(headings), np.array(widths), np.array(limits), tuple(lanes))
 
+    def __post_init__(self) -> None:
+        # bounding circles of the segments, to skip the far ones in :meth:`near`
+        centres = 0.5 * (self.points.min(axis=1) + self.points.max(axis=1))
+        object.__setattr__(self, "_centres", centres)
+        object.__setattr__(self, "_radii", np.linalg.norm(self.points - centres[:, None], axis=-1).max(axis=1))
+
+    def near(self, origin: np.ndarray, radius: float, limit: int) -> np.ndarray:
+        """Indices of the segments with a point within ``radius`` [m] of ``origin``, nearest point first
+        (ties in segment order), at most ``limit``."""
+        gap = np.linalg.norm(self._centres - origin, axis=-1) - self._radii
+        maybe = np.flatnonzero(gap <= radius + 1e-6)  # the others lie farther than ``radius``
+        d_poly = np.linalg.norm(self.points[maybe] - origin, axis=-1).min(axis=1)
+        near = maybe[d_poly <= radius]
+        return near[np.argsort(d_poly[d_poly <= radius], kind="stable")][:limit]
+
 
 def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylines) -> dict[str, np.ndarray]:
     """The observation of one vehicle (a CBV, or the AV for ``av_policy``).
@@ -161,7 +176,11 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
 
     # --- agents -------------------------------------------------------------------------------
     others = [v for v in world.road.vehicles if v is not ego]
-    dists = np.array([np.linalg.norm(v.position - origin) for v in others]) if others else np.zeros(0)
+    if others:
+        delta = np.array([v.position for v in others], dtype=np.float64) - origin
+        dists = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])  # = np.linalg.norm per row
+    else:
+        dists = np.zeros(0)
     order = np.argsort(dists, kind="stable")
     agents = [ego] + [others[i] for i in order if dists[i] <= cfg.neighbour_radius][: a_max - 1]
     history = np.zeros((a_max, t_max, AGENT_CHANNELS), np.float32)
@@ -169,22 +188,24 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
     agent_mask = np.zeros(a_max, np.float32)
     category = np.zeros(a_max, np.float32)
     now = world.step_count
-    for row, v in enumerate(agents):
-        frames = np.array(world.history[v.vehicle_id], dtype=np.float64)  # [F, 7]: step, x, y, h, v, a, steer
-        cols = t_max - 1 - (now - frames[:, 0]).astype(int)
-        keep = (cols >= 0) & (cols < t_max)
-        frames, cols = frames[keep], cols[keep]
-        rel_h = frames[:, 3] - h0
-        history[row, cols, 0:2] = to_frame(frames[:, 1:3], origin, h0)
-        history[row, cols, 2] = np.cos(rel_h)
-        history[row, cols, 3] = np.sin(rel_h)
-        history[row, cols, 4] = frames[:, 4] * np.cos(rel_h)
-        history[row, cols, 5] = frames[:, 4] * np.sin(rel_h)
-        history[row, cols, 6] = v.LENGTH
-        history[row, cols, 7] = v.WIDTH
-        history_mask[row, cols] = 1.0
-        agent_mask[row] = 1.0
-        category[row] = CATEGORY[v.role]
+    # every agent's frames in one array: [F, 7] step, x, y, h, v, a, steer, with the row of each
+    tracks = [world.history[v.vehicle_id] for v in agents]
+    frames = np.array([f for track in tracks for f in track], dtype=np.float64).reshape(-1, 7)
+    rows = np.repeat(np.arange(len(agents)), [len(track) for track in tracks])
+    cols = t_max - 1 - (now - frames[:, 0]).astype(int)
+    keep = (cols >= 0) & (cols < t_max)
+    frames, rows, cols = frames[keep], rows[keep], cols[keep]
+    rel_h = frames[:, 3] - h0
+    history[rows, cols, 0:2] = to_frame(frames[:, 1:3], origin, h0)
+    history[rows, cols, 2] = np.cos(rel_h)
+    history[rows, cols, 3] = np.sin(rel_h)
+    history[rows, cols, 4] = frames[:, 4] * np.cos(rel_h)
+    history[rows, cols, 5] = frames[:, 4] * np.sin(rel_h)
+    history[rows, cols, 6] = np.array([v.LENGTH for v in agents])[rows]
+    history[rows, cols, 7] = np.array([v.WIDTH for v in agents])[rows]
+    history_mask[rows, cols] = 1.0
+    agent_mask[:len(agents)] = 1.0
+    category[:len(agents)] = [CATEGORY[v.role] for v in agents]
 
     # --- current state ------------------------------------------------------------------------
     frames = world.history[vehicle_id]
@@ -193,9 +214,7 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
 
     # --- map ----------------------------------------------------------------------------------
     p_max, k = cfg.max_polylines, cfg.polyline_points
-    d_poly = np.linalg.norm(polylines.points - origin, axis=-1).min(axis=1)  # [P_all]
-    near = np.flatnonzero(d_poly <= cfg.map_radius)
-    near = near[np.argsort(d_poly[near], kind="stable")][:p_max]
+    near = polylines.near(origin, cfg.map_radius, p_max)
     route = set(ego.route)
     map_arr = np.zeros((p_max, k, MAP_CHANNELS), np.float32)
     map_mask = np.zeros(p_max, np.float32)

@@ -18,6 +18,7 @@ parametrised by distance along it, bridging joints where consecutive lanes do no
 
 from __future__ import annotations
 
+import bisect
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -101,7 +102,9 @@ def lane_positions(lane: AbstractLane, s: np.ndarray, lateral: float | np.ndarra
         ``(N, 2)`` positions [m].
     """
     s = np.asarray(s, dtype=np.float64)
-    if isinstance(lane, StraightLane) and type(lane) is StraightLane:
+    if type(lane) is StraightLane:
+        if isinstance(lateral, float):  # the same sums as the array case, without the broadcast
+            return lane.start + s[:, None] * lane.direction + lateral * lane.direction_lateral
         lat = np.asarray(lateral, dtype=np.float64)
         return lane.start + s[:, None] * lane.direction + np.broadcast_to(lat, s.shape)[:, None] * lane.direction_lateral
     if isinstance(lane, CircularLane):
@@ -410,6 +413,7 @@ class LanePath:
         self._segments = segments
         lengths = np.array([seg.length for seg in segments], dtype=np.float64)
         self._starts = np.concatenate([[0.0], np.cumsum(lengths)])  # [S+1] d at each segment start
+        self._starts_list = self._starts.tolist()
         self._lane_segment = np.array(lane_segment)
         self.offsets = np.concatenate([self._starts[self._lane_segment]
                                        - np.array([segments[j].s_from for j in lane_segment]), [self._starts[-1]]])
@@ -418,27 +422,39 @@ class LanePath:
 
     def _split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Segment of each distance and the coordinate on it (lane ``s`` or connector arc length)."""
-        j = np.clip(np.searchsorted(self._starts, d, side="right") - 1, 0, len(self._segments) - 1)
+        j = np.minimum(np.maximum(np.searchsorted(self._starts, d, side="right") - 1, 0), len(self._segments) - 1)
         return j, d - self._starts[j] + self._from[j]
+
+    def _segment_of(self, d: float) -> int:
+        """:meth:`_split`'s segment of one distance."""
+        return min(max(bisect.bisect_right(self._starts_list, d) - 1, 0), len(self._segments) - 1)
+
+    def _by_segment(self, d: np.ndarray, method: str, out: np.ndarray) -> np.ndarray:
+        """``out[n]`` = the ``method`` ("positions" or "headings") of the segment of ``d[n]`` at its
+        coordinate there, one call per segment."""
+        if d.size == 1:
+            k = self._segment_of(float(d[0]))
+            out[:] = getattr(self._segments[k], method)(d - self._starts[k] + self._from[k])
+            return out
+        j, s = self._split(d)
+        if j.size and bool(np.all(j[1:] >= j[:-1])):  # sorted: runs of one segment
+            edges = np.concatenate([[0], np.flatnonzero(j[1:] != j[:-1]) + 1, [j.size]])
+            for a, b in zip(edges[:-1], edges[1:], strict=True):
+                out[a:b] = getattr(self._segments[j[a]], method)(s[a:b])
+            return out
+        for seg_no in np.unique(j):
+            sel = j == seg_no
+            out[sel] = getattr(self._segments[seg_no], method)(s[sel])
+        return out
 
     def positions(self, d: np.ndarray) -> np.ndarray:
         """``(N, 2)`` points at distances ``d`` ``(N,)``; beyond the ends the end lanes are extended."""
         d = np.asarray(d, dtype=np.float64).reshape(-1)
-        j, s = self._split(d)
-        out = np.empty((d.size, 2))
-        for seg_no in np.unique(j):
-            sel = j == seg_no
-            out[sel] = self._segments[seg_no].positions(s[sel])
-        return out
+        return self._by_segment(d, "positions", np.empty((d.size, 2)))
 
     def headings(self, d: np.ndarray) -> np.ndarray:
         d = np.asarray(d, dtype=np.float64).reshape(-1)
-        j, s = self._split(d)
-        out = np.empty(d.size)
-        for seg_no in np.unique(j):
-            sel = j == seg_no
-            out[sel] = self._segments[seg_no].headings(s[sel])
-        return out
+        return self._by_segment(d, "headings", np.empty(d.size))
 
     def sample_equidistant(self, d0: float, n: int, spacing: float) -> tuple[np.ndarray, np.ndarray]:
         """Up to ``n`` points from ``d0`` on, consecutive points exactly ``spacing`` apart (Euclidean).
@@ -451,9 +467,9 @@ class LanePath:
         Returns:
             ``(points (K, 2), distances (K,))`` with ``K <= n`` (fewer where the path ends).
         """
-        d0 = float(np.clip(d0, 0.0, self.length))
+        d0 = min(max(float(d0), 0.0), self.length)
         ds = [d0]
-        j = int(self._split(np.array([d0]))[0][0])
+        j = self._segment_of(d0)
         while len(ds) < n:
             seg = self._segments[j]
             seg_end = self._starts[j + 1]

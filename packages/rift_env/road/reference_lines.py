@@ -158,7 +158,7 @@ def _sample(graph: LaneGraph, lanes: list[LaneIndex], position: np.ndarray, n_po
     """``(K, 4)`` points of the lane path from the projection of ``position`` on its first lane."""
     path = graph.path(lanes)
     start = lanes[0]
-    s0 = float(np.clip(graph.lanes[start].local_coordinates(position)[0], 0.0, graph.lengths[start]))
+    s0 = min(max(float(graph.lanes[start].local_coordinates(position)[0]), 0.0), graph.lengths[start])
     pts, d = path.sample_equidistant(s0, n_points, spacing)
     headings = path.headings(d)
     return np.column_stack([pts, np.cos(headings), np.sin(headings)])
