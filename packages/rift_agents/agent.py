@@ -40,11 +40,13 @@ class PlannerAgent:
 
 
 def pretrained_agent() -> PlannerAgent:
-    """The bundled planner, greedy: usable as ``examples/evaluate.py --policy rift_agents.agent:pretrained_agent``."""
+    """The bundled planner, greedy (as a class, ``examples/evaluate.py --policy rift_agents.agent:PlannerAgent``)."""
     return PlannerAgent()
 
 
-def scenarios_agent() -> PlannerAgent:
+class ScenariosAgent(PlannerAgent):
     """The bundled five-scenario planner (``PlutoPolicy.from_pretrained("scenarios")``, anchored decoding),
-    greedy: ``examples/evaluate.py --policy rift_agents.agent:scenarios_agent``."""
-    return PlannerAgent(PlutoPolicy.from_pretrained("scenarios"))
+    greedy: ``examples/evaluate.py --policy rift_agents.agent:ScenariosAgent``."""
+
+    def __init__(self, channels: int = 2, deterministic: bool = True, seed: int = 0) -> None:
+        super().__init__(PlutoPolicy.from_pretrained("scenarios"), channels, deterministic, seed)
