@@ -16,12 +16,11 @@ from rift_env.candidates import LatticeGenerator
 from rift_env.config import EnvConfig, check_cbv_selection
 from rift_env.envs.actions import (
     trajectory_to_world,
-    validate_candidate_index,
     validate_candidates,
-    validate_continuous,
     validate_line_of,
     validate_trajectory,
 )
+from rift_env.envs.controls import ControlLimits, action_to_controls
 from rift_env.errors import NoCBVSelectedError
 from rift_env.features.layout import ACTIVE, apply_layout
 from rift_env.features.observation import MapPolylines, agent_nested_space, observe
@@ -33,7 +32,7 @@ from rift_env.road.reference_lines import ReferenceLines, reference_lines
 from rift_env.scenario import Scenario, ScenarioConfig, build_scenario
 from rift_env.sim.forward import ForwardConfig, RolloutResult, SceneSnapshot, forward_simulate
 from rift_env.sim.geometry import wrap_angle
-from rift_env.sim.tracking import TrackingGains, TrackingState, track
+from rift_env.sim.tracking import TrackingGains, TrackingState
 from rift_env.sim.world import AV_ID, StepEvents, World
 
 MAX_RESET_ATTEMPTS = 20
@@ -286,6 +285,12 @@ class RiftSimulation:
         return trajectories, mask
 
     # --- actions -------------------------------------------------------------------------------
+    @property
+    def control_limits(self) -> ControlLimits:
+        """The config's limits and sizes that :func:`~rift_env.envs.controls.action_to_controls` reads."""
+        cfg = self.config
+        return ControlLimits(cfg.max_acceleration, cfg.max_steering, cfg.trajectory_length, cfg.num_candidates, cfg.dt)
+
     def plan_control(self, vehicle_id: int, action, action_type: str, agent: str, what: str | None = None
                      ) -> PlannedControl:
         """Validate an action of a CBV and convert it into controls, changing nothing.
@@ -303,22 +308,11 @@ class RiftSimulation:
         Raises:
             ValueError: for an invalid action (nothing is changed).
         """
-        cfg, v = self.config, self.world.vehicle(vehicle_id)
-        state = self.world.cbvs[vehicle_id]
-        if action_type == "continuous":
-            u = validate_continuous(agent, action, what=what)
-            return PlannedControl(vehicle_id, float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering),
-                                  None, None)
-        if action_type == "candidates":
-            index = validate_candidate_index(agent, action, cfg.num_candidates)
-            action = self.candidates(vehicle_id)[0][index]
-        elif action_type != "trajectory":
-            raise ValueError(f"action_type must be 'trajectory', 'candidates' or 'continuous', got {action_type!r}")
-        traj = trajectory_to_world(validate_trajectory(agent, action, cfg.trajectory_length, what=what),
-                                   v.position, v.heading)
-        acc, steer, tracking = track(np.array([v.position[0]]), np.array([v.position[1]]), np.array([v.heading]),
-                                     np.array([v.speed]), traj[None], state.tracking, cfg.dt, self.gains)
-        return PlannedControl(vehicle_id, float(acc[0]), float(steer[0]), traj, tracking)
+        v, state = self.world.vehicle(vehicle_id), self.world.cbvs[vehicle_id]
+        c = action_to_controls(action, action_type, (v.position[0], v.position[1], v.heading, v.speed), state.tracking,
+                               self.control_limits, self.gains, lambda: self.candidates(vehicle_id)[0],
+                               agent=agent, what=what)
+        return PlannedControl(vehicle_id, c.acceleration, c.steering, c.trajectory, c.tracking)
 
     def commit_controls(self, plans: list[PlannedControl]) -> dict[int, tuple[float, float]]:
         """Store the plans' trajectories and tracking memories on their CBVs; return the controls."""
@@ -368,20 +362,11 @@ class RiftSimulation:
         Raises:
             ValueError: for an invalid action or action type (nothing is changed).
         """
-        cfg, av = self.config, self.world.av
-        if action_type == "continuous":
-            u = validate_continuous(agent, action, what=what)
-            return AVPlan((float(u[0] * cfg.max_acceleration), float(u[1] * cfg.max_steering)))
-        if action_type == "candidates":
-            index = validate_candidate_index(agent, action, cfg.num_candidates)
-            action = self.candidates(AV_ID)[0][index]
-        elif action_type != "trajectory":
-            raise ValueError(f"action_type must be 'trajectory', 'candidates' or 'continuous', got {action_type!r}")
-        traj = trajectory_to_world(validate_trajectory(agent, action, cfg.trajectory_length, what=what),
-                                   av.position, av.heading)
-        acc, steer, tracking = track(np.array([av.position[0]]), np.array([av.position[1]]), np.array([av.heading]),
-                                     np.array([av.speed]), traj[None], self.av_tracking, cfg.dt, self.gains)
-        return AVPlan((float(acc[0]), float(steer[0])), tracking)
+        av = self.world.av
+        c = action_to_controls(action, action_type, (av.position[0], av.position[1], av.heading, av.speed),
+                               self.av_tracking, self.control_limits, self.gains, lambda: self.candidates(AV_ID)[0],
+                               agent=agent, what=what)
+        return AVPlan((c.acceleration, c.steering), c.tracking)
 
     # --- features, rewards, infos --------------------------------------------------------------
     def yaw_rate(self, vehicle_id: int, lag: int = 0) -> float:
