@@ -1,0 +1,165 @@
+"""Gymnasium step and reset of ``RIFT-Intersection-v0`` against highway-env's ``intersection-v0`` and,
+optionally, against an earlier checkout of this project, in one run.
+
+For each repeat, interleaved so that machine load hits the columns alike:
+
+* **RIFT step**: ``gymnasium.make("RIFT-Intersection-v0", num_vehicles=20, action_type="continuous",
+  traffic_backend=B)`` for ``B`` = ``"python"`` and ``"compiled"``, actions from the seeded action space
+  (``action_space.sample()``), ``--steps`` timed ``env.step`` calls, resets between episodes untimed.
+  Simulated seconds are world steps x ``dt`` (a step may fast-forward to the next CBV).
+* **RIFT reset**: the median of ``--resets`` timed ``env.reset(seed=s)`` calls (build the scenario and
+  advance it to the first CBV), after one untimed reset.
+* **highway-env**: ``gymnasium.make("intersection-v0")`` with its default configuration (1 decision
+  per simulated second, 15 Hz simulation, its own traffic), seeded action-space samples, the same
+  counts; simulated seconds are steps / ``policy_frequency``.
+* **baseline** (``--baseline-tree PATH``): the RIFT columns again with the project's packages imported
+  from ``PATH/packages`` (e.g. a ``git worktree`` of an earlier commit), in a subprocess of this script.
+
+Prints one markdown table (medians over the repeats) and the ratios: RIFT / highway-env in simulated
+seconds per wall second, and this tree / baseline for steps and resets.
+
+    .venv/bin/python benchmarks/bench_gym.py
+    git worktree add /tmp/before <commit> && .venv/bin/python benchmarks/bench_gym.py --baseline-tree /tmp/before
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+BACKENDS = ("python", "compiled")
+
+
+def time_rift(backend: str, steps: int, resets: int, seed: int) -> dict[str, float]:
+    """Steps/s, simulated s/s and the median reset [ms] of the RIFT Gymnasium env on ``backend``."""
+    import gymnasium as gym
+
+    import rift_env  # noqa: F401  (registers the envs)
+
+    env = gym.make("RIFT-Intersection-v0", num_vehicles=20, action_type="continuous", traffic_backend=backend)
+    env.action_space.seed(seed)
+    env.reset(seed=seed)
+    world = env.unwrapped.sim.world
+    dt = env.unwrapped.config.dt
+    total, done, world_steps, episode = 0.0, 0, 0, seed
+    while done < steps:
+        action = env.action_space.sample()
+        before = world.step_count
+        t = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        total += time.perf_counter() - t
+        done += 1
+        world_steps += world.step_count - before
+        if terminated or truncated:
+            episode += 1
+            env.reset(seed=episode)
+    times = []
+    for k in range(resets):
+        t = time.perf_counter()
+        env.reset(seed=seed + 10_000 + k)
+        times.append(time.perf_counter() - t)
+    env.close()
+    return {"steps_per_s": done / total, "sim_s_per_s": world_steps * dt / total,
+            "reset_ms": 1e3 * float(np.median(times))}
+
+
+def time_highway_env(steps: int, resets: int, seed: int) -> dict[str, float]:
+    """The same figures for highway-env's ``intersection-v0`` in its default configuration."""
+    import warnings
+
+    import gymnasium as gym
+    import highway_env  # noqa: F401
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = gym.make("intersection-v0")
+    env.action_space.seed(seed)
+    env.reset(seed=seed)
+    per_step = 1.0 / env.unwrapped.config["policy_frequency"]
+    total, done, episode = 0.0, 0, seed
+    while done < steps:
+        action = env.action_space.sample()
+        t = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        total += time.perf_counter() - t
+        done += 1
+        if terminated or truncated:
+            episode += 1
+            env.reset(seed=episode)
+    times = []
+    for k in range(resets):
+        t = time.perf_counter()
+        env.reset(seed=seed + 10_000 + k)
+        times.append(time.perf_counter() - t)
+    env.close()
+    return {"steps_per_s": done / total, "sim_s_per_s": done * per_step / total,
+            "reset_ms": 1e3 * float(np.median(times))}
+
+
+def _baseline(tree: str, backend: str, steps: int, resets: int, seed: int) -> dict[str, float]:
+    """:func:`time_rift` run in a subprocess with ``tree``'s packages first on the path."""
+    env = {**os.environ, "PYTHONPATH": str(Path(tree) / "packages")}
+    out = subprocess.run([sys.executable, __file__, "--worker", backend, "--steps", str(steps), "--resets",
+                          str(resets), "--seed", str(seed)], env=env, cwd=tree, check=True, capture_output=True,
+                         text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=500, help="timed env steps per run")
+    parser.add_argument("--resets", type=int, default=20, help="timed resets per run")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--baseline-tree", default=None, help="a checkout whose packages/ are the baseline")
+    parser.add_argument("--worker", choices=BACKENDS, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker is not None:  # a baseline subprocess: one JSON line, after loading the kernels untimed
+        time_rift(args.worker, 5, 1, args.seed)
+        print(json.dumps(time_rift(args.worker, args.steps, args.resets, args.seed)))
+        return 0
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load {os.getloadavg()[0]:.2f}; {args.steps} timed steps and {args.resets} resets x {args.repeats} repeats")
+    time_rift("compiled", 5, 1, args.seed)  # compile or load the kernels outside the timings
+    columns: dict[str, list[dict[str, float]]] = {"highway-env": []}
+    for backend in BACKENDS:
+        columns[f"RIFT {backend}"] = []
+        if args.baseline_tree:
+            columns[f"baseline {backend}"] = []
+    for r in range(args.repeats):
+        seed = args.seed + 1000 * r
+        columns["highway-env"].append(time_highway_env(args.steps, args.resets, seed))
+        for backend in BACKENDS:
+            columns[f"RIFT {backend}"].append(time_rift(backend, args.steps, args.resets, seed))
+            if args.baseline_tree:
+                columns[f"baseline {backend}"].append(_baseline(args.baseline_tree, backend, args.steps,
+                                                                args.resets, seed))
+    med = {name: {k: float(np.median([run[k] for run in runs])) for k in runs[0]} for name, runs in columns.items()}
+    hw = med["highway-env"]["sim_s_per_s"]
+    print()
+    print("| env | steps/s | simulated s per wall s | / highway-env | reset median [ms] |")
+    print("|---|---:|---:|---:|---:|")
+    for name, m in med.items():
+        print(f"| {name} | {m['steps_per_s']:,.1f} | {m['sim_s_per_s']:.1f} | {m['sim_s_per_s'] / hw:.2f} "
+              f"| {m['reset_ms']:.1f} |")
+    if args.baseline_tree:
+        print()
+        print("| backend | step: this tree / baseline | reset: baseline / this tree |")
+        print("|---|---:|---:|")
+        for backend in BACKENDS:
+            now, base = med[f"RIFT {backend}"], med[f"baseline {backend}"]
+            print(f"| {backend} | {now['sim_s_per_s'] / base['sim_s_per_s']:.2f} | {base['reset_ms'] / now['reset_ms']:.2f} |")
+    print(f"\nload at the end {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
