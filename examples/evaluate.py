@@ -85,6 +85,9 @@ class Args:
     """where the env workers run: "local" or "ray" (pip install -e '.[ray]'; docs/ray.md); same results"""
     ray_address: str | None = None
     """Ray backend: the cluster to join ("auto": the one started with `ray start --head`); None: a local Ray"""
+    traffic_backend: Literal["python", "compiled"] = "python"
+    """how the envs step the rule-based traffic: "python" (highway-env's objects, the recorded results) or
+    "compiled" (the array core: the same episodes to rounding, faster; docs/performance.md)"""
     output: str | None = None
     """optional JSON path for the metrics (mean, 95 % interval, count) and the per-episode results (with
     several scenarios: one such entry per scenario under "scenarios", and the report of all under "report")"""
@@ -183,7 +186,8 @@ def run_scenario(args: Args, scenario: str, policy: Callable[[dict], Any] | None
     start = time.time()
     seeds = range(args.seed_offset, args.seed_offset + args.episodes)
     report = evaluate(policy, scenario, seeds, backend=_backend(args), max_cbvs=args.max_cbvs,
-                      reward_style=args.style, options=options, bootstrap=bootstrap, name=args.policy)
+                      reward_style=args.style, options=options, bootstrap=bootstrap, name=args.policy,
+                      env_overrides={"traffic_backend": args.traffic_backend})
     if report.skipped:
         raise RuntimeError(f"{scenario}: seeds {[e.seed for e in report.skipped]} selected no CBV")
     return report, time.time() - start

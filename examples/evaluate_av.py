@@ -39,7 +39,7 @@ import resource
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import tyro
 
@@ -75,6 +75,9 @@ class Args:
     """where the reference AV's reports are kept and reused"""
     rerun_reference: bool = False
     """run the reference AV again even if a kept report matches"""
+    traffic_backend: Literal["python", "compiled"] = "python"
+    """how the envs step the rule-based traffic: "python" (highway-env's objects, the recorded results) or
+    "compiled" (the array core: the same episodes to rounding, faster; docs/performance.md)"""
     output: str | None = None
     """optional JSON path: the summary and both reports (with the per-route records)"""
     quiet: bool = False
@@ -135,7 +138,8 @@ def run(args: Args, av: str, routes, policy):
 
     start, cpu, children = time.time(), time.process_time(), _children_cpu()
     report = evaluate_routes(policy, routes, av_policy=load_av(av), workers=args.workers, max_cbvs=args.max_cbvs,
-                             env_overrides={"end_on_av_collision": args.end_on_av_collision},
+                             env_overrides={"end_on_av_collision": args.end_on_av_collision,
+                                            "traffic_backend": args.traffic_backend},
                              bootstrap=BootstrapConfig(resamples=args.resamples), name=args.cbv_method,
                              meta={"av": av, "cbv_method": args.cbv_method})
     cpu_s = {"main": time.process_time() - cpu, "workers": _children_cpu() - children}
@@ -146,6 +150,8 @@ def reference_key(args: Args, routes) -> str:
     """What a kept reference report must match: CBV method, routes, settings."""
     settings = {"cbv_method": args.cbv_method, "routes": routes.digest(), "max_cbvs": args.max_cbvs,
                 "end_on_av_collision": args.end_on_av_collision, "resamples": args.resamples}
+    if args.traffic_backend != "python":  # (keys of references kept before the option existed stay valid)
+        settings["traffic_backend"] = args.traffic_backend
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 

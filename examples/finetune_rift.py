@@ -72,6 +72,9 @@ class Args:
     """where the env workers run: "local" or "ray" (pip install -e '.[ray]'; docs/ray.md); same results"""
     ray_address: str | None = None
     """Ray backend: the cluster to join ("auto": the one started with `ray start --head`); None: a local Ray"""
+    traffic_backend: Literal["python", "compiled"] = "python"
+    """how the envs step the rule-based traffic: "python" (highway-env's objects, the recorded results) or
+    "compiled" (the array core: the same episodes to rounding, faster; docs/performance.md)"""
     threads: int = 2
     """torch CPU threads"""
     quick: bool = False
@@ -95,7 +98,8 @@ def config_of(args: Args) -> FinetuneConfig:
         args = replace(args, rounds=1, steps_per_round=256, epochs=2, eval_episodes=2)
     return FinetuneConfig(method=args.method, style=args.style, rounds=args.rounds, collect=CollectConfig(scenarios=scenarios),
                           steps_per_round=args.steps_per_round, eval_episodes=args.eval_episodes, seed=args.seed,
-                          workers=args.workers, backend=args.backend, ray_address=args.ray_address, train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
+                          workers=args.workers, backend=args.backend, ray_address=args.ray_address,
+                          traffic_backend=args.traffic_backend, train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
                           output_dir=args.output_dir, logdir=args.logdir, resume=args.resume)
 
 

@@ -172,7 +172,7 @@ class Executor(abc.ABC):
         futures = [self.submit(fn, *args) for args in zip(*iterables, strict=True)]
         return [f.result() for f in futures]
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - a no-op by default, overridden where something was started
         """Release what the executor started (idempotent)."""
 
     def __enter__(self) -> Executor:

@@ -271,6 +271,11 @@ class FinetuneConfig:
     ray_address: str | None = None
     """Ray backend: the cluster to join ("auto": the one ``ray start`` runs here); None: a Ray instance
     started on this machine for the run"""
+    traffic_backend: Literal["python", "compiled"] = "python"
+    """how the env steps its rule-based traffic in collection and evaluation (:attr:`rift_env.EnvConfig.traffic_backend`):
+    "python" (highway-env's vehicle objects, the default, in which the bundled results were recorded) or
+    "compiled" (the array core: the same episodes to floating-point rounding, about 1.4x the collection
+    speed; docs/performance.md)"""
     train: TrainConfig = TrainConfig()
     collect: CollectConfig = CollectConfig()
     checkpoint: str | None = None
@@ -282,6 +287,21 @@ class FinetuneConfig:
     """continue after the last finished round in ``output_dir``"""
     progress: bool = True
     """tqdm progress bars"""
+
+    def __post_init__(self) -> None:
+        if self.traffic_backend not in ("python", "compiled"):
+            raise ValueError(f"traffic_backend must be 'python' or 'compiled', got {self.traffic_backend!r}")
+        if "traffic_backend" in self.collect.env_overrides:
+            raise ValueError("give the traffic backend as FinetuneConfig.traffic_backend, not in collect.env_overrides")
+
+    @property
+    def env_overrides(self) -> dict[str, Any]:
+        """The env settings of the run's collections and evaluations beyond ``collect``'s."""
+        return {"traffic_backend": self.traffic_backend}
+
+    def collect_config(self) -> CollectConfig:
+        """``collect`` with :attr:`env_overrides` added."""
+        return replace(self.collect, env_overrides={**self.collect.env_overrides, **self.env_overrides})
 
     def backend_config(self) -> BackendConfig:
         """The :class:`~rift_agents.backends.BackendConfig` of ``backend``, ``workers`` and ``ray_address``."""
@@ -323,7 +343,7 @@ def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
     pool = None
     with make_executor(backend) as executor:
         if backend.remote:  # the workers start once and serve every collection and evaluation of the run
-            pool = executor.runner_pool(cfg.collect.runner_config(False))
+            pool = executor.runner_pool(cfg.collect_config().runner_config(False))
         try:
             return _finetune(cfg, before, pool)
         finally:
@@ -361,7 +381,7 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
     optimizer = torch.optim.AdamW(trainable_parameters(policy, method, value_head), lr=cfg.train.lr,
                                   weight_decay=cfg.train.weight_decay)
     generator = torch.Generator().manual_seed(cfg.seed)
-    collect_cfg = replace(cfg.collect, reward_style=method.reward_style,
+    collect_cfg = replace(cfg.collect_config(), reward_style=method.reward_style,
                           teacher_speed=cfg.collect.teacher_speed if method.teacher_speed is None else method.teacher_speed,
                           exploration=method.exploration, exploration_seed=cfg.seed,
                           record_av_context=method.adversarial is not None)
@@ -384,7 +404,7 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
         stored = _stored_before(out, config) if cfg.resume else None
         if stored is None:
             stored = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool,
-                              scenarios=cfg.collect.scenarios)
+                              scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides)
             save_evaluation(out / BEFORE_FILE, stored, meta=meta)
         evaluations["before"] = stored
         print(f"pre-trained: mean executed forward-simulation return {stored.mean_executed_return:.3f}")
@@ -429,7 +449,7 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
 
     if cfg.eval_episodes > 0:
         evaluations["after"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool,
-                                        scenarios=cfg.collect.scenarios)
+                                        scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides)
         save_evaluation(out / AFTER_FILE, evaluations["after"], with_data=False, meta=meta)
     paired = None
     if "before" in evaluations and evaluations["before"].data is not None and not method.train_generator:
@@ -463,12 +483,17 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
 
 def config_differences(stored: dict, requested: dict) -> list[str]:
     """``"field: stored X, requested Y"`` for every field (dotted for nested ones) that differs between
-    two configuration dicts, leaving out :data:`RESUMABLE_FIELDS`."""
+    two configuration dicts, leaving out :data:`RESUMABLE_FIELDS`.
+
+    A field that the stored configuration lacks (a run started before the field existed) counts as its
+    default, the behaviour of that time: requesting the default is no difference."""
     a, b = _flatten(stored), _flatten(requested)
+    defaults = _flatten(_config_dict(FinetuneConfig()))
     absent = "<absent>"
     return [f"{key}: stored {a.get(key, absent)!r}, requested {b.get(key, absent)!r}"
             for key in sorted(set(a) | set(b))
-            if key.split(".")[0] not in RESUMABLE_FIELDS and a.get(key, absent) != b.get(key, absent)]
+            if key.split(".")[0] not in RESUMABLE_FIELDS
+            and a.get(key, defaults.get(key, absent)) != b.get(key, absent)]
 
 
 def check_resumable(stored: Any, requested: dict, source: Path) -> None:

@@ -396,6 +396,12 @@ def test_resume_allows_only_the_resumable_fields_to_differ(runs, tmp_path):
     assert config_differences(stored, requested) == []
     assert config_differences(stored, {**stored, "collect": {**stored["collect"], "gamma": 0.9}}) == [
         "collect.gamma: stored 0.98, requested 0.9"]
+    # a run started before a field existed resumes at that field's default (its behaviour then), not at another
+    older = {k: v for k, v in stored.items() if k != "traffic_backend"}
+    older["collect"] = {k: v for k, v in stored["collect"].items() if k != "exploration"}
+    assert config_differences(older, stored) == []
+    assert config_differences(older, {**stored, "traffic_backend": "compiled"}) == [
+        "traffic_backend: stored '<absent>', requested 'compiled'"]
     folder = _copy(runs, "full", tmp_path)  # output_dir differs from the stored one: the folder moved
     with pytest.raises(ValueError, match="holds 2 finished rounds, more than the 1 requested"):
         finetune(dataclasses.replace(base, output_dir=str(folder), resume=True, rounds=1))

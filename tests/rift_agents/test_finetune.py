@@ -178,6 +178,22 @@ def test_a_reused_pool_gives_what_a_fresh_one_gives():
 # --- scenarios -------------------------------------------------------------------------------------
 
 
+def test_the_traffic_backend_reaches_every_env_of_the_run():
+    from rift_agents.rollout import CollectConfig
+    from rift_agents.workers import ScenarioRunner
+
+    cfg = FinetuneConfig(traffic_backend="compiled")
+    assert cfg.env_overrides == {"traffic_backend": "compiled"}
+    runner = ScenarioRunner(cfg.collect_config().runner_config(False), [0])
+    assert runner.next_scenario() is not None
+    assert runner.env.sim.config.traffic_backend == "compiled" and runner.env.sim.world.compiled
+    assert FinetuneConfig().collect_config().runner_config(False).env["traffic_backend"] == "python"
+    with pytest.raises(ValueError, match="traffic_backend"):
+        FinetuneConfig(traffic_backend="numba")
+    with pytest.raises(ValueError, match="FinetuneConfig.traffic_backend"):
+        FinetuneConfig(collect=CollectConfig(env_overrides={"traffic_backend": "compiled"}))
+
+
 def test_the_teacher_drives_at_the_scenario_cruise_speed():
     from rift_agents.rollout import CollectConfig
     from rift_agents.scenarios import BUILTIN_SCENARIOS, scenario_cruise_speed, scenario_of

@@ -9,8 +9,12 @@ import torch
 
 import rift_env
 from rift_agents import PlannerConfig, PlutoPolicy, collate
-from rift_agents.planner.decoding import (MAX_PLANNED_ACCELERATION, MAX_PLANNED_CURVATURE, decode_kinematic,
-                                          integrate_kinematic)
+from rift_agents.planner.decoding import (
+    MAX_PLANNED_ACCELERATION,
+    MAX_PLANNED_CURVATURE,
+    decode_kinematic,
+    integrate_kinematic,
+)
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)

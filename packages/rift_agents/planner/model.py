@@ -18,8 +18,13 @@ from torch import nn
 
 from rift_agents.batch import PlannerBatch
 from rift_agents.config import PlannerConfig
-from rift_agents.planner.decoding import (KINEMATIC_CHANNELS, PATH_CHANNELS, anchor_speed, decode_kinematic,
-                                          decode_path)
+from rift_agents.planner.decoding import (
+    KINEMATIC_CHANNELS,
+    PATH_CHANNELS,
+    anchor_speed,
+    decode_kinematic,
+    decode_path,
+)
 from rift_agents.planner.layers import AgentEncoder, DecoderLayer, FourierEmbedding, PointNet, StateEncoder
 from rift_agents.run_state import CorruptFileError, canonical_json, read_torch_file, tensors_sha256
 from rift_env.io import atomic_path
