@@ -91,6 +91,10 @@ class Args:
     output: str | None = None
     """optional JSON path for the metrics (mean, 95 % interval, count) and the per-episode results (with
     several scenarios: one such entry per scenario under "scenarios", and the report of all under "report")"""
+    report: str | None = None
+    """optional JSON path for the report of all episodes with its per-episode records
+    (:meth:`rift_agents.evaluation.EvaluationReport.save`), for paired comparisons
+    (:func:`rift_agents.evaluation.paired_difference`) of two policies on the same seeds"""
     demos: str | None = None
     """optional demonstrations (.npz) for the open-loop figures of a planner policy, per scenario"""
     summary: str | None = None
@@ -315,6 +319,8 @@ def main(args: Args) -> dict[str, float] | dict[str, dict[str, float]]:
                        "scenarios": {name: _single_output(args, r.metrics, r) for name, r in reports.items()}}
         payload["report"] = combined.to_dict(records=False)
         atomic_write_json(path, _none_for_nan(payload), indent=2, allow_nan=False)
+    if args.report is not None:
+        combined.save(args.report, records=True)
     if args.summary is not None:
         path = Path(args.summary)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -48,8 +48,10 @@ def test_evaluate_several_scenarios_with_a_summary(tmp_path):
     evaluate = load_example("evaluate")
     summary = tmp_path / "summary.json"
     output = tmp_path / "eval.json"
+    report = tmp_path / "report.json"
     metrics = evaluate.main(evaluate.Args(episodes=1, scenario="roundabout,merge", policy="follow", quiet=True,
-                                          summary=str(summary), output=str(output)))
+                                          summary=str(summary), output=str(output), report=str(report),
+                                          traffic_backend="compiled"))
     assert set(metrics) == {"roundabout", "merge"} and all(tuple(m) == METRIC_KEYS for m in metrics.values())
     saved = json.loads(summary.read_text())
     assert set(saved["scenarios"]) == {"roundabout", "merge"}
@@ -57,6 +59,12 @@ def test_evaluate_several_scenarios_with_a_summary(tmp_path):
         assert row["episodes"] == 1 and row["cbvs"] >= 1 and "ORR" in row and "CPK" in row
         assert abs(sum(row["release_shares"].values()) - 1.0) < 1e-9
     assert set(json.loads(output.read_text())["scenarios"]) == {"roundabout", "merge"}
+    # the report keeps the per-episode records: a paired comparison on the same seeds
+    from rift_agents.evaluation import EvaluationReport, paired_difference
+
+    kept = EvaluationReport.load(report)
+    assert len(kept.records) == 2 and {e.scenario for e in kept.episodes} == {"roundabout", "merge"}
+    assert paired_difference(kept, kept, ["CPK", "ORR"]).metrics["ORR"].mean == 0.0
     # the built-in follower drives at each scenario's cruise speed
     assert evaluate.load_policy("follow", 18.0).target_speed == 18.0
     with pytest.raises(ValueError, match="planner policy"):

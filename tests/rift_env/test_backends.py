@@ -218,3 +218,58 @@ def test_hand_built_scene_on_the_compiled_backend():
     a, b = worlds
     _assert_close([(v.vehicle_id, v.position.tolist(), v.speed) for v in a.road.vehicles],
                   [(v.vehicle_id, v.position.tolist(), v.speed) for v in b.road.vehicles], "vehicles")
+
+
+def _world_state(world: World):
+    vehicles = [(v.vehicle_id, v.role, tuple(v.position), v.heading, v.speed, v.s, v.lateral, v.lane_index,
+                 v.target_lane_index, tuple(v.route), v.target_speed, v.timer, v.stop_distance, dict(v.action),
+                 v.crashed, v.enable_lane_change, v.goal) for v in world.road.vehicles]
+    return (vehicles, {k: list(d) for k, d in world.history.items()},
+            {k: (repr(c.selection.as_info()), c.selected_step, c.goal_road) for k, c in world.cbvs.items()},
+            dict(world.junction.holders), {k: repr(r) for k, r in world.junction.requests.items()},
+            world.step_count, world.scenario_over, world._next_id, world.av_blocked_s, sorted(world.ever_cbv))
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_the_reset_mirrors_the_compiled_fast_forward_once_with_the_same_result(scenario, monkeypatch):
+    """The reset's advance to the first CBV defers the mirroring into the vehicle objects; the world it
+    leaves (objects, histories, CBVs, junction) and the episode after it are those of mirroring every step."""
+    deferred = rift_env.parallel_env(scenario=scenario, traffic_backend="compiled")
+    every_step = rift_env.parallel_env(scenario=scenario, traffic_backend="compiled")
+    monkeypatch.setattr(every_step.sim.world, "deferred_mirroring",
+                        lambda enabled=True: World.deferred_mirroring(every_step.sim.world, False))
+    calls = []
+    original = World._flush_deferred
+    monkeypatch.setattr(World, "_flush_deferred", lambda self: (calls.append(bool(self._deferred and self._deferred.frames)),
+                                                                original(self))[1])
+    policy = rift_env.ReferenceLineFollower()
+    for seed in (0, 1):
+        a, _ = deferred.reset(seed=seed)
+        b, _ = every_step.reset(seed=seed)
+        assert any(calls)  # the fast-forward was deferred and mirrored at its end
+        calls.clear()
+        assert _world_state(deferred.sim.world) == _world_state(every_step.sim.world)
+        for agent in a:
+            for key in a[agent]:
+                np.testing.assert_array_equal(a[agent][key], b[agent][key])
+        for _ in range(20):
+            if not deferred.agents:
+                break
+            actions = {agent: policy(a[agent]) for agent in deferred.agents}
+            a, *_ = deferred.step(actions)
+            b, *_ = every_step.step(actions)
+        assert _world_state(deferred.sim.world) == _world_state(every_step.sim.world)
+
+
+def test_nothing_is_deferred_where_something_reads_the_objects(monkeypatch):
+    seen = []
+    original = World._defer
+    monkeypatch.setattr(World, "_defer", lambda self, events: (seen.append(1), original(self, events))[1])
+    observed = rift_env.parallel_env(traffic_backend="compiled")
+    MetricsRecorder().attach(observed.sim)  # an observer reads the objects every step
+    observed.reset(seed=0)
+    driven = rift_env.parallel_env(traffic_backend="compiled", av_policy=rift_env.ReferenceLineFollower())
+    driven.reset(seed=0)  # so does an AV policy
+    assert not seen
+    rift_env.parallel_env(traffic_backend="compiled").reset(seed=0)
+    assert seen

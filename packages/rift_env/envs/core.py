@@ -7,6 +7,7 @@ agents' names or of either API's conventions.
 from __future__ import annotations
 
 import numbers
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -195,13 +196,28 @@ class RiftSimulation:
         for attempt in range(MAX_RESET_ATTEMPTS):
             scenario_seed = int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
             self._world_reset(scenario_seed if attempt else seed)
-            while not self.world.cbvs and not self.world.scenario_over:
-                self.advance({})
+            self.fast_forward()
             if self.world.cbvs:
                 self.reset_attempts = attempt + 1
                 return sorted(self.world.cbvs)
         raise NoCBVSelectedError(f"no CBV was selected in {MAX_RESET_ATTEMPTS} scenarios from seed {seed}; "
                                  "check delta, cbv_distance_range and num_vehicles")
+
+    def fast_forward(self, before_step: Callable[[], None] | None = None) -> list[int]:
+        """Advance the rule-based traffic until a CBV is selected or the scenario ends; returns the new
+        CBVs. ``before_step`` (e.g. a renderer) runs before every step.
+
+        Unless ``before_step``, an ``av_policy`` or an observer reads the vehicle objects in between, the
+        compiled backend mirrors its arrays into them once, at the end
+        (:meth:`rift_env.sim.world.World.deferred_mirroring`): the same world, without the per-step copy."""
+        new: list[int] = []
+        defer = before_step is None and self.config.av_policy is None and not self.observers
+        with self.world.deferred_mirroring(enabled=defer):
+            while not self.world.cbvs and not self.world.scenario_over:
+                if before_step is not None:
+                    before_step()
+                new.extend(self.advance({}).new_cbvs)
+        return new
 
     def reset_traffic(self, seed: int) -> None:
         """Build a scenario from ``seed`` without advancing it (rule-based traffic only, e.g. for

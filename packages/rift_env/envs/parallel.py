@@ -302,12 +302,10 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         continuing = [a for a in acted if a.release is None]
         if not continuing and not new and not world.scenario_over and not cycles_over:
             world.flush_removals()
-            while not world.cbvs and not world.scenario_over:
-                if self.render_mode == "rgb_array":
-                    self.fast_forward_frames.append(self.render())
-                elif self.render_mode == "human":
-                    self.render()
-                new.extend(sim.advance({}).new_cbvs)
+            if self.render_mode == "rgb_array":
+                new.extend(sim.fast_forward(lambda: self.fast_forward_frames.append(self.render())))
+            else:
+                new.extend(sim.fast_forward(self.render if self.render_mode == "human" else None))
         over = world.scenario_over or cycles_over
         end_reason = world.end_reason if world.scenario_over else (MAX_CYCLES_REASON if over else None)
         if over:

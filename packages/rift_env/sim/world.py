@@ -123,6 +123,8 @@ class World:
         self._core = None
         """The compiled traffic (``traffic_backend="compiled"``), None until the next step builds it."""
         self._route_keys: dict[int, bytes] = {}
+        self._deferred: _DeferredMirror | None = None
+        """While :meth:`deferred_mirroring` is active: what the compiled steps left to mirror."""
 
     # --- properties ------------------------------------------------------------------------------
     @property
@@ -149,6 +151,7 @@ class World:
     def invalidate_core(self) -> None:
         """Rebuild the compiled traffic from the vehicle objects at the next step (after a change made by
         hand; :meth:`reset`, :meth:`place` and :meth:`select_new_cbvs` do it themselves)."""
+        self._flush_deferred()
         self._core = None
 
     def traffic(self) -> list[RouteVehicle]:
@@ -170,6 +173,8 @@ class World:
         self._next_id = 0
         self._to_remove = []
         self._core, self._route_keys = None, {}
+        if self._deferred is not None:  # frames of the former scenario are not this one's
+            self._deferred.clear()
         if not populate:
             return
         av_route = self.scenario.av_route(self.rng)
@@ -367,15 +372,63 @@ class World:
         stepped = list(self.cbvs)
         self.av_external = av_control is not None
         core_events = self._core.advance(cbv_controls, av_control)
-        self._sync_from_core(core_events, stepped)
+        if self._deferred is not None and not stepped:
+            self._defer(core_events)
+        else:
+            self._flush_deferred()
+            self._sync_from_core(core_events, stepped)
         return StepEvents(collisions=core_events.collisions, new_cbvs=core_events.new_cbvs,
                           released=core_events.released, scenario_over=core_events.scenario_over,
                           end_reason=core_events.end_reason)
 
-    def _sync_from_core(self, events, stepped: list[int]) -> None:
+    # --- deferred mirroring (the reset's fast-forward) --------------------------------------------
+    def deferred_mirroring(self, enabled: bool = True) -> _Deferral:
+        """A context in which compiled steps without CBVs leave the vehicle objects as they were and keep
+        only what the mirroring needs (the last ``history_frames`` frames, the vehicles that entered and
+        left); the objects, histories and junction are mirrored once, when a CBV is selected, a step
+        with CBVs runs, or the context ends. :attr:`cbvs`, :attr:`step_count`, :attr:`scenario_over`
+        and the counters stay current. Only for callers that read nothing else between the steps (the
+        reset's advance to the first CBV); a no-op on the Python backend or when not ``enabled``."""
+        return _Deferral(self, enabled and self.compiled)
+
+    def _defer(self, events) -> None:
+        """Keep one deferred step's frames and events; update the cheap read API."""
+        from rift_env.sim.core import state as cs
+
+        core, pending = self._core, self._deferred
+        st, n = core.state, core.n
+        pending.frames.append((core.step_count, st.i[cs.I_ID, :n].tolist(),
+                               st.f[[cs.F_X, cs.F_Y, cs.F_HEADING, cs.F_SPEED, cs.F_ACC, cs.F_STEER], :n].T.tolist()))
+        pending.left.extend(events.left)
+        pending.entered.extend(events.entered)
+        self.step_count = core.step_count
+        for vid in events.released:
+            self.cbvs.pop(vid, None)
+        for vid in events.new_cbvs:
+            record = core.cbvs[vid]
+            self.cbvs[vid] = CBVState(vid, record.selection, record.selected_step, goal_road=record.goal_road)
+        self.ever_cbv.update(events.new_cbvs)
+        self._next_id, self.av_blocked_s = core.next_id, core.av_blocked_s
+        self.scenario_over, self.end_reason = core.scenario_over, core.end_reason
+        if events.new_cbvs:  # their agents read the objects from now on
+            self._flush_deferred()
+
+    def _flush_deferred(self) -> None:
+        """Mirror what the deferred steps left (see :meth:`deferred_mirroring`)."""
+        pending = self._deferred
+        if pending is None or not pending.frames:
+            return
+        present = set(self._core.columns())
+        events = _MirrorEvents(left=pending.left, entered=[v for v in pending.entered if v in present])
+        frames = list(pending.frames)
+        pending.clear()
+        self._sync_from_core(events, [], frames=frames)
+
+    def _sync_from_core(self, events, stepped: list[int], frames: list | None = None) -> None:
         """Mirror the core's arrays into the vehicle objects, histories, CBV states, junction and counters
         (everything :meth:`TrafficCore.from_world` reads, so that a core rebuilt from the world continues
-        the same episode)."""
+        the same episode). ``frames``: the history frames of deferred steps, ``(step, ids, rows)`` each,
+        appended instead of the current step's."""
         from rift_env.sim.core import state as cs
         from rift_env.sim.junction import Request
 
@@ -436,8 +489,15 @@ class World:
                 holders[vid] = indices[b[cs.I_HOLDER]]
             if b[cs.I_REQUEST] >= 0:
                 requests[vid] = Request(vid, indices[b[cs.I_REQUEST]], b[cs.I_REQUEST_STEP])
-            history[vid].append((step, a[cs.F_X], a[cs.F_Y], a[cs.F_HEADING], a[cs.F_SPEED], a[cs.F_ACC],
-                                 a[cs.F_STEER]))
+            if frames is None:
+                history[vid].append((step, a[cs.F_X], a[cs.F_Y], a[cs.F_HEADING], a[cs.F_SPEED], a[cs.F_ACC],
+                                     a[cs.F_STEER]))
+        if frames is not None:
+            for frame_step, ids, rows in frames:
+                for vid, row in zip(ids, rows, strict=True):
+                    track = history.get(vid)
+                    if track is not None:
+                        track.append((frame_step, *row))
         self.road.vehicles[:] = road_vehicles
         self.junction.holders, self.junction.requests = holders, requests
         for vid in events.released:
@@ -519,6 +579,7 @@ class World:
 
     def select_new_cbvs(self) -> list[int]:
         """Run the selection and turn the best candidates into CBVs, up to ``max_cbvs``."""
+        self._flush_deferred()
         self._core = None  # the objects change: a compiled traffic is rebuilt from them
         cfg, av = self.config, self.av
         room = cfg.max_cbvs - len(self.cbvs)
@@ -544,3 +605,48 @@ class World:
             self.ever_cbv.add(v.vehicle_id)
             new.append(v.vehicle_id)
         return new
+
+
+@dataclass
+class _MirrorEvents:
+    """The vehicles that left and entered over deferred steps (the part of the core's events the
+    mirroring reads)."""
+
+    left: list[int]
+    entered: list[int]
+    released: tuple[int, ...] = ()
+    new_cbvs: tuple[int, ...] = ()
+    """(applied as they happened, by :meth:`World._defer`)"""
+
+
+class _DeferredMirror:
+    """What deferred compiled steps left to mirror: the last frames and the vehicles that left and entered."""
+
+    def __init__(self, frames: int) -> None:
+        self.frames: deque = deque(maxlen=frames)
+        self.left: list[int] = []
+        self.entered: list[int] = []
+
+    def clear(self) -> None:
+        self.frames.clear()
+        self.left, self.entered = [], []
+
+
+class _Deferral:
+    """The context of :meth:`World.deferred_mirroring`."""
+
+    def __init__(self, world: World, enabled: bool) -> None:
+        self.world, self.enabled = world, enabled
+
+    def __enter__(self) -> World:
+        if self.enabled:
+            self.world._deferred = _DeferredMirror(self.world.config.history_frames)
+        return self.world
+
+    def __exit__(self, *exc) -> None:
+        if self.enabled:
+            try:
+                if exc[0] is None:
+                    self.world._flush_deferred()
+            finally:
+                self.world._deferred = None
