@@ -26,7 +26,6 @@ per-episode values included, to ``--output`` as JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
