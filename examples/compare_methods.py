@@ -47,7 +47,7 @@ from rift_agents.finetune import (
     load_evaluations,
     save_evaluation,
 )
-from rift_agents.methods import ABLATIONS, ADVERSARIAL, BASELINES
+from rift_agents.methods import ABLATIONS, ADVERSARIAL, BASELINES, VARIANTS
 from rift_agents.plots import distribution_figure
 from rift_agents.trainer import TrainConfig
 from rift_env.io import atomic_path, atomic_write_text
@@ -57,7 +57,7 @@ LABELS = {"pluto": "Pluto (pre-trained)", "ppo": "PPO-Pluto", "reinforce": "REIN
           "rift-old-weighting": "RIFT, old-policy weighting", "rift-all-heads": "RIFT, all heads trainable",
           "rift-kl": "RIFT, with KL (beta 0.2)", "rift-ppo-clip": "RIFT, PPO clip only (no dual clip)",
           "rift-aggressive": "RIFT, aggressive style", "ppo-adv": "PPO (adversarial reward)", "fppo-rs": "FPPO-RS",
-          "frea": "FREA"}
+          "frea": "FREA", "grpo-old-weighting": "GRPO, old-policy weighting (earlier results)"}
 TABLE_KEYS = ("S-SW", "S-WD", "A-SW", "CPK", "RP", "2D-TTC", "ACT", "ORR", "UCR", "HA")
 
 
@@ -94,7 +94,7 @@ class Args:
 def methods_of(args: Args) -> list[str]:
     if args.quick:
         return ["rift", "ppo"]
-    return list(dict.fromkeys(BASELINES + ABLATIONS + ADVERSARIAL))
+    return list(dict.fromkeys(BASELINES + ABLATIONS + VARIANTS + ADVERSARIAL))
 
 
 def _planner_av_overrides() -> dict:
@@ -330,7 +330,7 @@ def write_report(args: Args) -> None:
     root = Path(args.output_dir)
     _runs.cache_clear()  # read the runs as they are now
     table1 = ["pluto", "ppo", "reinforce", "grpo", "sft", "rs", "rtr", "rift", "sb3-ppo"]
-    ablations = list(ABLATIONS)
+    ablations = list(ABLATIONS) + list(VARIANTS)
     shown = ["pluto", "ppo", "grpo", "sft", "rift", "rift-aggressive", "sb3-ppo"]
     figure = Path(args.results).parent / "images" / "compare_distributions.png"
     figure.parent.mkdir(parents=True, exist_ok=True)
@@ -382,7 +382,7 @@ def write_report(args: Args) -> None:
         "",
         *_metric_table(root, table1),
         "",
-        "## RIFT ablations",
+        "## RIFT ablations (and GRPO with the old-policy weighting of earlier results)",
         "",
         *_metric_table(root, ablations),
         "",

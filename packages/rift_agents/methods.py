@@ -157,6 +157,8 @@ ADVERSARIAL = ("ppo-adv", "fppo-rs", "frea")
 """The adversarial CBV baselines: PPO with a pure adversarial reward, FPPO-RS and FREA
 (:mod:`rift_agents.adversarial`, docs/adversarial.md)."""
 ABLATIONS = ("rift", "rift-old-weighting", "rift-all-heads", "rift-kl", "rift-ppo-clip", "rift-aggressive")
+VARIANTS = ("grpo-old-weighting",)
+"""Former definitions kept for comparison: GRPO with old-policy weighting (the GRPO of earlier results)."""
 
 
 def get_method(name: str) -> MethodConfig:
