@@ -569,7 +569,7 @@ def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[st
         with fixed_parameter_state(planner):
             for (group, extra), seeds in groups.items():
                 config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style,
-                                       env_overrides={**env, **dict(extra)}, scenarios=group)
+                                       env_overrides={**env, **dict(extra)}, scenarios=group, record_teacher=False)
                 data, stats = collect(planner, 0, seeds, config, whole_episodes=True, workers=workers,
                                       record_metrics=True, pool=pool, batch_per_runner=True)
                 for seed, record in zip(stats["episode_seeds"], stats["episode_records"], strict=True):

@@ -384,7 +384,7 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
     collect_cfg = replace(cfg.collect_config(), reward_style=method.reward_style,
                           teacher_speed=cfg.collect.teacher_speed if method.teacher_speed is None else method.teacher_speed,
                           exploration=method.exploration, exploration_seed=cfg.seed,
-                          record_av_context=method.adversarial is not None)
+                          record_av_context=method.adversarial is not None, record_teacher=method.uses_teacher)
     history: list[dict] = []
     if state is not None:
         policy.load_state_dict(state.policy)

@@ -116,6 +116,11 @@ class MethodConfig:
         return self.adversarial is None or self.adversarial.mode != "frea"
 
     @property
+    def uses_teacher(self) -> bool:
+        """Whether the method reads the rule-based teacher's speeds (SFT and RTR labels, RS shaping)."""
+        return self.objective in ("sft", "rtr", "rs")
+
+    @property
     def uses_reference(self) -> bool:
         return self.objective == "grpo" or self.kl_beta > 0
 

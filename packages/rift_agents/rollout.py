@@ -211,6 +211,10 @@ class CollectConfig:
     from their softmax); :attr:`rift_agents.methods.MethodConfig.exploration`."""
     exploration_seed: int = 0
     """Seed of the draws (with each scenario's seed); the fine-tuning run's seed."""
+    record_teacher: bool = True
+    """Run the rule-based teacher on every CBV step (``Transitions.teacher_speed``, which SFT, RTR and RS
+    read); a fine-tuning run turns it off for the other methods, an evaluation always. False: the
+    teacher speeds are NaN (about 2 ms less per CBV step)."""
     record_av_context: bool = False
     """Record every step as the AV sees it (the ``av_*`` fields of :class:`Transitions`), which the
     adversarial methods need (:attr:`rift_agents.methods.MethodConfig.adversarial`); the fine-tuning
@@ -227,7 +231,8 @@ class CollectConfig:
         env = {"max_cbvs": self.max_cbvs, "reward_style": self.reward_style, **self.env_overrides}
         return RunnerConfig(env=env, horizon=self.horizon, gamma=self.gamma, teacher_speed=self.teacher_speed,
                             record_metrics=record_metrics, scenarios=tuple(self.scenarios),
-                            exploration_seed=int(self.exploration_seed), record_av_context=self.record_av_context)
+                            exploration_seed=int(self.exploration_seed), record_av_context=self.record_av_context,
+                            record_teacher=self.record_teacher)
 
 
 def _store_av_context(store: dict[str, list], contexts: list) -> None:

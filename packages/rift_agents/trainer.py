@@ -177,6 +177,9 @@ def prepare_targets(data: Transitions, method: MethodConfig, value_head: ValueHe
                                      next_values)
         targets.action_advantages = torch.as_tensor(adv, dtype=torch.float32)
         targets.value_targets = torch.as_tensor(value_targets, dtype=torch.float32)
+    if method.uses_teacher and not bool(torch.all(torch.isfinite(data.teacher_speed))):
+        raise ValueError(f"method with objective {method.objective!r} needs the rule-based teacher's speeds; "
+                         "these transitions were collected without them (CollectConfig(record_teacher=False))")
     if method.objective in ("reinforce", "rs"):
         if method.objective == "reinforce":
             rewards = data.env_reward.numpy()

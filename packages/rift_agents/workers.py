@@ -45,6 +45,8 @@ class RunnerConfig:
         scenarios: the scenarios of the seeds (:func:`~rift_agents.scenarios.scenario_of`).
         exploration_seed: with the scenario seed, the seed of the draws of executed candidates
             (plans with ``probabilities``).
+        record_teacher: run the rule-based teacher on every CBV step (its mean speed, for SFT, RTR and
+            RS); False: ``AgentStep.teacher_speed`` is NaN (about 2 ms less per CBV step).
         record_av_context: record every step as the AV sees it (:class:`AgentStep.av`, for the
             adversarial methods' rewards; about 2 ms per env step); False: ``AgentStep.av`` is None.
     """
@@ -57,10 +59,12 @@ class RunnerConfig:
     scenarios: tuple[str, ...] = ("intersection",)
     exploration_seed: int = 0
     record_av_context: bool = False
+    record_teacher: bool = True
 
     def __post_init__(self) -> None:
-        if not isinstance(self.record_av_context, bool):
-            raise ValueError(f"record_av_context must be a bool, got {self.record_av_context!r}")
+        for name in ("record_av_context", "record_teacher"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         object.__setattr__(self, "scenarios", check_scenarios(self.scenarios, "RunnerConfig.scenarios"))
         if isinstance(self.exploration_seed, bool) or not isinstance(self.exploration_seed, int) \
                 or self.exploration_seed < 0:
@@ -190,7 +194,8 @@ class ScenarioRunner:
                 rollout = self.env.forward_simulate(agent, plan.candidates, horizon=cfg.horizon, gamma=cfg.gamma,
                                                     line_of=plan.line_of)
                 returns[agent] = np.asarray(rollout.returns, dtype=np.float32)
-                teacher[agent] = self.env.rule_based_plan(agent, cfg.horizon, self.teacher_speed).mean_speed
+                teacher[agent] = (self.env.rule_based_plan(agent, cfg.horizon, self.teacher_speed).mean_speed
+                                  if cfg.record_teacher else float("nan"))
             else:
                 returns[agent], teacher[agent] = np.zeros(len(plan.candidates), dtype=np.float32), 0.0
             actions[agent] = plan.candidates[executed[agent]]

@@ -9,7 +9,7 @@ from rift_agents import PlannerConfig, PlutoPolicy
 from rift_agents.finetune import FinetuneConfig, finetune, training_seeds
 from rift_agents.losses import rift_loss
 from rift_agents.methods import METHODS, MethodConfig, get_method
-from rift_agents.rollout import collect
+from rift_agents.rollout import CollectConfig, collect
 from rift_agents.run_state import load_run_state
 from rift_agents.trainer import TrainConfig, ValueHead, round_lr, schedule, trainable_parameters, update
 
@@ -21,7 +21,9 @@ SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_a
 def collected():
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
-    data, stats = collect(policy, 48, seeds=[3, 4, 5, 6], store_observations=True)
+    # with the AV context, which the adversarial methods among "every method" read
+    data, stats = collect(policy, 48, seeds=[3, 4, 5, 6], store_observations=True,
+                          config=CollectConfig(record_av_context=True))
     return policy, data, stats
 
 
@@ -31,6 +33,22 @@ def _state(module):
 
 def _changed(before, module):
     return any(not torch.equal(v, module.state_dict()[k]) for k, v in before.items())
+
+
+def test_a_collection_without_the_teacher_is_the_same_but_refused_by_the_teacher_methods(collected):
+    policy, data, _ = collected
+    plain, _ = collect(policy, 12, seeds=[3, 4, 5, 6], config=CollectConfig(record_teacher=False))
+    assert torch.all(torch.isnan(plain.teacher_speed))
+    assert torch.equal(plain.returns, data.returns[:12]) and torch.equal(plain.env_reward, data.env_reward[:12])
+    for name in ("sft", "rtr", "rs"):
+        method = get_method(name)
+        assert method.uses_teacher
+        value_head = ValueHead(SMALL.dim, method.value_hidden) if method.uses_value_head else None
+        optimizer = torch.optim.AdamW(trainable_parameters(policy, method, value_head), lr=1e-4)
+        with pytest.raises(ValueError, match="teacher"):
+            update(policy, plain, optimizer, TrainConfig(epochs=1), method, 0, torch.Generator().manual_seed(0),
+                   value_head)
+    assert not any(get_method(n).uses_teacher for n in ("rift", "ppo", "grpo", "reinforce"))
 
 
 def test_collect_stores_what_every_method_needs(collected):
