@@ -65,6 +65,11 @@ def test_evaluate_several_scenarios_with_a_summary(tmp_path):
     kept = EvaluationReport.load(report)
     assert len(kept.records) == 2 and {e.scenario for e in kept.episodes} == {"roundabout", "merge"}
     assert paired_difference(kept, kept, ["CPK", "ORR"]).metrics["ORR"].mean == 0.0
+    compared = load_example("compare_reports").main([str(report), str(report), "--labels", "x", "y", "--output",
+                                                     str(tmp_path / "cmp.json")])
+    assert compared["episodes"] == 2 and compared["metrics"]["ORR"]["difference"]["mean"] == 0.0
+    assert set(compared["per_scenario"]) == {"roundabout", "merge"}
+    assert json.loads((tmp_path / "cmp.json").read_text())["labels"] == ["x", "y"]
     # the built-in follower drives at each scenario's cruise speed
     assert evaluate.load_policy("follow", 18.0).target_speed == 18.0
     with pytest.raises(ValueError, match="planner policy"):
