@@ -34,9 +34,14 @@ def _square(x: int) -> int:
 
 
 def assert_same_transitions(a, b) -> None:
+    """Field by field, bit for bit; NaN (a value not recorded, e.g. evaluation's teacher speeds) equals NaN."""
     for field in dataclasses.fields(a):
         if field.name != "observations":
-            assert torch.equal(getattr(a, field.name), getattr(b, field.name)), field.name
+            x, y = getattr(a, field.name), getattr(b, field.name)
+            if x.is_floating_point():
+                assert torch.equal(x.isnan(), y.isnan()) and torch.equal(x[~x.isnan()], y[~y.isnan()]), field.name
+            else:
+                assert torch.equal(x, y), field.name
 
 
 def test_backend_config_checks_its_fields():
