@@ -38,26 +38,21 @@ import numpy as np
 BACKENDS = ("python", "compiled")
 
 
-def time_rift(backend: str, steps: int, resets: int, seed: int) -> dict[str, float]:
-    """Steps/s, simulated s/s and the median reset [ms] of the RIFT Gymnasium env on ``backend``."""
-    import gymnasium as gym
-
-    import rift_env  # noqa: F401  (registers the envs)
-
-    env = gym.make("RIFT-Intersection-v0", num_vehicles=20, action_type="continuous", traffic_backend=backend)
+def time_gym_env(env, steps: int, resets: int, seed: int, simulated_s) -> dict[str, float]:
+    """Steps/s and simulated s per wall s of ``steps`` timed ``env.step`` calls on seeded action-space
+    samples (resets between episodes untimed), then the median of ``resets`` timed resets [ms];
+    ``simulated_s()`` is the simulated time so far [s]."""
     env.action_space.seed(seed)
     env.reset(seed=seed)
-    world = env.unwrapped.sim.world
-    dt = env.unwrapped.config.dt
-    total, done, world_steps, episode = 0.0, 0, 0, seed
+    total, done, simulated, episode = 0.0, 0, 0.0, seed
     while done < steps:
         action = env.action_space.sample()
-        before = world.step_count
+        before = simulated_s()
         t = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(action)
         total += time.perf_counter() - t
         done += 1
-        world_steps += world.step_count - before
+        simulated += simulated_s() - before
         if terminated or truncated:
             episode += 1
             env.reset(seed=episode)
@@ -67,12 +62,23 @@ def time_rift(backend: str, steps: int, resets: int, seed: int) -> dict[str, flo
         env.reset(seed=seed + 10_000 + k)
         times.append(time.perf_counter() - t)
     env.close()
-    return {"steps_per_s": done / total, "sim_s_per_s": world_steps * dt / total,
-            "reset_ms": 1e3 * float(np.median(times))}
+    return {"steps_per_s": done / total, "sim_s_per_s": simulated / total, "reset_ms": 1e3 * float(np.median(times))}
+
+
+def time_rift(backend: str, steps: int, resets: int, seed: int) -> dict[str, float]:
+    """:func:`time_gym_env` of the RIFT Gymnasium env on ``backend`` (simulated time: world steps x dt)."""
+    import gymnasium as gym
+
+    import rift_env  # noqa: F401  (registers the envs)
+
+    env = gym.make("RIFT-Intersection-v0", num_vehicles=20, action_type="continuous", traffic_backend=backend)
+    sim = env.unwrapped.sim
+    return time_gym_env(env, steps, resets, seed, lambda: sim.world.step_count * sim.config.dt)
 
 
 def time_highway_env(steps: int, resets: int, seed: int) -> dict[str, float]:
-    """The same figures for highway-env's ``intersection-v0`` in its default configuration."""
+    """The same figures for highway-env's ``intersection-v0`` in its default configuration (simulated
+    time: its ``time``, which a decision advances by ``1 / policy_frequency`` s)."""
     import warnings
 
     import gymnasium as gym
@@ -81,27 +87,7 @@ def time_highway_env(steps: int, resets: int, seed: int) -> dict[str, float]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         env = gym.make("intersection-v0")
-    env.action_space.seed(seed)
-    env.reset(seed=seed)
-    per_step = 1.0 / env.unwrapped.config["policy_frequency"]
-    total, done, episode = 0.0, 0, seed
-    while done < steps:
-        action = env.action_space.sample()
-        t = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(action)
-        total += time.perf_counter() - t
-        done += 1
-        if terminated or truncated:
-            episode += 1
-            env.reset(seed=episode)
-    times = []
-    for k in range(resets):
-        t = time.perf_counter()
-        env.reset(seed=seed + 10_000 + k)
-        times.append(time.perf_counter() - t)
-    env.close()
-    return {"steps_per_s": done / total, "sim_s_per_s": done * per_step / total,
-            "reset_ms": 1e3 * float(np.median(times))}
+    return time_gym_env(env, steps, resets, seed, lambda: env.unwrapped.time)
 
 
 def _baseline(tree: str, backend: str, steps: int, resets: int, seed: int) -> dict[str, float]:

@@ -38,6 +38,11 @@ class Controls:
     trajectory: np.ndarray | None
     tracking: TrackingState | None
 
+    @property
+    def control(self) -> tuple[float, float]:
+        """(acceleration, steering)."""
+        return self.acceleration, self.steering
+
 
 @dataclass(frozen=True)
 class ControlLimits:

@@ -21,7 +21,7 @@ from rift_env.envs.actions import (
     validate_line_of,
     validate_trajectory,
 )
-from rift_env.envs.controls import ControlLimits, action_to_controls
+from rift_env.envs.controls import ControlLimits, Controls, action_to_controls
 from rift_env.errors import NoCBVSelectedError
 from rift_env.features.layout import ACTIVE, apply_layout
 from rift_env.features.observation import MapPolylines, agent_nested_space, observe
@@ -82,27 +82,15 @@ def road_diameter(graph: LaneGraph, margin: float = 10.0) -> float:
 
 
 @dataclass(frozen=True)
-class PlannedControl:
+class PlannedControl(Controls):
     """A validated action of one vehicle, converted but not yet applied (see
-    :meth:`RiftSimulation.plan_control`).
+    :meth:`RiftSimulation.plan_control`): its :class:`~rift_env.envs.controls.Controls` and the vehicle.
 
     Attributes:
         vehicle_id: the vehicle.
-        acceleration: [m/s2].
-        steering: [rad].
-        trajectory: the planned trajectory in the world frame ``(T, C)``, or None for a continuous action.
-        tracking: the tracking controller's memory after this step, or None to keep it (continuous).
     """
 
     vehicle_id: int
-    acceleration: float
-    steering: float
-    trajectory: np.ndarray | None
-    tracking: TrackingState | None
-
-    @property
-    def control(self) -> tuple[float, float]:
-        return self.acceleration, self.steering
 
 
 @dataclass(frozen=True)
@@ -328,7 +316,7 @@ class RiftSimulation:
         c = action_to_controls(action, action_type, (v.position[0], v.position[1], v.heading, v.speed), state.tracking,
                                self.control_limits, self.gains, lambda: self.candidates(vehicle_id)[0],
                                agent=agent, what=what)
-        return PlannedControl(vehicle_id, c.acceleration, c.steering, c.trajectory, c.tracking)
+        return PlannedControl(c.acceleration, c.steering, c.trajectory, c.tracking, vehicle_id=vehicle_id)
 
     def commit_controls(self, plans: list[PlannedControl]) -> dict[int, tuple[float, float]]:
         """Store the plans' trajectories and tracking memories on their CBVs; return the controls."""
@@ -382,7 +370,7 @@ class RiftSimulation:
         c = action_to_controls(action, action_type, (av.position[0], av.position[1], av.heading, av.speed),
                                self.av_tracking, self.control_limits, self.gains, lambda: self.candidates(AV_ID)[0],
                                agent=agent, what=what)
-        return AVPlan((c.acceleration, c.steering), c.tracking)
+        return AVPlan(c.control, c.tracking)
 
     # --- features, rewards, infos --------------------------------------------------------------
     def yaw_rate(self, vehicle_id: int, lag: int = 0) -> float:

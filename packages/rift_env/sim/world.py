@@ -402,14 +402,7 @@ class World:
         pending.left.extend(events.left)
         pending.entered.extend(events.entered)
         self.step_count = core.step_count
-        for vid in events.released:
-            self.cbvs.pop(vid, None)
-        for vid in events.new_cbvs:
-            record = core.cbvs[vid]
-            self.cbvs[vid] = CBVState(vid, record.selection, record.selected_step, goal_road=record.goal_road)
-        self.ever_cbv.update(events.new_cbvs)
-        self._next_id, self.av_blocked_s = core.next_id, core.av_blocked_s
-        self.scenario_over, self.end_reason = core.scenario_over, core.end_reason
+        self._mirror_cbvs_and_counters(events, [])
         if events.new_cbvs:  # their agents read the objects from now on
             self._flush_deferred()
 
@@ -500,6 +493,12 @@ class World:
                         track.append((frame_step, *row))
         self.road.vehicles[:] = road_vehicles
         self.junction.holders, self.junction.requests = holders, requests
+        self._mirror_cbvs_and_counters(events, stepped)
+
+    def _mirror_cbvs_and_counters(self, events, stepped: list[int]) -> None:
+        """The CBV states (released, trails of the CBVs ``stepped``, new ones), the removals to come and the
+        counters from the core after a step."""
+        core = self._core
         for vid in events.released:
             self.cbvs.pop(vid, None)
         for vid in stepped:
