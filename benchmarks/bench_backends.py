@@ -44,6 +44,8 @@ class Args:
     """Ray cluster to join ("auto"); None: a local Ray instance with ``workers`` CPUs"""
     threads: int = 1
     """torch threads of the planner"""
+    pretrained: str = "scenarios"
+    """the bundled planner that drives the CBVs ("scenarios" or "intersection")"""
 
 
 def _round_trip(pool, workers: int, count: int) -> float:
@@ -60,6 +62,7 @@ def main(args: Args) -> list[tuple[str, str, float]]:
     import ray
     import torch
 
+    from rift_agents import PlutoPolicy
     from rift_agents.agent import PlannerAgent
     from rift_agents.backends import BackendConfig, make_executor
     from rift_agents.evaluation import BootstrapConfig, evaluate, evaluation_seeds
@@ -84,7 +87,7 @@ def main(args: Args) -> list[tuple[str, str, float]]:
                          1e3 * _round_trip(pool, args.workers, args.round_trips)))
             pool.close()
         if args.episodes > 0:
-            planner = PlannerAgent()
+            planner = PlannerAgent(PlutoPolicy.from_pretrained(args.pretrained))
             seeds = evaluation_seeds(args.episodes)
             walls: dict[str, list[float]] = {"local pool": [], "Ray": []}
             reports = {}

@@ -63,6 +63,9 @@ TABLE_KEYS = ("S-SW", "S-WD", "A-SW", "CPK", "RP", "2D-TTC", "ACT", "ORR", "UCR"
 
 @dataclass(frozen=True)
 class Args:
+    pretrained: str = "intersection"
+    """the bundled planner that every method fine-tunes and the planner AV of Table 2 (this protocol
+    evaluates on the Intersection; its recorded runs started from the Intersection planner)"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """training seeds of every method"""
     rounds: int = 3
@@ -97,8 +100,8 @@ def methods_of(args: Args) -> list[str]:
     return list(dict.fromkeys(BASELINES + ABLATIONS + VARIANTS + ADVERSARIAL))
 
 
-def _planner_av_overrides() -> dict:
-    return {"av_policy": PlannerAgent(PlutoPolicy.from_pretrained())}
+def _planner_av_overrides(args: Args) -> dict:
+    return {"av_policy": PlannerAgent(PlutoPolicy.from_pretrained(args.pretrained))}
 
 
 def _save_eval(path: Path, ev: Evaluation, with_data: bool = False) -> None:
@@ -139,13 +142,13 @@ def run_sb3(args: Args, seed: int, out: Path) -> None:
         return model.predict(o, deterministic=True)[0]
 
     _save_eval(out / "eval.json", evaluate_callable(act, args.eval_episodes, flat))
-    _save_eval(out / "eval_planner_av.json", evaluate_callable(act, args.av_episodes, {**flat, **_planner_av_overrides()}))
+    _save_eval(out / "eval_planner_av.json", evaluate_callable(act, args.av_episodes, {**flat, **_planner_av_overrides(args)}))
 
 
 def run_all(args: Args) -> None:
     root = Path(args.output_dir)
     styles = {"normal", "aggressive"} if any("aggressive" in m for m in methods_of(args)) else {"normal"}
-    pluto = PlutoPolicy.from_pretrained()
+    pluto = PlutoPolicy.from_pretrained(args.pretrained)
     before: dict[str, Evaluation] = {}
     for style in sorted(styles):
         path = root / "pluto" / f"eval_{style}.json"
@@ -156,7 +159,7 @@ def run_all(args: Args) -> None:
         before[style] = ev
     if not (root / "pluto" / "eval_planner_av.json").exists():
         _save_eval(root / "pluto" / "eval_planner_av.json",
-                   evaluate(pluto, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides()))
+                   evaluate(pluto, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides(args)))
     for seed in args.seeds:
         for method in methods_of(args):
             out = root / method / f"seed{seed}"
@@ -165,7 +168,7 @@ def run_all(args: Args) -> None:
                 cfg = FinetuneConfig(method=method, rounds=args.rounds, steps_per_round=args.steps_per_round,
                                      eval_episodes=args.eval_episodes, seed=seed, workers=args.workers,
                                      train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
-                                     output_dir=str(out), logdir=str(out / "tensorboard"),
+                                     output_dir=str(out), logdir=str(out / "tensorboard"), pretrained=args.pretrained,
                                      resume=True, progress=False)
                 style = cfg.method_config().reward_style
                 results = finetune(cfg, before=before[style])
@@ -176,7 +179,7 @@ def run_all(args: Args) -> None:
             if method in BASELINES + ADVERSARIAL and not (out / "eval_planner_av.json").exists():
                 policy = PlutoPolicy.load(out / f"{method}.pt")
                 _save_eval(out / "eval_planner_av.json",
-                           evaluate(policy, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides()))
+                           evaluate(policy, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides(args)))
         if args.sb3_timesteps > 0 and not (root / "sb3-ppo" / f"seed{seed}" / "eval_planner_av.json").exists():
             run_sb3(args, seed, root / "sb3-ppo" / f"seed{seed}")
             print(f"sb3-ppo seed {seed} done", flush=True)
@@ -342,7 +345,7 @@ def write_report(args: Args) -> None:
         "",
         "Written by `python examples/compare_methods.py` (this file is generated; rerun it with "
         "`--report-only` after more runs finish). Every method fine-tunes the bundled planner "
-        f"(`pluto_default.pt`) for {args.rounds} rounds of {args.steps_per_round} CBV steps and {args.epochs} epochs on "
+        f"(`pluto_{args.pretrained}.pt`) for {args.rounds} rounds of {args.steps_per_round} CBV steps and {args.epochs} epochs on "
         f"training seeds `seed * 100000 + round * 1000 + i`, with the SPEC section 12 constants, and is evaluated "
         f"greedily on the same {args.eval_episodes} held-out scenarios (seeds 1000000-{1000000 + args.eval_episodes - 1}, "
         "2 CBVs at a time, rule-based AV). Mean ± sample std over the training seeds; a single number where one "

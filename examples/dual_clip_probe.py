@@ -30,8 +30,8 @@ SETTINGS = ((16, 1e-4), (16, 1e-3), (16, 1e-2), (64, 1e-2))
 """(epochs, learning rate): the default, then larger steps."""
 
 
-def _run(start: dict, data, method_name: str, epochs: int, lr: float) -> tuple[dict, dict]:
-    policy = PlutoPolicy.from_pretrained()
+def _run(start: dict, data, method_name: str, epochs: int, lr: float, pretrained: str) -> tuple[dict, dict]:
+    policy = PlutoPolicy.from_pretrained(pretrained)
     policy.load_state_dict(start)
     method = get_method(method_name)
     optimizer = torch.optim.AdamW(trainable_parameters(policy, method, None), lr=lr, weight_decay=1e-5)
@@ -43,17 +43,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=512, help="CBV steps collected (one round)")
     parser.add_argument("--out", type=str, default=None, help="write the table as JSON here")
+    parser.add_argument("--pretrained", type=str, default="scenarios",
+                        help="the bundled planner to probe ('scenarios' or 'intersection')")
     args = parser.parse_args()
     torch.manual_seed(0)
-    policy = PlutoPolicy.from_pretrained()
+    policy = PlutoPolicy.from_pretrained(args.pretrained)
     start = {k: v.clone() for k, v in policy.state_dict().items()}
     t0 = time.monotonic()
     data, _ = collect(policy, args.steps, training_seeds(0, 0), CollectConfig())
     print(f"collected {len(data)} CBV steps in {time.monotonic() - t0:.0f} s")
     rows = []
     for epochs, lr in SETTINGS:
-        rift, rift_head = _run(start, data, "rift", epochs, lr)
-        plain, plain_head = _run(start, data, "rift-ppo-clip", epochs, lr)
+        rift, rift_head = _run(start, data, "rift", epochs, lr, args.pretrained)
+        plain, plain_head = _run(start, data, "rift-ppo-clip", epochs, lr, args.pretrained)
         identical = all(torch.equal(v, plain_head[k]) for k, v in rift_head.items())
         row = {"epochs": epochs, "lr": lr, "ratio_max": rift["ratio_max"], "clip_fraction": rift["clip_fraction"],
                "dual_clip_fraction": rift["dual_clip_fraction"],
@@ -68,7 +70,7 @@ def main() -> None:
               f"ratios above 3 with A < 0 {row['ppo_clip_would_bind_max']:.2e}; identical: {identical}")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps({"command": f"python examples/dual_clip_probe.py --steps {args.steps}",
+        Path(args.out).write_text(json.dumps({"command": f"python examples/dual_clip_probe.py --steps {args.steps} --pretrained {args.pretrained}",
                                               "cbv_steps": len(data), "rows": rows}, indent=1) + "\n")
 
 

@@ -5,7 +5,8 @@ action, a class there is instantiated without arguments) drives every route of
 :data:`rift_env.benchmark.ROUTES_V1` (scenario, seed, AV route, traffic density, time limit) among
 rule-based background vehicles and CBVs driven by ``--cbv-method``:
 
-* ``pretrained``: the bundled planner (:meth:`rift_agents.PlutoPolicy.from_pretrained`), greedy;
+* ``pretrained``: a bundled planner (:meth:`rift_agents.PlutoPolicy.from_pretrained`; ``--cbv-checkpoint``,
+  default the five-scenario planner), greedy;
 * ``rule``: rule-based CBVs (:class:`rift_env.benchmark.RuleBasedCBVs`: the reference-line follower
   at the scenario's cruise speed).
 
@@ -18,8 +19,8 @@ per route) and ΔDS = DS(AV) - DS(reference) of the rule-based privileged refere
 (:class:`rift_env.avs.RuleBasedAV`) on the same routes, CBV method and settings, paired by route, each
 with its 95 % percentile-bootstrap interval over routes (stratified by scenario; docs/metrics.md).
 
-The reference run is kept in ``--reference-dir`` (keyed by the CBV method, the routes' digest and
-the settings) and reused by later runs; ``--rerun-reference`` runs it again.
+The reference run is kept in ``--reference-dir`` (keyed by the CBV method and checkpoint, the routes'
+digest and the settings) and reused by later runs; ``--rerun-reference`` runs it again.
 
 Usage::
 
@@ -56,7 +57,10 @@ class Args:
     av: str = REFERENCE_AV
     """the AV under test: an importable av_policy "module:attr" (a class is instantiated without arguments)"""
     cbv_method: str = "pretrained"
-    """who drives the CBVs: "pretrained" (the bundled planner) or "rule" (rule-based CBVs)"""
+    """who drives the CBVs: "pretrained" (a bundled planner, ``cbv_checkpoint``) or "rule" (rule-based CBVs)"""
+    cbv_checkpoint: str = "scenarios"
+    """the bundled planner of ``--cbv-method pretrained``: "scenarios" (the default, all five scenarios) or
+    "intersection" (the Intersection-only planner, with which the tables of docs/av_testing.md were measured)"""
     scenarios: str | None = None
     """only the routes of these scenarios (comma-separated; default: all of ROUTES_V1)"""
     routes_per_scenario: int | None = None
@@ -112,17 +116,22 @@ def load_av(path: str):
     return resolve_callable("--av", path)
 
 
-def cbv_policy(method: str):
-    """The CBV policy of ``--cbv-method``."""
+def cbv_policy(method: str, checkpoint: str = "scenarios"):
+    """The CBV policy of ``--cbv-method`` (``checkpoint``: the bundled planner of "pretrained")."""
     if method == "pretrained":
         from rift_agents import PlutoPolicy
 
-        return PlutoPolicy.from_pretrained()
+        return PlutoPolicy.from_pretrained(checkpoint)
     if method == "rule":
         from rift_env.benchmark import RuleBasedCBVs
 
         return RuleBasedCBVs()
     raise ValueError(f"--cbv-method must be one of {list(CBV_METHODS)}, got {method!r}")
+
+
+def cbv_label(args: Args) -> str:
+    """``--cbv-method``, with the bundled planner's name for "pretrained"."""
+    return f"pretrained ({args.cbv_checkpoint})" if args.cbv_method == "pretrained" else args.cbv_method
 
 
 def _children_cpu() -> float:
@@ -141,15 +150,18 @@ def run(args: Args, av: str, routes, policy):
                              env_overrides={"end_on_av_collision": args.end_on_av_collision,
                                             "traffic_backend": args.traffic_backend},
                              bootstrap=BootstrapConfig(resamples=args.resamples), name=args.cbv_method,
-                             meta={"av": av, "cbv_method": args.cbv_method})
+                             meta={"av": av, "cbv_method": args.cbv_method, "cbv_checkpoint": args.cbv_checkpoint
+                                   if args.cbv_method == "pretrained" else None})
     cpu_s = {"main": time.process_time() - cpu, "workers": _children_cpu() - children}
     return dataclasses.replace(report, meta={**dict(report.meta), "cpu_s": cpu_s}), time.time() - start
 
 
 def reference_key(args: Args, routes) -> str:
-    """What a kept reference report must match: CBV method, routes, settings."""
+    """What a kept reference report must match: CBV method (and its checkpoint), routes, settings."""
     settings = {"cbv_method": args.cbv_method, "routes": routes.digest(), "max_cbvs": args.max_cbvs,
                 "end_on_av_collision": args.end_on_av_collision, "resamples": args.resamples}
+    if args.cbv_method == "pretrained":  # (references kept before the option existed drove another planner)
+        settings["cbv_checkpoint"] = args.cbv_checkpoint
     if args.traffic_backend != "python":  # (keys of references kept before the option existed stay valid)
         settings["traffic_backend"] = args.traffic_backend
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
@@ -240,7 +252,7 @@ def main(args: Args) -> dict[str, Any]:
 
     torch.set_num_threads(args.threads)
     routes = select_routes(args)
-    policy = cbv_policy(args.cbv_method)
+    policy = cbv_policy(args.cbv_method, args.cbv_checkpoint)
     report, wall = run(args, args.av, routes, policy)
     if args.av == REFERENCE_AV:
         reference, reference_wall, kept = report, 0.0, None
@@ -257,7 +269,7 @@ def main(args: Args) -> dict[str, Any]:
         ending = ("ends at the AV's first collision" if args.end_on_av_collision
                   else "goes on after the AV's collisions (CARLA leaderboard)")
         print(f"AV {args.av} on {summary['route_set']} ({len(routes)} routes, sha256 {routes.digest()[:12]}), "
-              f"CBVs: {args.cbv_method}, {args.max_cbvs} at a time; each episode {ending}; "
+              f"CBVs: {cbv_label(args)}, {args.max_cbvs} at a time; each episode {ending}; "
               f"95 % bootstrap intervals over routes")
         print(format_table(report, reference, delta))
         ref_time = ("the AV itself" if args.av == REFERENCE_AV else

@@ -1,5 +1,8 @@
 """Fine-tune the bundled planner's scoring head on every scenario (paper Algorithm 1): the main job.
 
+It starts from the bundled five-scenario planner (``--pretrained intersection``: the Intersection-only
+one; ``--checkpoint PATH``: any planner checkpoint).
+
 Usage::
 
     python examples/finetune_rift.py                       # RIFT, default run on all five scenarios
@@ -35,13 +38,14 @@ from typing import Literal
 import torch
 import tyro
 
+from rift_agents.evaluation import comparison_table, paired_difference, verdict_sentence
 from rift_agents.finetune import FinetuneConfig, finetune, load_evaluations
 from rift_agents.methods import METHODS
 from rift_agents.plots import distribution_figure
 from rift_agents.rollout import CollectConfig
 from rift_agents.scenarios import parse_scenarios
 from rift_agents.trainer import TrainConfig
-from rift_env.io import atomic_path
+from rift_env.io import atomic_path, atomic_write_json
 from rift_env.metrics import METRIC_KEYS
 
 
@@ -54,6 +58,11 @@ class Args:
     scenario: str = "mixed"
     """scenario(s) of training and evaluation: a name (intersection, roundabout, merge, highway, town,
     highway-env:ENV_ID), a comma-separated list, or 'mixed' (the five built-in ones, cycled over the seeds)"""
+    pretrained: str = "scenarios"
+    """the bundled planner to fine-tune: "scenarios" (trained on all five scenarios) or "intersection"
+    (trained on the Intersection alone)"""
+    checkpoint: str | None = None
+    """a planner checkpoint file to fine-tune instead of the bundled one"""
     style: str | None = None
     """driving style of the reward model, 'normal' or 'aggressive' (default: the method's)"""
     rounds: int = 6
@@ -100,7 +109,31 @@ def config_of(args: Args) -> FinetuneConfig:
                           steps_per_round=args.steps_per_round, eval_episodes=args.eval_episodes, seed=args.seed,
                           workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                           traffic_backend=args.traffic_backend, train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
-                          output_dir=args.output_dir, logdir=args.logdir, resume=args.resume)
+                          output_dir=args.output_dir, logdir=args.logdir, resume=args.resume,
+                          pretrained=args.pretrained, checkpoint=args.checkpoint)
+
+
+def print_comparison(results: dict, evaluations: dict, method: str, out: Path) -> dict:
+    """Print the closed-loop metrics before and after with 95 % intervals, the paired difference on the
+    same held-out scenarios, and in words which metrics the method changed significantly; write the
+    same to ``out/comparison.json``."""
+    before, after = results["before"], results["after"]
+    a, b = evaluations["after"].report, evaluations["before"].report
+    keys = [k for k in METRIC_KEYS if k in a.metrics and k in b.metrics]
+    diff = paired_difference(a, b, keys)
+    print(f"\nheld-out evaluation: {len(diff.episodes)} scenarios, the same before and after; 95 % bootstrap "
+          "intervals, paired by scenario (* where the difference's interval excludes 0)\n")
+    print("\n".join(comparison_table(a, b, diff, (method, "pre-trained"), keys)))
+    print("\n" + verdict_sentence(diff, method))
+    print(f"\nforward-simulation return (a diagnostic, the training objective): executed "
+          f"{before['mean_executed_return']:.3f} -> {after['mean_executed_return']:.3f}"
+          + (f", paired {after['paired_return']['before']:.3f} -> {after['paired_return']['after']:.3f}"
+             if "paired_return" in after else ""))
+    comparison = {"episodes": len(diff.episodes), "verdicts": diff.verdicts(),
+                  "difference": {k: e.to_dict() for k, e in diff.metrics.items()},
+                  "before": {k: b.metrics[k].to_dict() for k in keys}, "after": {k: a.metrics[k].to_dict() for k in keys}}
+    atomic_write_json(out / "comparison.json", comparison, indent=1)
+    return comparison
 
 
 def main(args: Args) -> dict:
@@ -109,18 +142,8 @@ def main(args: Args) -> dict:
     results = finetune(cfg)
     out = Path(cfg.output_dir)
     if "before" in results and "after" in results:
-        before, after = results["before"], results["after"]
-        print(f"\n{'metric':18s} {'pre-trained':>12s} {args.method:>12s}")
-        print(f"{'executed return':18s} {before['mean_executed_return']:12.3f} {after['mean_executed_return']:12.3f}")
-        if "paired_return" in after:
-            print(f"{'paired return':18s} {after['paired_return']['before']:12.3f} {after['paired_return']['after']:12.3f}")
-        for key in METRIC_KEYS:
-            print(f"{key:18s} {before['metrics'][key]:12.4g} {after['metrics'][key]:12.4g}")
-        for name, metrics in after.get("metrics_by_scenario", {}).items():
-            was = before.get("metrics_by_scenario", {}).get(name, {})
-            print(f"{name}: " + ", ".join(f"{key} {was.get(key, float('nan')):.3g} -> {metrics[key]:.3g}"
-                                          for key in ("CPK", "ORR", "RP")))
         evaluations = load_evaluations(out)
+        results = {**results, "comparison": print_comparison(results, evaluations, args.method, out)}
         with atomic_path(out / "distributions.png") as temporary:
             distribution_figure({"pre-trained": evaluations["before"].records,
                                  args.method: evaluations["after"].records}, temporary)

@@ -70,6 +70,12 @@ def test_evaluate_several_scenarios_with_a_summary(tmp_path):
     assert compared["episodes"] == 2 and compared["metrics"]["ORR"]["difference"]["mean"] == 0.0
     assert set(compared["per_scenario"]) == {"roundabout", "merge"}
     assert json.loads((tmp_path / "cmp.json").read_text())["labels"] == ["x", "y"]
+    assert compared["verdicts"]["ORR"] == "no significant difference"
+    # --common: on the episodes both hold (here the merge episode of one and both of the other)
+    merge_only = kept.restricted_to([e for e in kept.episodes if e.scenario == "merge"])
+    merge_only.save(tmp_path / "merge.json")
+    on_merge = load_example("compare_reports").main([str(report), str(tmp_path / "merge.json"), "--common"])
+    assert on_merge["episodes"] == 1 and on_merge["scenarios"] == ["merge"]
     # the built-in follower drives at each scenario's cruise speed
     assert evaluate.load_policy("follow", 18.0).target_speed == 18.0
     with pytest.raises(ValueError, match="planner policy"):

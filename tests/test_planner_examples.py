@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from example_loader import load_example
 
 
@@ -31,11 +33,19 @@ def test_collect_and_pretrain_tiny(tmp_path):
     assert policy.checkpoint_extra["report"]["train_samples"] > 0
 
 
-def test_finetune_rift_quick(tmp_path):
+def test_finetune_rift_quick(tmp_path, capsys):
     finetune = load_example("finetune_rift")
     results = finetune.main(finetune.Args(quick=True, output_dir=str(tmp_path / "ft"), logdir=str(tmp_path / "tb"),
                                           threads=1, workers=1))
     assert results["config"]["collect"]["scenarios"] == ["intersection", "roundabout", "merge", "highway", "town"]
+    assert results["config"]["pretrained"] == "scenarios" and results["config"]["checkpoint"] is None
+    # the table with intervals, the paired difference and the verdicts in words, also in comparison.json
+    printed = capsys.readouterr().out
+    assert "| metric | rift | pre-trained | rift - pre-trained | rift is |" in printed and "rift: " in printed
+    comparison = json.loads((tmp_path / "ft" / "comparison.json").read_text())
+    assert comparison == json.loads(json.dumps(results["comparison"])) and comparison["episodes"] == 2
+    assert set(comparison["verdicts"].values()) <= {"better", "worse", "higher", "lower", "no significant difference"}
+    assert comparison["after"]["RP"]["mean"] == pytest.approx(results["after"]["metrics"]["RP"])
     # the two evaluation seeds run the first two scenarios of the mix
     assert set(results["after"]["metrics_by_scenario"]) == {"intersection", "roundabout"}
     for name in ("rift.pt", "results.json", "distributions.png", "round_1.pt", "state.pt"):

@@ -40,13 +40,29 @@ class PlannerAgent:
 
 
 def pretrained_agent() -> PlannerAgent:
-    """The bundled planner, greedy (as a class, ``examples/evaluate.py --policy rift_agents.agent:PlannerAgent``)."""
+    """The bundled default planner (:data:`~rift_agents.planner.model.DEFAULT_PRETRAINED`), greedy."""
     return PlannerAgent()
 
 
-class ScenariosAgent(PlannerAgent):
-    """The bundled five-scenario planner (``PlutoPolicy.from_pretrained("scenarios")``, anchored decoding),
-    greedy: ``examples/evaluate.py --policy rift_agents.agent:ScenariosAgent``."""
+class BundledAgent(PlannerAgent):
+    """A bundled planner by name, greedy; the subclasses name one so that it can be given as a class
+    (``examples/evaluate.py --policy rift_agents.agent:IntersectionAgent``)."""
+
+    checkpoint = "default"
 
     def __init__(self, channels: int = 2, deterministic: bool = True, seed: int = 0) -> None:
-        super().__init__(PlutoPolicy.from_pretrained("scenarios"), channels, deterministic, seed)
+        super().__init__(PlutoPolicy.from_pretrained(self.checkpoint), channels, deterministic, seed)
+
+
+class ScenariosAgent(BundledAgent):
+    """The bundled five-scenario planner (``PlutoPolicy.from_pretrained("scenarios")``, anchored decoding;
+    the default), greedy."""
+
+    checkpoint = "scenarios"
+
+
+class IntersectionAgent(BundledAgent):
+    """The bundled Intersection-only planner (``PlutoPolicy.from_pretrained("intersection")``, absolute
+    decoding; the default before the five-scenario planner), greedy."""
+
+    checkpoint = "intersection"

@@ -240,6 +240,24 @@ class EvaluationReport:
         """The records of one scenario's episodes."""
         return [r for e, r in zip(self.episodes, self.records, strict=True) if e.scenario == scenario]
 
+    def restricted_to(self, episodes: Iterable[Episode]) -> EvaluationReport:
+        """The report of a subset of its episodes, its statistics computed again from their records
+        (:func:`report_of`, the same options and bootstrap settings), e.g. the seeds another report shares.
+
+        Raises:
+            ValueError: a report without records, or an episode it does not hold.
+        """
+        wanted = set(episodes)
+        missing = sorted(wanted - set(self.episodes) - set(self.skipped))
+        if missing:
+            raise ValueError(f"the report holds no episode {missing[:5]}")
+        if not self.records:
+            raise ValueError("restricted_to needs the per-episode records (EvaluationReport.save(path, records=True))")
+        kept = [(e, r) for e, r in zip(self.episodes, self.records, strict=True) if e in wanted]
+        return report_of([r for _, r in kept], [e for e, _ in kept], self.options, self.bootstrap,
+                         keys=tuple(self.metrics), policy=self.policy, meta=dict(self.meta),
+                         skipped=tuple(e for e in self.skipped if e in wanted))
+
     def to_dict(self, records: bool = True) -> dict[str, Any]:
         """Strict-JSON values of the report (with the per-episode records when ``records``)."""
         return {
@@ -431,6 +449,22 @@ class PairedDifference:
         """key -> whether the interval of the difference excludes 0."""
         return {k: e.excludes_zero for k, e in self.metrics.items()}
 
+    def verdicts(self) -> dict[str, str]:
+        """key -> what the difference ``a - b`` says of ``a``, by the metric's direction
+        (:attr:`rift_env.metrics.MetricSpec.better`): "better" or "worse" where the interval excludes 0,
+        "higher" or "lower" for a metric without a direction, "no significant difference" otherwise
+        (an undefined interval included)."""
+        out = {}
+        for key, e in self.metrics.items():
+            if not e.excludes_zero:
+                out[key] = "no significant difference"
+                continue
+            higher = e.ci_low > 0.0
+            better = METRICS[key].better if key in METRICS else None
+            out[key] = ("higher" if higher else "lower") if better is None else \
+                ("better" if higher == (better == "higher") else "worse")
+        return out
+
     def to_dict(self) -> dict[str, Any]:
         return {"episodes": [[e.scenario, e.seed] for e in self.episodes],
                 "metrics": {k: e.to_dict() for k, e in self.metrics.items()},
@@ -489,6 +523,45 @@ def paired_difference(a: EvaluationReport, b: EvaluationReport, keys: Sequence[s
 
 
 # --- running the episodes -------------------------------------------------------------------------
+def _cell(estimate: Estimate) -> str:
+    return f"{estimate.mean:.3g} [{estimate.ci_low:.3g}, {estimate.ci_high:.3g}]"
+
+
+def comparison_table(a: EvaluationReport, b: EvaluationReport, diff: PairedDifference,
+                     labels: tuple[str, str] = ("a", "b"), keys: Sequence[str] | None = None,
+                     scenario: str | None = None) -> list[str]:
+    """Markdown rows: each metric of ``a`` and ``b`` with its 95 % interval, the paired difference
+    ``a - b`` with its interval (``*`` where it excludes 0) and its verdict
+    (:meth:`PairedDifference.verdicts`); over all episodes, or those of ``scenario``."""
+    keys = list(diff.metrics if keys is None else keys)
+    la, lb = labels
+    if scenario is None:
+        ma, mb, md = a.metrics, b.metrics, diff.metrics
+        verdicts = diff.verdicts()
+    else:
+        ma, mb, md = a.per_scenario[scenario], b.per_scenario[scenario], diff.per_scenario[scenario]
+        verdicts = PairedDifference(md, {}, diff.episodes).verdicts()
+    rows = [f"| metric | {la} | {lb} | {la} - {lb} | {la} is |", "|---|---|---|---|---|"]
+    for k in keys:
+        mark = " *" if md[k].excludes_zero else ""
+        rows.append(f"| {k} | {_cell(ma[k])} | {_cell(mb[k])} | {_cell(md[k])}{mark} | {verdicts[k]} |")
+    return rows
+
+
+def verdict_sentence(diff: PairedDifference, label: str, keys: Sequence[str] | None = None) -> str:
+    """The verdicts of ``diff`` in one sentence: which metrics ``label`` (the minuend) made
+    significantly better or worse, and how many showed no significant difference."""
+    verdicts = {k: v for k, v in diff.verdicts().items() if keys is None or k in keys}
+    groups = {word: [k for k, v in verdicts.items() if v == word] for word in ("better", "worse", "higher", "lower")}
+    parts = [f"significantly {word}: {', '.join(names)}" for word, names in groups.items() if names]
+    rest = sum(v == "no significant difference" for v in verdicts.values())
+    if not parts:
+        return (f"{label}: no significant difference on any of the {rest} metrics "
+                f"({len(diff.episodes)} paired episodes, 95 % intervals).")
+    return (f"{label}: " + "; ".join(parts) + f"; no significant difference on the other {rest} "
+            f"({len(diff.episodes)} paired episodes, 95 % intervals).")
+
+
 def as_planner(policy: Any) -> PlutoPolicy | None:
     """The planner behind ``policy`` when it is one (a PlutoPolicy, or a greedy PlannerAgent), else None."""
     from rift_agents.agent import PlannerAgent

@@ -58,7 +58,7 @@ from rift_agents.backends import BackendConfig, Pool, make_executor
 from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig, EvaluationReport
 from rift_agents.evaluation import evaluate as evaluate_policy
 from rift_agents.methods import MethodConfig, get_method
-from rift_agents.planner.model import PlutoPolicy
+from rift_agents.planner.model import DEFAULT_PRETRAINED, PlutoPolicy, bundled_checkpoint
 from rift_agents.rollout import CollectConfig, Transitions, collect, load_transitions, save_transitions
 from rift_agents.run_state import CorruptFileError, RunState, canonical_json, load_run_state, save_run_state
 from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
@@ -74,6 +74,9 @@ BEFORE_FILE = "evaluation_before.json"
 AFTER_FILE = "evaluation_after.json"
 FEASIBILITY_FILE = "feasibility.pt"
 EVALUATION_FORMAT = "rift-evaluation/2"
+ABSENT_FIELDS = {"pretrained": "intersection"}
+"""What a field that a stored run configuration lacks meant when that run started, where it differs from
+the field's default today: runs before ``pretrained`` existed started from the Intersection planner."""
 RESUMABLE_FIELDS = frozenset({"rounds", "resume", "progress", "workers", "backend", "ray_address", "logdir",
                               "output_dir"})
 """Configuration fields that may differ between the parts of a resumed run (``rounds``: extend it)."""
@@ -278,8 +281,11 @@ class FinetuneConfig:
     speed; docs/performance.md)"""
     train: TrainConfig = TrainConfig()
     collect: CollectConfig = CollectConfig()
+    pretrained: str = DEFAULT_PRETRAINED
+    """the bundled planner to start from (:meth:`PlutoPolicy.from_pretrained`: "scenarios", the
+    five-scenario planner, or "intersection"), when ``checkpoint`` is None"""
     checkpoint: str | None = None
-    """planner to start from (None: the bundled one)"""
+    """a planner checkpoint file to start from instead of the bundled ``pretrained``"""
     output_dir: str = "outputs/finetune_rift"
     logdir: str | None = "runs/finetune_rift"
     """TensorBoard folder (None: no logs)"""
@@ -291,6 +297,8 @@ class FinetuneConfig:
     def __post_init__(self) -> None:
         if self.traffic_backend not in ("python", "compiled"):
             raise ValueError(f"traffic_backend must be 'python' or 'compiled', got {self.traffic_backend!r}")
+        if self.checkpoint is None:
+            bundled_checkpoint(self.pretrained)  # a FileNotFoundError that lists the bundled names
         if "traffic_backend" in self.collect.env_overrides:
             raise ValueError("give the traffic backend as FinetuneConfig.traffic_backend, not in collect.env_overrides")
 
@@ -312,8 +320,8 @@ class FinetuneConfig:
         return method if self.style is None else replace(method, reward_style=self.style)
 
 
-def _load_planner(checkpoint: str | None) -> PlutoPolicy:
-    return PlutoPolicy.from_pretrained() if checkpoint is None else PlutoPolicy.load(checkpoint)
+def _load_planner(cfg: FinetuneConfig) -> PlutoPolicy:
+    return PlutoPolicy.from_pretrained(cfg.pretrained) if cfg.checkpoint is None else PlutoPolicy.load(cfg.checkpoint)
 
 
 def _log_round(writer, record: dict, round_number: int) -> None:
@@ -371,12 +379,12 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
     def elapsed_s() -> float:
         return elapsed_before + time.monotonic() - start_time
 
-    policy = _load_planner(cfg.checkpoint)
+    policy = _load_planner(cfg)
     if not cfg.resume:  # a fresh run: no file of an earlier run in this folder may be taken for its own
         for name in (STATE_FILE, PREVIOUS_STATE_FILE, BEFORE_FILE, data_path(BEFORE_FILE).name, AFTER_FILE,
                      "results.json", FEASIBILITY_FILE):
             (out / name).unlink(missing_ok=True)
-    reference = _load_planner(cfg.checkpoint).scorer.eval().requires_grad_(False) if method.uses_reference else None
+    reference = _load_planner(cfg).scorer.eval().requires_grad_(False) if method.uses_reference else None
     value_head = ValueHead(policy.config.dim, method.value_hidden) if method.uses_value_head else None
     optimizer = torch.optim.AdamW(trainable_parameters(policy, method, value_head), lr=cfg.train.lr,
                                   weight_decay=cfg.train.weight_decay)
@@ -485,14 +493,17 @@ def config_differences(stored: dict, requested: dict) -> list[str]:
     """``"field: stored X, requested Y"`` for every field (dotted for nested ones) that differs between
     two configuration dicts, leaving out :data:`RESUMABLE_FIELDS`.
 
-    A field that the stored configuration lacks (a run started before the field existed) counts as its
-    default, the behaviour of that time: requesting the default is no difference."""
+    A field that the stored configuration lacks (a run started before the field existed) counts as the
+    behaviour of that time: its default, or its :data:`ABSENT_FIELDS` value where the default changed."""
     a, b = _flatten(stored), _flatten(requested)
-    defaults = _flatten(_config_dict(FinetuneConfig()))
+    defaults = {**_flatten(_config_dict(FinetuneConfig())), **ABSENT_FIELDS}
     absent = "<absent>"
+    ignored = set(RESUMABLE_FIELDS)
+    if a.get("checkpoint") is not None and a.get("checkpoint") == b.get("checkpoint"):
+        ignored.add("pretrained")  # both start from the same file
     return [f"{key}: stored {a.get(key, absent)!r}, requested {b.get(key, absent)!r}"
             for key in sorted(set(a) | set(b))
-            if key.split(".")[0] not in RESUMABLE_FIELDS
+            if key.split(".")[0] not in ignored
             and a.get(key, defaults.get(key, absent)) != b.get(key, absent)]
 
 

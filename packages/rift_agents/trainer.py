@@ -246,7 +246,7 @@ def objective(method: MethodConfig, logits: torch.Tensor, values: torch.Tensor |
             stats["value_loss"] = torch.nn.functional.mse_loss(values, targets.value_targets)
             loss = ppo if kind == "ppo" else rtr_loss(ppo, sft_loss(logits, targets.labels), method.rtr_ppo_weight)
         elif kind in ("reinforce", "rs"):
-            loss = reinforce_loss(logp, action, targets.action_returns)
+            loss = reinforce_loss(logp, action, targets.action_returns, logp_old_action)  # importance-weighted
         else:  # sft
             loss = sft_loss(logits, targets.labels)
         if targets.labels is not None:

@@ -21,6 +21,7 @@ from example_loader import load_example
 import rift_agents.finetune as finetune_module
 from rift_agents import PlannerConfig, PlutoPolicy
 from rift_agents.batch import PlannerBatch
+from rift_agents.planner.model import bundled_checkpoint
 from rift_agents.evaluation import BootstrapConfig, Episode, report_of
 from rift_agents.finetune import (
     Evaluation,
@@ -39,7 +40,7 @@ from rift_env.metrics import EpisodeRecord
 from rift_env.metrics.recorder import episode_record_from_dict, episode_record_to_dict
 
 REPO = Path(__file__).resolve().parents[2]
-BUNDLED = REPO / "packages" / "rift_agents" / "checkpoints" / "pluto_default.pt"
+BUNDLED = REPO / "packages" / "rift_agents" / "checkpoints" / "pluto_scenarios.pt"  # the default
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
 
@@ -123,23 +124,24 @@ def test_a_checkpoint_save_that_fails_midway_leaves_the_old_checkpoint(tmp_path,
 
 
 # --- checkpoints -----------------------------------------------------------------------------------
-def test_the_bundled_checkpoint_has_a_valid_checksum():
-    data = torch.load(BUNDLED, weights_only=True)
+@pytest.mark.parametrize("name", ["default", "intersection", "av_intersection"])
+def test_the_bundled_checkpoints_have_valid_checksums(name):
+    data = torch.load(bundled_checkpoint(name), weights_only=True)
     assert re.fullmatch(r"[0-9a-f]{64}", data["sha256"])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        policy = PlutoPolicy.from_pretrained()
+        policy = PlutoPolicy.from_pretrained(name)
     _assert_same_weights(policy.state_dict(), data["state_dict"])
 
 
 def test_flipped_bytes_in_the_bundled_checkpoint_are_refused(tmp_path):
-    path = tmp_path / "pluto_default.pt"
+    path = tmp_path / "pluto_scenarios.pt"
     shutil.copy(BUNDLED, path)
     _flip_bytes(path, 4000)
     damaged = torch.load(path, weights_only=True)["state_dict"]  # the container still opens and loads
     intact = torch.load(BUNDLED, weights_only=True)["state_dict"]
     assert sum(not torch.equal(damaged[k], intact[k]) for k in intact) == 1  # so the checksum must catch it
-    with pytest.raises(ValueError, match=r"pluto_default\.pt.*corrupted or modified"):
+    with pytest.raises(ValueError, match=r"pluto_scenarios\.pt.*corrupted or modified"):
         PlutoPolicy.load(path)
 
 
@@ -402,6 +404,14 @@ def test_resume_allows_only_the_resumable_fields_to_differ(runs, tmp_path):
     assert config_differences(older, stored) == []
     assert config_differences(older, {**stored, "traffic_backend": "compiled"}) == [
         "traffic_backend: stored '<absent>', requested 'compiled'"]
+    # ... and a run started before `pretrained` existed started from the Intersection planner
+    bundled = {**stored, "checkpoint": None}
+    before_pretrained = {k: v for k, v in bundled.items() if k != "pretrained"}
+    assert config_differences(before_pretrained, {**bundled, "pretrained": "intersection"}) == []
+    assert config_differences(before_pretrained, {**bundled, "pretrained": "scenarios"}) == [
+        "pretrained: stored '<absent>', requested 'scenarios'"]
+    with_file = {**before_pretrained, "checkpoint": "planner.pt"}  # `pretrained` plays no part then
+    assert config_differences(with_file, {**bundled, "checkpoint": "planner.pt", "pretrained": "scenarios"}) == []
     folder = _copy(runs, "full", tmp_path)  # output_dir differs from the stored one: the folder moved
     with pytest.raises(ValueError, match="holds 2 finished rounds, more than the 1 requested"):
         finetune(dataclasses.replace(base, output_dir=str(folder), resume=True, rounds=1))

@@ -127,6 +127,33 @@ def test_paired_difference_cancels_what_both_share():
     assert paired_difference(a, reordered, keys=("DS",)).metrics["DS"].mean == pytest.approx(10.0)
     with pytest.raises(ValueError, match="identical seeds"):
         paired_difference(a, report_of(base[:3], episodes[:3]))
+    # in words, by each metric's direction
+    assert diff.verdicts()["DS"] == "better" and paired_difference(b, a, keys=("DS",)).verdicts() == {"DS": "worse"}
+    assert same.verdicts()["DS"] == "no significant difference"
+
+
+def test_a_restricted_report_is_the_report_of_its_episodes():
+    rng = np.random.default_rng(4)
+    records = [synthetic(rng, 20) for _ in range(12)]
+    episodes = [Episode("merge" if i % 2 else "town", i) for i in range(12)]
+    config = BootstrapConfig(resamples=200)
+    full = report_of(records, episodes, bootstrap=config, keys=("DS", "CPK", "RP"))
+    assert full.restricted_to(episodes).to_dict() == full.to_dict()
+    half = full.restricted_to(episodes[:6])
+    assert half.to_dict() == report_of(records[:6], episodes[:6], bootstrap=config, keys=("DS", "CPK", "RP")).to_dict()
+    with pytest.raises(ValueError, match="no episode"):
+        full.restricted_to([Episode("merge", 99)])
+
+
+def test_verdicts_follow_each_metrics_direction():
+    from rift_agents.evaluation import Estimate, PairedDifference
+
+    diff = PairedDifference(metrics={"CPK": Estimate(-1.0, -2.0, -0.5, 9), "RP": Estimate(-1.0, -2.0, -0.5, 9),
+                                     "Jerk": Estimate(1.0, 0.5, 2.0, 9), "ORR": Estimate(1.0, -1.0, 2.0, 9),
+                                     "HA": Estimate(float("nan"), float("nan"), float("nan"), 9)},
+                            per_scenario={}, episodes=())
+    assert diff.verdicts() == {"CPK": "better", "RP": "worse", "Jerk": "higher", "ORR": "no significant difference",
+                               "HA": "no significant difference"}
 
 
 def manual_records(policy, scenario, seeds):

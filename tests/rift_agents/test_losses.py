@@ -102,6 +102,16 @@ def test_single_candidate_losses():
     returns = torch.tensor([3.0, 1.0])
     loss = losses.reinforce_loss(logp_all, action, returns)  # baseline 2: advantages +1, -1
     assert float(loss) == pytest.approx(-(1.0 * math.log(0.75) - 1.0 * math.log(0.5)) / 2)
+    # importance-weighted: the same gradient while the policy is the behaviour policy ...
+    behaviour = logp_all.detach().gather(1, action[:, None]).squeeze(1)
+    on_policy = torch.autograd.grad(loss, logp_all)[0]
+    weighted = losses.reinforce_loss(logp_all, action, returns, behaviour)
+    assert float(weighted) == pytest.approx(0.0)  # -mean(A * 1), A = +1, -1
+    torch.testing.assert_close(torch.autograd.grad(weighted, logp_all)[0], on_policy)
+    # ... and, after the policy moved, d/dlogp of -A rho / B = -A rho / B with rho = pi / b, by hand
+    drawn_with = torch.log(torch.tensor([0.5, 0.25]))  # rho = 0.75 / 0.5 = 1.5 and 0.5 / 0.25 = 2
+    grad = torch.autograd.grad(losses.reinforce_loss(logp_all, action, returns, drawn_with), logp_all)[0]
+    torch.testing.assert_close(grad, torch.tensor([[0.0, -1.0 * 1.5 / 2], [1.0 * 2.0 / 2, 0.0]]))
     ppo = losses.ppo_loss(logp_all, logp_all.detach().gather(1, action[:, None]).squeeze(1), action,
                           torch.tensor([1.0, -1.0]), torch.tensor([0.0, 0.0]), torch.tensor([1.0, 1.0]),
                           entropy_coef=0.0, normalize_advantages=False)

@@ -7,6 +7,7 @@ import torch
 import rift_env
 from rift_agents import PlannerConfig, PlutoPolicy, collate, to_actions
 from rift_agents.batch import concat_batches
+from rift_agents.finetune import FinetuneConfig
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
@@ -173,10 +174,25 @@ def test_config_validation_and_presets():
         PlutoPolicy.from_pretrained("nope")
 
 
-@pytest.mark.parametrize("name", ["default", "scenarios"])
+def test_the_default_bundled_planner_is_the_five_scenario_one():
+    from rift_agents.agent import IntersectionAgent, PlannerAgent, ScenariosAgent
+    from rift_agents.planner.model import DEFAULT_PRETRAINED, bundled_checkpoint
+
+    assert DEFAULT_PRETRAINED == "scenarios"
+    assert bundled_checkpoint() == bundled_checkpoint("default") == bundled_checkpoint("scenarios")
+    assert bundled_checkpoint().name == "pluto_scenarios.pt"
+    weights = PlutoPolicy.from_pretrained("scenarios").state_dict()
+    for agent in (PlannerAgent(), ScenariosAgent()):
+        assert all(torch.equal(v, weights[k]) for k, v in agent.policy.state_dict().items())
+    assert IntersectionAgent().policy.config.decoding == "absolute"
+    with pytest.raises(FileNotFoundError, match="intersection"):
+        FinetuneConfig(pretrained="nope")
+
+
+@pytest.mark.parametrize("name", ["intersection", "scenarios"])
 def test_bundled_checkpoint_loads_offline_and_drives(observations, name):
     policy = PlutoPolicy.from_pretrained(name)
-    assert policy.config.decoding == {"default": "absolute", "scenarios": "anchored"}[name]
+    assert policy.config.decoding == {"intersection": "absolute", "scenarios": "anchored"}[name]
     assert not policy.training
     report = policy.checkpoint_extra["report"]
     assert report["validation"]["fde"] < report["validation"]["cv_fde"]  # beats the baseline it was checked on

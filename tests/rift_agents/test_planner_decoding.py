@@ -130,7 +130,7 @@ def test_a_planner_learns_a_demonstrated_plan(observations, decoding):
 def test_checkpoints_without_a_decoding_load_as_absolute():
     legacy = {k: v for k, v in SMALL.to_dict().items() if k != "decoding"}
     assert PlannerConfig.from_dict(legacy).decoding == "absolute"
-    assert PlutoPolicy.from_pretrained().config.decoding == "absolute"
+    assert PlutoPolicy.from_pretrained("intersection").config.decoding == "absolute"  # saved before decodings
     with pytest.raises(ValueError, match="decoding"):
         PlannerConfig(decoding="spline")
 

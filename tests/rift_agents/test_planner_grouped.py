@@ -19,7 +19,7 @@ from rift_agents import PlannerConfig, PlutoPolicy, collate
 from rift_agents.planner.layers import FourierEmbedding, GroupedMLP, StateEncoder
 from rift_agents.planner.model import heading_of
 
-BUNDLED = Path(rift_agents.__file__).resolve().parent / "checkpoints" / "pluto_default.pt"
+BUNDLED = Path(rift_agents.__file__).resolve().parent / "checkpoints" / "pluto_intersection.pt"
 
 
 # --- the former implementation, verbatim ---------------------------------------------------------------
@@ -195,7 +195,7 @@ def test_grouped_embedding_matches_the_former_one(module):
 
 
 def test_bundled_checkpoint_gives_the_former_outputs(observations):
-    new = PlutoPolicy.from_pretrained()
+    new = PlutoPolicy.from_pretrained("intersection")  # trained by the former implementation
     data = torch.load(BUNDLED, weights_only=True)
     old = old_policy(new.config)
     old.load_state_dict(data["state_dict"])

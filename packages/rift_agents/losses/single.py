@@ -38,12 +38,21 @@ def ppo_loss(logp_all: torch.Tensor, logp_old: torch.Tensor, action: torch.Tenso
     return policy + value_coef * value - entropy_coef * entropy(logp_all)
 
 
-def reinforce_loss(logp_all: torch.Tensor, action: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
-    """REINFORCE on the executed candidate with the batch-mean return as baseline:
-    ``-mean((G_t - mean(G)) log pi(a_t | s_t))``."""
+def reinforce_loss(logp_all: torch.Tensor, action: torch.Tensor, returns: torch.Tensor,
+                   logp_behaviour: torch.Tensor | None = None) -> torch.Tensor:
+    """REINFORCE on the executed candidate with the batch-mean return as baseline.
+
+    Without ``logp_behaviour``: ``-mean((G_t - mean(G)) log pi(a_t | s_t))``, the on-policy estimator.
+    With the log-probabilities ``(B,)`` the candidates were drawn with, the importance-weighted one,
+    ``-mean((G_t - mean(G)) pi(a_t | s_t) / b(a_t | s_t))``: its gradient is the policy gradient of the
+    current policy from samples of the behaviour policy ``b``, and equals the on-policy gradient while
+    ``pi = b`` (the first minibatch of a round). Later epochs over the same round need it.
+    """
     logp = logp_all.gather(1, action[:, None]).squeeze(1)
-    baseline = returns.detach().mean()
-    return -((returns.detach() - baseline) * logp).mean()
+    advantage = returns.detach() - returns.detach().mean()
+    if logp_behaviour is None:
+        return -(advantage * logp).mean()
+    return -(advantage * torch.exp(logp - logp_behaviour.detach())).mean()
 
 
 def sft_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

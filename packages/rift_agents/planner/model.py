@@ -32,6 +32,10 @@ from rift_env.io import atomic_path
 MAP_POINT_FEATURES = 9
 LINE_POINT_FEATURES = 6
 TRAJECTORY_CHANNELS = 6
+DEFAULT_PRETRAINED = "scenarios"
+"""The bundled checkpoint that :meth:`PlutoPolicy.from_pretrained` loads by default: the planner trained
+on demonstrations of all five built-in scenarios, anchored decoding (``pluto_scenarios.pt``; docs/planner.md).
+``"intersection"`` (``pluto_intersection.pt``) is the earlier planner trained on the Intersection alone."""
 
 
 @dataclass
@@ -282,15 +286,26 @@ class PlutoPolicy(nn.Module):
         return policy.eval()
 
     @classmethod
-    def from_pretrained(cls, name: str = "default", map_location: str | torch.device = "cpu") -> PlutoPolicy:
-        """The checkpoint bundled with the package (offline).
+    def from_pretrained(cls, name: str = DEFAULT_PRETRAINED, map_location: str | torch.device = "cpu") -> PlutoPolicy:
+        """A checkpoint bundled with the package (offline): ``"scenarios"`` (the default,
+        :data:`DEFAULT_PRETRAINED`) or ``"intersection"``; ``"default"`` names the default.
 
         Raises:
             FileNotFoundError: when no bundled checkpoint has that name (the message lists them).
         """
-        folder = Path(__file__).resolve().parent.parent / "checkpoints"
-        path = folder / f"pluto_{name}.pt"
-        if not path.exists():
-            available = sorted(p.stem.removeprefix("pluto_") for p in folder.glob("pluto_*.pt"))
-            raise FileNotFoundError(f"no bundled checkpoint {name!r}; available: {available}")
-        return cls.load(path, map_location)
+        return cls.load(bundled_checkpoint(name), map_location)
+
+
+def bundled_checkpoint(name: str = DEFAULT_PRETRAINED) -> Path:
+    """The file of the bundled planner checkpoint ``name`` (``"default"``: :data:`DEFAULT_PRETRAINED`).
+
+    Raises:
+        FileNotFoundError: when no bundled checkpoint has that name (the message lists them).
+    """
+    name = DEFAULT_PRETRAINED if name == "default" else name
+    folder = Path(__file__).resolve().parent.parent / "checkpoints"
+    path = folder / f"pluto_{name}.pt"
+    if not path.exists():
+        available = sorted(p.stem.removeprefix("pluto_") for p in folder.glob("pluto_*.pt"))
+        raise FileNotFoundError(f"no bundled checkpoint {name!r}; available: {available} (or 'default')")
+    return path
