@@ -246,3 +246,44 @@ def test_a_cbv_far_off_its_lane_stays_a_cbv_and_its_off_road_steps_count(backend
     record = recorder.episodes[-1] if recorder.episodes else recorder.end_episode(env.sim)
     mine = record.cbv_id == vid
     assert mine.sum() == steps and record.offroad[mine].all()  # every one of its steps counts off-road
+
+
+def test_the_cone_test_of_many_candidates_is_the_scalar_rule_point_by_point():
+    from rift_env.cbv.selection import _in_cone, _points_in_cones
+
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-100.0, 100.0, (40, 2))
+    origins = rng.uniform(-60.0, 60.0, (9, 2))
+    headings = rng.uniform(-np.pi, np.pi, 9)
+    directions = np.array([[np.cos(h), np.sin(h)] for h in headings])
+    cos_cone = np.cos(np.radians(75.0))
+    # points on the bounds: at exactly the distance limit, on the cone's edge, on the origin itself
+    points[0] = origins[0] + 90.0 * directions[0]
+    edge = np.radians(75.0)
+    points[1] = origins[1] + 50.0 * np.array([np.cos(headings[1] + edge), np.sin(headings[1] + edge)])
+    points[2] = origins[2]
+    got = _points_in_cones(points, origins, directions, 90.0, cos_cone)
+    want = [[n for n in range(len(points)) if _in_cone(points[n] - origins[c], directions[c], 90.0, cos_cone)]
+            for c in range(len(origins))]
+    assert got == want and any(got) and _points_in_cones(points, origins[:0], directions[:0], 90.0, cos_cone) == []
+
+
+def test_the_interaction_point_arrays_are_the_points(scenario):
+    from rift_env.cbv.selection import InteractionPoints, interaction_point_arrays
+
+    world, bv = scene(scenario, bv_s=129.0)
+    av = world.av
+    arrays = interaction_point_arrays(world.graph, av.route, av.s, 80.0, 4.0)
+    points = interaction_points(world.graph, av.route, av.s, 80.0, 4.0)
+    assert len(arrays) == len(points) == 20
+    for n, p in enumerate(points):
+        q = arrays.point(n)
+        assert (q.lane, q.s, q.av_distance) == (p.lane, p.s, p.av_distance) and np.array_equal(q.position, p.position)
+    again = InteractionPoints.of(points)
+    assert again.lanes == arrays.lanes and np.array_equal(again.s, arrays.s)
+    assert np.array_equal(again.positions, arrays.positions) and np.array_equal(again.av_distance, arrays.av_distance)
+    kwargs = dict(delta=15.0, max_distance=90.0, cone_deg=75.0, route_length=160.0)
+    candidates = world.cbv_candidates()
+    by_list = select_cbvs(world.graph, av.position, points, candidates, rng=np.random.default_rng(0), **kwargs)
+    by_arrays = select_cbvs(world.graph, av.position, arrays, candidates, rng=np.random.default_rng(0), **kwargs)
+    assert [s.as_info() for s in by_list] == [s.as_info() for s in by_arrays] and by_list

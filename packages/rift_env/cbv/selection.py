@@ -82,25 +82,60 @@ class CBVSelection:
         }
 
 
-def interaction_points(graph: LaneGraph, av_route: list[LaneIndex], av_s: float, horizon: float,
-                       spacing: float) -> list[InteractionPoint]:
-    """The AV's remaining route sampled every ``spacing`` metres over the next ``horizon`` metres.
+@dataclass(frozen=True)
+class InteractionPoints:
+    """The AV's interaction points as arrays (what :func:`select_cbvs` reads), one row per point.
 
-    Points start one ``spacing`` ahead of the AV and stop at the end of its route.
+    Attributes:
+        lanes: the lane of each point.
+        s: ``(M,)`` its position along that lane [m].
+        positions: ``(M, 2)`` world positions [m].
+        av_distance: ``(M,)`` the AV's route distance to each point, ``D_av`` [m].
     """
+
+    lanes: tuple[LaneIndex, ...]
+    s: np.ndarray
+    positions: np.ndarray
+    av_distance: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.lanes)
+
+    def point(self, n: int) -> InteractionPoint:
+        """Point ``n`` as an :class:`InteractionPoint`."""
+        return InteractionPoint(self.lanes[n], float(self.s[n]), self.positions[n], float(self.av_distance[n]))
+
+    @classmethod
+    def of(cls, points: list[InteractionPoint]) -> InteractionPoints:
+        """The arrays of a list of points."""
+        return cls(tuple(p.lane for p in points), np.array([p.s for p in points], dtype=np.float64),
+                   np.array([p.position for p in points], dtype=np.float64).reshape(-1, 2),
+                   np.array([p.av_distance for p in points], dtype=np.float64))
+
+
+def interaction_point_arrays(graph: LaneGraph, av_route: list[LaneIndex], av_s: float, horizon: float,
+                             spacing: float) -> InteractionPoints:
+    """The AV's remaining route sampled every ``spacing`` metres over the next ``horizon`` metres, as
+    arrays; points start one ``spacing`` ahead of the AV and stop at the end of its route."""
     path = graph.path(av_route)
     remaining = path.length - av_s
     distances = np.arange(spacing, min(horizon, remaining) + 1e-9, spacing)
     if distances.size == 0:
-        return []
+        return InteractionPoints((), np.zeros(0), np.zeros((0, 2)), np.zeros(0))
     d = av_s + distances
-    positions = path.positions(d)
     lane_no = np.clip(np.searchsorted(path.offsets, d, side="right") - 1, 0, len(av_route) - 1)
-    return [InteractionPoint(av_route[k], float(dk - path.offsets[k]), positions[n], float(distances[n]))
-            for n, (k, dk) in enumerate(zip(lane_no, d, strict=True))]
+    return InteractionPoints(tuple(av_route[k] for k in lane_no), d - np.asarray(path.offsets)[lane_no],
+                             path.positions(d), distances)
 
 
-def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[InteractionPoint],
+def interaction_points(graph: LaneGraph, av_route: list[LaneIndex], av_s: float, horizon: float,
+                       spacing: float) -> list[InteractionPoint]:
+    """:func:`interaction_point_arrays` as a list of :class:`InteractionPoint`."""
+    points = interaction_point_arrays(graph, av_route, av_s, horizon, spacing)
+    return [points.point(n) for n in range(len(points))]
+
+
+def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[InteractionPoint] | InteractionPoints,
                 candidates: list[CBVCandidate], *, delta: float, max_distance: float, cone_deg: float,
                 route_length: float, rng: np.random.Generator,
                 limit: int | None = None) -> list[CBVSelection]:
@@ -120,16 +155,17 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
     """
     cos_cone = np.cos(np.radians(cone_deg))
     scored = []
-    point_xy = np.array([p.position for p in points], dtype=np.float64).reshape(-1, 2)
-    point_s = np.array([p.s for p in points], dtype=np.float64)
-    point_d = np.array([p.av_distance for p in points], dtype=np.float64)
-    for cand in candidates:
+    if not isinstance(points, InteractionPoints):
+        points = InteractionPoints.of(list(points))
+    point_s, point_d = points.s, points.av_distance
+    directions = np.array([[np.cos(c.heading), np.sin(c.heading)] for c in candidates], dtype=np.float64)
+    in_cone = _points_in_cones(points.positions, np.array([c.position for c in candidates], dtype=np.float64),
+                               directions, max_distance, cos_cone)
+    for cand, kept in zip(candidates, in_cone, strict=True):
         best: tuple[float, InteractionPoint, float, LaneIndex] | None = None
-        direction = np.array([np.cos(cand.heading), np.sin(cand.heading)])
-        kept = _points_in_cone(point_xy, cand.position, direction, max_distance, cos_cone)
         if kept:
             starts = [cand.lane] + graph.side_lanes(cand.lane)
-            lanes = [points[n].lane for n in kept]
+            lanes = [points.lanes[n] for n in kept]
             # D_bv of every (point, start), inf where unreachable; the first smallest |D_bv - D_av| in
             # (point, start) order wins, as in a loop over points then starts with a strict "<".
             d_bv = np.stack([graph.route_lengths(start, cand.s, lanes, point_s[kept]) for start in starts], axis=1)
@@ -137,7 +173,7 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
             flat = int(np.argmin(diff))
             row, col = divmod(flat, len(starts))
             if np.isfinite(diff[row, col]):
-                best = (float(diff[row, col]), points[kept[row]], float(d_bv[row, col]), starts[col])
+                best = (float(diff[row, col]), points.point(kept[row]), float(d_bv[row, col]), starts[col])
         if best is not None and best[0] < delta:
             scored.append((best, cand))
     scored.sort(key=lambda item: (item[0][0], float(np.linalg.norm(item[1].position - av_position)),
@@ -161,16 +197,32 @@ def _in_cone(rel: np.ndarray, direction: np.ndarray, max_distance: float, cos_co
     return not (dist > max_distance or dist < 1e-9 or float(rel @ direction) < cos_cone * dist)
 
 
-def _points_in_cone(points: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_distance: float,
-                    cos_cone: float) -> list[int]:
-    """Indices of the points ``(M, 2)`` that pass :func:`_in_cone` seen from ``origin``: decided by one
-    vectorised pass, except within 1e-6 m of a bound, where the scalar test itself decides (so that
-    rounding differences of the vectorised arithmetic never change the outcome)."""
-    rel = points - origin
-    dist = np.sqrt(rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1])
-    ahead = rel[:, 0] * direction[0] + rel[:, 1] * direction[1] - cos_cone * dist
+def _points_in_cones(points: np.ndarray, origins: np.ndarray, directions: np.ndarray, max_distance: float,
+                     cos_cone: float) -> list[list[int]]:
+    """For each origin ``(C, 2)`` with heading ``directions`` ``(C, 2)``, the indices of the points
+    ``(M, 2)`` that pass :func:`_in_cone`: decided by one vectorised pass over every (origin, point),
+    except within 1e-6 m of a bound, where the scalar test itself decides (so that rounding differences
+    of the vectorised arithmetic never change the outcome)."""
+    if len(origins) == 0:
+        return []
+    rel = points[None, :, :] - origins[:, None, :]
+    dist = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1])
+    ahead = rel[..., 0] * directions[:, 0, None] + rel[..., 1] * directions[:, 1, None] - cos_cone * dist
     margin = 1e-6
     inside = (dist < max_distance - margin) & (dist > 1e-9 + margin) & (ahead > margin)
-    outside = (dist > max_distance + margin) | (dist < 1e-9 - margin) | (ahead < -margin)
-    return [int(n) for n in np.flatnonzero(~outside)
-            if inside[n] or _in_cone(rel[n], direction, max_distance, cos_cone)]
+    undecided = ~inside & ~((dist > max_distance + margin) | (dist < 1e-9 - margin) | (ahead < -margin))
+    out = []
+    for c in range(len(origins)):
+        if not undecided[c].any():
+            out.append([int(n) for n in np.flatnonzero(inside[c])])
+            continue
+        out.append([int(n) for n in np.flatnonzero(inside[c] | undecided[c])
+                    if inside[c, n] or _in_cone(rel[c, n], directions[c], max_distance, cos_cone)])
+    return out
+
+
+def _points_in_cone(points: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_distance: float,
+                    cos_cone: float) -> list[int]:
+    """:func:`_points_in_cones` of one origin."""
+    return _points_in_cones(points, origin[None, :], np.asarray(direction, dtype=np.float64)[None, :],
+                            max_distance, cos_cone)[0]

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from highway_env.road.road import LaneIndex
 
-from rift_env.cbv.selection import CBVCandidate, CBVSelection, interaction_points, select_cbvs
+from rift_env.cbv.selection import CBVCandidate, CBVSelection, interaction_point_arrays, select_cbvs
 from rift_env.config import EnvConfig
 from rift_env.scenario.base import Scenario
 from rift_env.sim.junction import JunctionManager
@@ -585,7 +585,7 @@ class World:
         candidates = self.cbv_candidates()
         if room <= 0 or not candidates:
             return []
-        points = interaction_points(self.graph, av.route, float(np.clip(av.s, 0.0, av.lane.length)),
+        points = interaction_point_arrays(self.graph, av.route, float(np.clip(av.s, 0.0, av.lane.length)),
                                     cfg.interaction_horizon, cfg.interaction_spacing)
         selections = select_cbvs(self.graph, av.position, points, candidates, delta=cfg.delta,
                                  max_distance=cfg.interaction_max_distance, cone_deg=cfg.interaction_cone_deg,

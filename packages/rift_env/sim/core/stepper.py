@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rift_env.cbv.selection import CBVCandidate, CBVSelection, interaction_points, select_cbvs
+from rift_env.cbv.selection import CBVCandidate, CBVSelection, interaction_point_arrays, select_cbvs
 from rift_env.config import EnvConfig
 from rift_env.scenario.base import Scenario
 from rift_env.sim.core import kernels
@@ -546,7 +546,7 @@ class TrafficCore:
         k_av = self.column(AV_ID)
         av_lane = int(st.i[I_LANE, k_av])
         av_position = np.array([st.f[F_X, k_av], st.f[F_Y, k_av]])
-        points = interaction_points(self.graph, self.route_lanes(AV_ID),
+        points = interaction_point_arrays(self.graph, self.route_lanes(AV_ID),
                                     float(np.clip(st.f[F_S, k_av], 0.0, self._lengths[av_lane])),
                                     cfg.interaction_horizon, cfg.interaction_spacing)
         selections = select_cbvs(self.graph, av_position, points, candidates, delta=cfg.delta,
