@@ -251,7 +251,11 @@ def test_episode_ends_at_the_time_limit():
     env = rift_env.parallel_env(episode_duration_s=3.0, cbv_warmup_s=0.0, delta=60.0)
     obs, _ = env.reset(seed=0)
     while env.agents:
+        last = list(env.agents)
         obs, rewards, terms, truncs, infos = env.step({a: np.zeros((80, 2)) for a in env.agents})
     world = env.sim.world
-    assert world.end_reason in ("time_limit", "av_collision", "av_goal", "av_blocked")
-    assert world.time_s <= 3.0 + 1e-9
+    # 3 s at dt = 0.1: the scenario ends by its time limit after exactly 30 steps (the AV can neither
+    # reach its goal nor be blocked that soon), and the CBVs of the last step are truncated, not terminated
+    assert world.end_reason == "time_limit"
+    assert world.step_count == 30 and world.time_s == pytest.approx(3.0)
+    assert all(truncs[a] and not terms[a] for a in last)

@@ -18,6 +18,17 @@ def test_presets_equal_the_table():
     assert STYLES["aggressive"] == RewardWeights(5.0, 5.0, 0.8, 0.5, 0.05, 0.6, 0.0, 0.2, 0.1)
 
 
+def test_the_styles_differ_in_the_collision_price_and_the_speed_bonus():
+    crash = feats(collision=True, speed=-6.0)  # a collision at 6 m/s (signed speed -6): weight + |v|
+    assert RewardModel("normal").terms(crash)["collision"] == pytest.approx(-26.0)
+    assert RewardModel("aggressive").terms(crash)["collision"] == pytest.approx(-11.0)
+    cruising = feats(speed=10.0)  # 10 m/s, inside (3, 20): weight x 10
+    assert RewardModel("normal").terms(cruising)["velocity"] == pytest.approx(1.0)
+    assert RewardModel("aggressive").terms(cruising)["velocity"] == pytest.approx(2.0)
+    assert {k: v for k, v in RewardModel("normal").terms(cruising).items() if k != "velocity"} == pytest.approx(
+        {k: v for k, v in RewardModel("aggressive").terms(cruising).items() if k != "velocity"})
+
+
 def test_unknown_style_lists_valid_names():
     with pytest.raises(ValueError, match="aggressive") as err:
         RewardModel("sporty")
@@ -37,14 +48,13 @@ def test_terms_on_hand_worked_inputs():
     assert rm.terms(feats(speed=10.0))["velocity"] == pytest.approx(0.1 * 10.0)
     # align at theta = 0: 0.5 * 0.25
     assert rm.terms(feats())["align"] == pytest.approx(0.125)
-    theta = np.pi  # driving backwards along the line at 10 m/s
-    expected = 0.5 * (-1.0 + 0.05 * (-10.0) + 0.25 * (1 - 2.0))
-    assert rm.terms(feats(heading_error=theta))["align"] == pytest.approx(expected)
+    # driving backwards along the line at 10 m/s: 0.5 * (cos pi + 0.05 * 10 cos pi + 0.25 (1 - 2)) by hand
+    assert rm.terms(feats(heading_error=np.pi))["align"] == pytest.approx(-0.875)
     # centre: only while cos(theta) > 0.5
     assert rm.terms(feats(heading_error=np.pi / 3 + 1e-6, lateral_offset=1.0))["center"] == 0.0
     assert rm.terms(feats(heading_error=np.pi / 3 - 1e-6, lateral_offset=1.0))["center"] < 0.0
-    x = 1.0
-    assert rm.terms(feats(lateral_offset=x))["center"] == pytest.approx(-0.6 * (x - 0.05 / np.exp(x - 0.5)))
+    # 1 m off the line: -0.6 * (1 - 0.05 / e^0.5) = -0.6 * (1 - 0.0303265) by hand
+    assert rm.terms(feats(lateral_offset=1.0))["center"] == pytest.approx(-0.5818041, abs=1e-7)
     assert rm.terms(feats(speed=0.0, acceleration=0.0))["timestep"] == 0.0
     assert rm.terms(feats(speed=0.0, acceleration=1.0))["timestep"] == -0.1
 
