@@ -45,7 +45,7 @@ from rift_agents.plots import distribution_figure
 from rift_agents.rollout import CollectConfig
 from rift_agents.scenarios import parse_scenarios
 from rift_agents.trainer import TrainConfig
-from rift_env.io import atomic_path, atomic_write_json
+from rift_env.io import atomic_path
 from rift_env.metrics import METRIC_KEYS
 
 
@@ -113,10 +113,10 @@ def config_of(args: Args) -> FinetuneConfig:
                           pretrained=args.pretrained, checkpoint=args.checkpoint)
 
 
-def print_comparison(results: dict, evaluations: dict, method: str, out: Path) -> dict:
+def print_comparison(results: dict, evaluations: dict, method: str) -> None:
     """Print the closed-loop metrics before and after with 95 % intervals, the paired difference on the
-    same held-out scenarios, and in words which metrics the method changed significantly; write the
-    same to ``out/comparison.json``."""
+    same held-out scenarios (``results["comparison"]``), and in words which metrics the method changed
+    significantly."""
     before, after = results["before"], results["after"]
     a, b = evaluations["after"].report, evaluations["before"].report
     keys = [k for k in METRIC_KEYS if k in a.metrics and k in b.metrics]
@@ -129,11 +129,6 @@ def print_comparison(results: dict, evaluations: dict, method: str, out: Path) -
           f"{before['mean_executed_return']:.3f} -> {after['mean_executed_return']:.3f}"
           + (f", paired {after['paired_return']['before']:.3f} -> {after['paired_return']['after']:.3f}"
              if "paired_return" in after else ""))
-    comparison = {"episodes": len(diff.episodes), "verdicts": diff.verdicts(),
-                  "difference": {k: e.to_dict() for k, e in diff.metrics.items()},
-                  "before": {k: b.metrics[k].to_dict() for k in keys}, "after": {k: a.metrics[k].to_dict() for k in keys}}
-    atomic_write_json(out / "comparison.json", comparison, indent=1)
-    return comparison
 
 
 def main(args: Args) -> dict:
@@ -143,7 +138,7 @@ def main(args: Args) -> dict:
     out = Path(cfg.output_dir)
     if "before" in results and "after" in results:
         evaluations = load_evaluations(out)
-        results = {**results, "comparison": print_comparison(results, evaluations, args.method, out)}
+        print_comparison(results, evaluations, args.method)
         with atomic_path(out / "distributions.png") as temporary:
             distribution_figure({"pre-trained": evaluations["before"].records,
                                  args.method: evaluations["after"].records}, temporary)

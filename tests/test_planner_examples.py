@@ -42,10 +42,13 @@ def test_finetune_rift_quick(tmp_path, capsys):
     # the table with intervals, the paired difference and the verdicts in words, also in comparison.json
     printed = capsys.readouterr().out
     assert "| metric | rift | pre-trained | rift - pre-trained | rift is |" in printed and "rift: " in printed
-    comparison = json.loads((tmp_path / "ft" / "comparison.json").read_text())
-    assert comparison == json.loads(json.dumps(results["comparison"])) and comparison["episodes"] == 2
+    comparison = json.loads((tmp_path / "ft" / "results.json").read_text())["comparison"]
+    assert comparison["episodes"] == 2 and set(comparison["per_scenario"]) == {"intersection", "roundabout"}
     assert set(comparison["verdicts"].values()) <= {"better", "worse", "higher", "lower", "no significant difference"}
-    assert comparison["after"]["RP"]["mean"] == pytest.approx(results["after"]["metrics"]["RP"])
+    assert comparison["a"]["RP"]["mean"] == pytest.approx(results["after"]["metrics"]["RP"])
+    assert comparison["b"]["RP"]["mean"] == pytest.approx(results["before"]["metrics"]["RP"])
+    assert comparison["difference"]["RP"]["mean"] == pytest.approx(comparison["a"]["RP"]["mean"]
+                                                                   - comparison["b"]["RP"]["mean"])
     # the two evaluation seeds run the first two scenarios of the mix
     assert set(results["after"]["metrics_by_scenario"]) == {"intersection", "roundabout"}
     for name in ("rift.pt", "results.json", "distributions.png", "round_1.pt", "state.pt"):

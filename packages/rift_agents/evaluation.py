@@ -548,6 +548,20 @@ def comparison_table(a: EvaluationReport, b: EvaluationReport, diff: PairedDiffe
     return rows
 
 
+def paired_comparison(a: EvaluationReport, b: EvaluationReport, keys: Sequence[str] | None = None) -> dict[str, Any]:
+    """The paired comparison of ``a`` against ``b`` on their common metrics as JSON values: each side's
+    estimates, the difference ``a - b`` (:func:`paired_difference`) and its verdicts
+    (:meth:`PairedDifference.verdicts`), over all episodes and per scenario."""
+    keys = [k for k in (a.metrics if keys is None else keys) if k in a.metrics and k in b.metrics]
+    diff = paired_difference(a, b, keys)
+    return {"episodes": len(diff.episodes), "verdicts": diff.verdicts(),
+            "difference": {k: e.to_dict() for k, e in diff.metrics.items()},
+            "a": {k: a.metrics[k].to_dict() for k in keys}, "b": {k: b.metrics[k].to_dict() for k in keys},
+            "per_scenario": {name: {"difference": {k: e.to_dict() for k, e in m.items()},
+                                    "verdicts": PairedDifference(m, {}, diff.episodes).verdicts()}
+                             for name, m in diff.per_scenario.items()}}
+
+
 def verdict_sentence(diff: PairedDifference, label: str, keys: Sequence[str] | None = None) -> str:
     """The verdicts of ``diff`` in one sentence: which metrics ``label`` (the minuend) made
     significantly better or worse, and how many showed no significant difference."""

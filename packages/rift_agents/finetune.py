@@ -57,6 +57,7 @@ from rift_agents.adversarial import FeasibilityValue, fit_feasibility, load_feas
 from rift_agents.backends import BackendConfig, Pool, make_executor
 from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig, EvaluationReport
 from rift_agents.evaluation import evaluate as evaluate_policy
+from rift_agents.evaluation import paired_comparison
 from rift_agents.methods import MethodConfig, get_method
 from rift_agents.planner.model import DEFAULT_PRETRAINED, PlutoPolicy, bundled_checkpoint
 from rift_agents.rollout import CollectConfig, Transitions, collect, load_transitions, save_transitions
@@ -467,8 +468,19 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
                **{k: v.to_dict() for k, v in evaluations.items()}, "minutes": elapsed_s() / 60}
     if paired is not None and "after" in results:
         results["after"]["paired_return"] = paired
+    if _comparable(evaluations):  # after - before on the same held-out scenarios ("a": after, "b": before)
+        results["comparison"] = paired_comparison(evaluations["after"].report, evaluations["before"].report)
     atomic_write_json(out / "results.json", results, indent=2, default=float)
     return results
+
+
+def _comparable(evaluations: dict[str, Evaluation]) -> bool:
+    """Whether the evaluations before and after ran the same episodes under the same metric options,
+    with their records (a paired comparison needs all three)."""
+    if "before" not in evaluations or "after" not in evaluations:
+        return False
+    a, b = evaluations["after"].report, evaluations["before"].report
+    return bool(a.records and b.records) and set(a.episodes) == set(b.episodes) and a.options == b.options
 
 
 def _config_dict(cfg: FinetuneConfig) -> dict:

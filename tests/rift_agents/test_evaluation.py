@@ -130,6 +130,12 @@ def test_paired_difference_cancels_what_both_share():
     # in words, by each metric's direction
     assert diff.verdicts()["DS"] == "better" and paired_difference(b, a, keys=("DS",)).verdicts() == {"DS": "worse"}
     assert same.verdicts()["DS"] == "no significant difference"
+    from rift_agents.evaluation import paired_comparison
+
+    plain = paired_comparison(a, b, keys=("DS", "RP"))
+    assert plain["episodes"] == 15 and plain["verdicts"]["DS"] == "better"
+    assert plain["difference"]["DS"] == diff.metrics["DS"].to_dict() and plain["a"]["DS"] == a.metrics["DS"].to_dict()
+    assert plain["per_scenario"]["merge"]["difference"]["DS"]["mean"] == pytest.approx(10.0)
 
 
 def test_a_restricted_report_is_the_report_of_its_episodes():
