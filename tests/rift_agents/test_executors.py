@@ -147,7 +147,8 @@ def test_ray_evaluates_a_planner_as_the_local_pool_does(local_ray, one_torch_thr
 def test_ray_evaluates_a_callable_as_the_local_pool_does(local_ray):
     follower = rift_env.ReferenceLineFollower()
     seeds = [1_000_000, 1_000_001]
-    local = evaluate(follower, "intersection", seeds, bootstrap=BootstrapConfig(resamples=100))
+    short = {"episode_duration_s": 15.0}  # the equality is what is tested, not whole scenarios
+    local = evaluate(follower, "intersection", seeds, bootstrap=BootstrapConfig(resamples=100), env_overrides=short)
     remote = evaluate(follower, "intersection", seeds, backend=BackendConfig("ray", workers=2),
-                      bootstrap=BootstrapConfig(resamples=100))
+                      bootstrap=BootstrapConfig(resamples=100), env_overrides=short)
     assert remote.to_dict() == local.to_dict() and sum(remote.releases.values()) > 0

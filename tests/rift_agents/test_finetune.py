@@ -278,5 +278,6 @@ def test_a_mixed_evaluation_reports_every_scenario():
     from rift_agents.finetune import evaluate
 
     torch.manual_seed(0)
-    ev = evaluate(PlutoPolicy(SMALL), 2, scenarios=("roundabout", "merge"), horizon=0)
+    ev = evaluate(PlutoPolicy(SMALL), 2, scenarios=("roundabout", "merge"), horizon=0,
+                  env_overrides={"episode_duration_s": 12.0})  # short scenarios: the split is what is tested
     assert set(ev.metrics_by_scenario) == {"roundabout", "merge"} and len(ev.records) == 2
