@@ -44,8 +44,8 @@ class Args:
     """Ray cluster to join ("auto"); None: a local Ray instance with ``workers`` CPUs"""
     threads: int = 1
     """torch threads of the planner"""
-    pretrained: str = "scenarios"
-    """the bundled planner that drives the CBVs ("scenarios" or "intersection")"""
+    pretrained: str = "default"
+    """the bundled planner that drives the CBVs ("default", "scenarios" or "intersection")"""
 
 
 def _round_trip(pool, workers: int, count: int) -> float:

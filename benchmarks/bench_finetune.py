@@ -26,6 +26,7 @@ import torch
 from rift_agents import PlutoPolicy
 from rift_agents.finetune import training_seeds
 from rift_agents.methods import MethodConfig
+from rift_agents.planner.model import DEFAULT_PRETRAINED
 from rift_agents.rollout import CollectConfig, collect
 from rift_agents.trainer import TrainConfig, trainable_parameters, update
 from rift_agents.workers import RunnerPool
@@ -63,7 +64,7 @@ def main() -> None:
     parser.add_argument("--round-steps", type=int, default=4096, help="CBV steps of the estimated round")
     parser.add_argument("--epochs", type=int, default=16)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--pretrained", default="scenarios", help="the bundled planner ('scenarios' or 'intersection')")
+    parser.add_argument("--pretrained", default=DEFAULT_PRETRAINED, help="the bundled planner ('scenarios' or 'intersection')")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     policy = PlutoPolicy.from_pretrained(args.pretrained)

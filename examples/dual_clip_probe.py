@@ -23,6 +23,7 @@ import torch
 from rift_agents import PlutoPolicy
 from rift_agents.finetune import training_seeds
 from rift_agents.methods import get_method
+from rift_agents.planner.model import DEFAULT_PRETRAINED
 from rift_agents.rollout import CollectConfig, collect
 from rift_agents.trainer import TrainConfig, trainable_parameters, update
 
@@ -43,7 +44,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=512, help="CBV steps collected (one round)")
     parser.add_argument("--out", type=str, default=None, help="write the table as JSON here")
-    parser.add_argument("--pretrained", type=str, default="scenarios",
+    parser.add_argument("--pretrained", type=str, default=DEFAULT_PRETRAINED,
                         help="the bundled planner to probe ('scenarios' or 'intersection')")
     args = parser.parse_args()
     torch.manual_seed(0)

@@ -41,6 +41,7 @@ import tyro
 from rift_agents.evaluation import comparison_table, paired_difference, verdict_sentence
 from rift_agents.finetune import FinetuneConfig, finetune, load_evaluations
 from rift_agents.methods import METHODS
+from rift_agents.planner.model import DEFAULT_PRETRAINED
 from rift_agents.plots import distribution_figure
 from rift_agents.rollout import CollectConfig
 from rift_agents.scenarios import parse_scenarios
@@ -58,7 +59,7 @@ class Args:
     scenario: str = "mixed"
     """scenario(s) of training and evaluation: a name (intersection, roundabout, merge, highway, town,
     highway-env:ENV_ID), a comma-separated list, or 'mixed' (the five built-in ones, cycled over the seeds)"""
-    pretrained: str = "scenarios"
+    pretrained: str = DEFAULT_PRETRAINED
     """the bundled planner to fine-tune: "scenarios" (trained on all five scenarios) or "intersection"
     (trained on the Intersection alone)"""
     checkpoint: str | None = None
@@ -115,8 +116,8 @@ def config_of(args: Args) -> FinetuneConfig:
 
 def print_comparison(results: dict, evaluations: dict, method: str) -> None:
     """Print the closed-loop metrics before and after with 95 % intervals, the paired difference on the
-    same held-out scenarios (``results["comparison"]``), and in words which metrics the method changed
-    significantly."""
+    same held-out scenarios (the figures of ``results["comparison"]``, recomputed from the reports with
+    the same bootstrap seed), and in words which metrics the method changed significantly."""
     before, after = results["before"], results["after"]
     a, b = evaluations["after"].report, evaluations["before"].report
     keys = [k for k in METRIC_KEYS if k in a.metrics and k in b.metrics]

@@ -449,13 +449,13 @@ class PairedDifference:
         """key -> whether the interval of the difference excludes 0."""
         return {k: e.excludes_zero for k, e in self.metrics.items()}
 
-    def verdicts(self) -> dict[str, str]:
-        """key -> what the difference ``a - b`` says of ``a``, by the metric's direction
-        (:attr:`rift_env.metrics.MetricSpec.better`): "better" or "worse" where the interval excludes 0,
-        "higher" or "lower" for a metric without a direction, "no significant difference" otherwise
-        (an undefined interval included)."""
+    def verdicts(self, scenario: str | None = None) -> dict[str, str]:
+        """key -> what the difference ``a - b`` says of ``a`` (over all episodes, or those of
+        ``scenario``), by the metric's direction (:attr:`rift_env.metrics.MetricSpec.better`): "better"
+        or "worse" where the interval excludes 0, "higher" or "lower" for a metric without a direction,
+        "no significant difference" otherwise (an undefined interval included)."""
         out = {}
-        for key, e in self.metrics.items():
+        for key, e in (self.metrics if scenario is None else self.per_scenario[scenario]).items():
             if not e.excludes_zero:
                 out[key] = "no significant difference"
                 continue
@@ -537,10 +537,9 @@ def comparison_table(a: EvaluationReport, b: EvaluationReport, diff: PairedDiffe
     la, lb = labels
     if scenario is None:
         ma, mb, md = a.metrics, b.metrics, diff.metrics
-        verdicts = diff.verdicts()
     else:
         ma, mb, md = a.per_scenario[scenario], b.per_scenario[scenario], diff.per_scenario[scenario]
-        verdicts = PairedDifference(md, {}, diff.episodes).verdicts()
+    verdicts = diff.verdicts(scenario)
     rows = [f"| metric | {la} | {lb} | {la} - {lb} | {la} is |", "|---|---|---|---|---|"]
     for k in keys:
         mark = " *" if md[k].excludes_zero else ""
@@ -558,7 +557,7 @@ def paired_comparison(a: EvaluationReport, b: EvaluationReport, keys: Sequence[s
             "difference": {k: e.to_dict() for k, e in diff.metrics.items()},
             "a": {k: a.metrics[k].to_dict() for k in keys}, "b": {k: b.metrics[k].to_dict() for k in keys},
             "per_scenario": {name: {"difference": {k: e.to_dict() for k, e in m.items()},
-                                    "verdicts": PairedDifference(m, {}, diff.episodes).verdicts()}
+                                    "verdicts": diff.verdicts(name)}
                              for name, m in diff.per_scenario.items()}}
 
 

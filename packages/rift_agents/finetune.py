@@ -55,9 +55,8 @@ from tqdm import tqdm
 
 from rift_agents.adversarial import FeasibilityValue, fit_feasibility, load_feasibility, save_feasibility
 from rift_agents.backends import BackendConfig, Pool, make_executor
-from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig, EvaluationReport
+from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig, EvaluationReport, paired_comparison
 from rift_agents.evaluation import evaluate as evaluate_policy
-from rift_agents.evaluation import paired_comparison
 from rift_agents.methods import MethodConfig, get_method
 from rift_agents.planner.model import DEFAULT_PRETRAINED, PlutoPolicy, bundled_checkpoint
 from rift_agents.rollout import CollectConfig, Transitions, collect, load_transitions, save_transitions

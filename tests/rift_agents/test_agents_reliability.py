@@ -21,7 +21,6 @@ from example_loader import load_example
 import rift_agents.finetune as finetune_module
 from rift_agents import PlannerConfig, PlutoPolicy
 from rift_agents.batch import PlannerBatch
-from rift_agents.planner.model import bundled_checkpoint
 from rift_agents.evaluation import BootstrapConfig, Episode, report_of
 from rift_agents.finetune import (
     Evaluation,
@@ -32,6 +31,7 @@ from rift_agents.finetune import (
     read_evaluation,
     save_evaluation,
 )
+from rift_agents.planner.model import bundled_checkpoint
 from rift_agents.rollout import Transitions, load_transitions, save_transitions
 from rift_agents.run_state import load_run_state
 from rift_agents.trainer import TrainConfig

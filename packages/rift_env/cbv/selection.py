@@ -220,9 +220,3 @@ def _points_in_cones(points: np.ndarray, origins: np.ndarray, directions: np.nda
                     if inside[c, n] or _in_cone(rel[c, n], directions[c], max_distance, cos_cone)])
     return out
 
-
-def _points_in_cone(points: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_distance: float,
-                    cos_cone: float) -> list[int]:
-    """:func:`_points_in_cones` of one origin."""
-    return _points_in_cones(points, origin[None, :], np.asarray(direction, dtype=np.float64)[None, :],
-                            max_distance, cos_cone)[0]
