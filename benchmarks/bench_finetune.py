@@ -1,5 +1,5 @@
-"""Fine-tuning throughput: collection with 1 and 2 env workers, and update rounds with and without
-the frozen-feature cache.
+"""Fine-tuning throughput: collection with 1 and 2 env workers and with several scenarios at once, and
+update rounds with and without the frozen-feature cache.
 
 Usage::
 
@@ -9,7 +9,9 @@ Usage::
 Collection (the bundled planner drives the CBVs; every CBV step forward-simulates all 48 candidates
 for 40 steps and steps the env) is timed on the same training seeds with ``workers=1`` (in this
 process) and ``workers=2`` (two env worker processes, one batched planner call per step in this
-process), each on a pool of runners that is already running, as in a fine-tuning run. Updates are 16 epochs of minibatches of 256 with the RIFT loss on the collected steps:
+process), each on a pool of runners that is already running, as in a fine-tuning run; with one
+scenario per worker (``concurrent_scenarios=None``, the previous implementation) and then with
+``--concurrency`` scenarios at once (the default: one planner call for the CBVs of all of them). Updates are 16 epochs of minibatches of 256 with the RIFT loss on the collected steps:
 with the cache (the scoring head reads the decoder states stored at collection) and without it
 (the frozen generator runs on the stored observations every minibatch). A round of ``--round-steps``
 CBV steps is then estimated from the measured rates (both scale linearly with the steps). Every
@@ -29,18 +31,21 @@ from rift_agents.methods import MethodConfig
 from rift_agents.planner.model import DEFAULT_PRETRAINED
 from rift_agents.rollout import CollectConfig, collect
 from rift_agents.trainer import TrainConfig, trainable_parameters, update
-from rift_agents.workers import RunnerPool
+from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS, RunnerPool
 
 
-def collection_rate(policy: PlutoPolicy, steps: int, workers: int, store: bool = False):
+def collection_rate(policy: PlutoPolicy, steps: int, workers: int, store: bool = False,
+                    config: CollectConfig | None = None):
     """CBV steps/s on a pool that is already running (as in a fine-tuning run), and the pool's start time."""
+    config = config or CollectConfig()
     start = time.perf_counter()
-    pool = RunnerPool(CollectConfig().runner_config(False), [[] for _ in range(workers)], processes=workers > 1)
-    collect(policy, 16, training_seeds(9, 1), workers=workers, pool=pool)  # warm-up: imports, compiled kernels
+    pool = RunnerPool(config.runner_config(False), workers=workers)
+    collect(policy, 16, training_seeds(9, 1), config, workers=workers, pool=pool)  # warm-up: imports, kernels
     started = time.perf_counter() - start
     try:
         start = time.perf_counter()
-        data, _ = collect(policy, steps, training_seeds(9, 0), workers=workers, store_observations=store, pool=pool)
+        data, _ = collect(policy, steps, training_seeds(9, 0), config, workers=workers, store_observations=store,
+                          pool=pool)
         seconds = time.perf_counter() - start
     finally:
         pool.close()
@@ -65,15 +70,29 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=16)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--pretrained", default=DEFAULT_PRETRAINED, help="the bundled planner ('scenarios' or 'intersection')")
+    parser.add_argument("--concurrency", type=int, default=DEFAULT_CONCURRENT_SCENARIOS,
+                        help="scenarios at once of the last collection rows")
+    parser.add_argument("--traffic-backend", choices=("python", "compiled"), default="python")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     policy = PlutoPolicy.from_pretrained(args.pretrained)
-    rate_1, data, _ = collection_rate(policy, args.steps, 1, store=True)
-    rate_2, _, started = collection_rate(policy, args.steps, 2)
-    print(f"collection, {args.steps} CBV steps (inference + forward simulation of 48 candidates + env):")
-    print(f"  1 worker (in process): {rate_1:7.1f} CBV steps/s")
-    print(f"  2 worker processes:    {rate_2:7.1f} CBV steps/s   ratio 2/1 workers {rate_2 / rate_1:.2f}x")
+    env = {"traffic_backend": args.traffic_backend}
+    previous = CollectConfig(concurrent_scenarios=None, env_overrides=env)
+    rate_1, data, _ = collection_rate(policy, args.steps, 1, store=True, config=previous)
+    rate_2, _, started = collection_rate(policy, args.steps, 2, config=previous)
+    batched = CollectConfig(concurrent_scenarios=args.concurrency, env_overrides=env)
+    rate_c1, _, _ = collection_rate(policy, args.steps, 1, config=batched)
+    rate_c2, _, _ = collection_rate(policy, args.steps, 2, config=batched)
+    print(f"collection, {args.steps} CBV steps (inference + forward simulation of 48 candidates + env; "
+          f"{args.traffic_backend} traffic):")
+    print(f"  1 worker (in process), 1 scenario at once:  {rate_1:7.1f} CBV steps/s")
+    print(f"  2 worker processes, 1 scenario each:        {rate_2:7.1f} CBV steps/s   ratio 2/1 workers {rate_2 / rate_1:.2f}x")
+    print(f"  1 worker, {args.concurrency} scenarios at once:          {rate_c1:7.1f} CBV steps/s   "
+          f"ratio to 1 at once {rate_c1 / rate_1:.2f}x")
+    print(f"  2 worker processes, {args.concurrency} scenarios at once: {rate_c2:7.1f} CBV steps/s   "
+          f"ratio to 1 scenario per worker {rate_c2 / rate_2:.2f}x")
     print(f"  (starting the 2 worker processes, once per run: {started:.1f} s)")
+    rate_2 = max(rate_2, rate_c2)
 
     cached = update_seconds(policy, data, True, args.epochs)
     uncached = update_seconds(policy, data, False, args.epochs)

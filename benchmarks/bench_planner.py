@@ -3,6 +3,7 @@
 Usage::
 
     python benchmarks/bench_planner.py            # default size (and the published one with --published)
+    python benchmarks/bench_planner.py --batch-sizes 1 2 4 8 16 32 64   # cost per CBV by batch size
 
 Observations are real ones from ``rift_env.parallel_env()`` (seeded); each figure is the median of
 ``--calls`` timed forward passes after 5 warm-up passes, without gradients, in eval mode. Collation
@@ -51,7 +52,12 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--published", action="store_true", help="also time the published size")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=None,
+                        help="instead: the bundled planner's time per call and per CBV at these batch sizes")
     args = parser.parse_args()
+    if args.batch_sizes:
+        by_batch_size(args)
+        return
     obs = observations(32, args.seed)
     presets = ["default"] + (["published"] if args.published else [])
     print("| size | parameters | threads | 1 CBV [ms] | batch of 32 [ms] | per CBV in the batch [ms] | collate 1 [ms] |")
@@ -68,6 +74,22 @@ def main() -> None:
                 t32 = median_ms(lambda p=policy, b=batch: p(b), max(5, args.calls // 5))
             tc = median_ms(lambda c=policy.config: collate(obs[0], c), args.calls)
             print(f"| {name} | {params:,} | {threads} | {t1:.2f} | {t32:.1f} | {t32 / 32:.2f} | {tc:.2f} |")
+
+
+def by_batch_size(args) -> None:
+    """The bundled planner at each batch size, 1 and 2 threads (what a collection or an evaluation with
+    several scenarios at once gains: its batches hold about 1.5 CBVs per scenario)."""
+    policy = PlutoPolicy.from_pretrained().eval()
+    obs = observations(max(args.batch_sizes), args.seed)
+    print("| threads | batch | per call [ms] | per CBV [ms] |")
+    print("|---:|---:|---:|---:|")
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        for size in args.batch_sizes:
+            batch = collate(obs[:size], policy.config)
+            with torch.inference_mode():
+                ms = median_ms(lambda b=batch: policy(b), max(5, args.calls // max(1, size // 8)))
+            print(f"| {threads} | {size} | {ms:.2f} | {ms / size:.2f} |")
 
 
 if __name__ == "__main__":

@@ -5,17 +5,18 @@ cluster to join; :func:`make_executor` turns it into an :class:`Executor`, the o
 :func:`rift_agents.rollout.collect` (through the runner pool it makes), :func:`rift_agents.evaluation.evaluate`
 and :func:`rift_agents.finetune.finetune` use, so none of them knows which backend runs it:
 
-* :meth:`Executor.runner_pool`: ``workers`` stateful :class:`~rift_agents.workers.ScenarioRunner`\\ s
-  stepped in lock step (collection and the planner path of evaluation). Local: a
-  :class:`~rift_agents.workers.RunnerPool` (in this process for one worker, else one ``spawn`` process
-  each); Ray: one actor each (:class:`RayRunnerPool`).
+* :meth:`Executor.runner_pool`: stateful :class:`~rift_agents.workers.ScenarioRunner`\\ s, as many as
+  the collection runs scenarios at once, hosted by ``workers`` workers and stepped in lock step
+  (collection and the planner path of evaluation). Local: a :class:`~rift_agents.workers.RunnerPool`
+  (in this process for one worker, else one ``spawn`` process per worker); Ray: one
+  :class:`~rift_agents.workers.RunnerHost` actor per worker (:class:`RayRunnerPool`).
 * :meth:`Executor.submit` / :meth:`Executor.map`: stateless picklable tasks (the callable-policy path of
   evaluation: one chunk of episodes per worker). Local: this process for one worker, else a
   ``spawn`` :class:`concurrent.futures.ProcessPoolExecutor`; Ray: remote tasks.
 
 Determinism: a runner's results depend only on its settings and seeds, and the runners are stepped
-in lock step whatever runs them, so the same seeds and the same ``workers`` give bit-identical
-transitions and reports on either backend (``tests/rift_agents/test_executors.py``).
+in lock step whatever hosts them, so the same seeds and the same number of runners give bit-identical
+transitions and reports on either backend and for any ``workers`` (``tests/rift_agents/test_executors.py``).
 
 Ray is an optional extra (``pip install -e '.[ray]'``, Ray core only); this module imports it only
 when the Ray backend is asked for, and then raises :class:`BackendUnavailableError` (an
@@ -36,7 +37,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
-from rift_agents.workers import RunnerConfig, RunnerPool, ScenarioRunner
+from rift_agents.workers import RunnerConfig, RunnerHost, RunnerPool, hosted_by
 
 BackendKind = Literal["local", "ray"]
 BACKENDS: tuple[str, ...] = ("local", "ray")
@@ -129,7 +130,10 @@ class Future(Protocol):
 class Pool(Protocol):
     """What :func:`rift_agents.rollout.collect` needs of a runner pool (see :class:`RunnerPool`)."""
 
+    workers: int
+    """The workers that host the runners (what the runners compute does not depend on it)."""
     size: int
+    """The runners (the seed lists of the last :meth:`configure`)."""
 
     def configure(self, config: RunnerConfig, seeds: list[list[int]]) -> None: ...
 
@@ -160,7 +164,7 @@ class Executor(abc.ABC):
 
     @abc.abstractmethod
     def runner_pool(self, config: RunnerConfig, seeds: list[list[int]] | None = None) -> Pool:
-        """``workers`` scenario runners (``seeds``: one list per runner; None: none yet, see
+        """Scenario runners on ``workers`` workers (``seeds``: one list per runner; None: none yet, see
         :meth:`RunnerPool.configure`)."""
 
     @abc.abstractmethod
@@ -190,8 +194,7 @@ class LocalExecutor(Executor):
         self._tasks: concurrent.futures.ProcessPoolExecutor | None = None
 
     def runner_pool(self, config: RunnerConfig, seeds: list[list[int]] | None = None) -> RunnerPool:
-        seeds = [[] for _ in range(self.workers)] if seeds is None else seeds
-        return RunnerPool(config, seeds, processes=self.workers > 1)
+        return RunnerPool(config, seeds, self.workers)
 
     def submit(self, fn: Callable, *args) -> Future:
         if self.workers == 1:
@@ -214,37 +217,45 @@ class _RayFuture:
         return self._ray.get(self._ref)
 
 
-_RAY_RUNNER = None  # the ScenarioRunner actor class, made once per process
+_RAY_HOST = None  # the RunnerHost actor class, made once per process
 
 
-def _ray_runner_class(ray):
-    global _RAY_RUNNER
-    if _RAY_RUNNER is None:
-        _RAY_RUNNER = ray.remote(num_cpus=1)(ScenarioRunner)
-    return _RAY_RUNNER
+def _ray_host_class(ray):
+    global _RAY_HOST
+    if _RAY_HOST is None:
+        _RAY_HOST = ray.remote(num_cpus=1)(RunnerHost)
+    return _RAY_HOST
 
 
 class RayRunnerPool:
-    """``W`` :class:`~rift_agents.workers.ScenarioRunner` actors (one CPU each), stepped in lock step
-    like a :class:`~rift_agents.workers.RunnerPool` (same interface, same results)."""
+    """Scenario runners hosted by ``workers`` :class:`~rift_agents.workers.RunnerHost` actors (one CPU
+    each, runner ``r`` on actor ``r % workers``), stepped in lock step like a
+    :class:`~rift_agents.workers.RunnerPool` (same interface, same results)."""
 
-    def __init__(self, config: RunnerConfig, seeds: list[list[int]]) -> None:
+    def __init__(self, config: RunnerConfig, seeds: list[list[int]] | None = None, workers: int = 1) -> None:
         self._ray = require_ray()
-        actor = _ray_runner_class(self._ray)
+        actor = _ray_host_class(self._ray)
+        seeds = [] if seeds is None else seeds
+        self.workers = workers
         self.size = len(seeds)
-        self._actors = [actor.remote(config, list(s)) for s in seeds]
+        self._actors = [actor.remote(config, {r: list(seeds[r]) for r in members})
+                        for members in hosted_by(len(seeds), workers)]
 
     def configure(self, config: RunnerConfig, seeds: list[list[int]]) -> None:
-        """Give every runner new settings and seeds (the actors stay)."""
-        if len(seeds) != self.size:
-            raise ValueError(f"{len(seeds)} seed lists for a pool of {self.size} runners")
-        self.call("configure", {w: (config, list(s)) for w, s in enumerate(seeds)})
+        """Give the pool ``len(seeds)`` runners with new settings and seeds (the actors stay)."""
+        self.size = len(seeds)
+        self._ray.get([a.configure.remote(config, {r: list(seeds[r]) for r in members})
+                       for a, members in zip(self._actors, hosted_by(len(seeds), self.workers), strict=True)])
 
     def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
-        """Run ``command(*payload)`` on the runners named in ``payloads``, in parallel."""
-        keys = list(payloads)
-        refs = [getattr(self._actors[w], command).remote(*payloads[w]) for w in keys]
-        return dict(zip(keys, self._ray.get(refs), strict=True))
+        """Run ``command(*payload)`` on the runners named in ``payloads``, in parallel across actors."""
+        parts = [(a, {r: payloads[r] for r in members if r in payloads})
+                 for a, members in zip(self._actors, hosted_by(self.size, self.workers), strict=True)]
+        refs = [a.call.remote(command, part) for a, part in parts if part]
+        results: dict[int, Any] = {}
+        for part in self._ray.get(refs):
+            results.update(part)
+        return {r: results[r] for r in sorted(results)}
 
     def close(self) -> None:
         for actor in self._actors:
@@ -279,7 +290,7 @@ class RayExecutor(Executor):
             self._owns = True
 
     def runner_pool(self, config: RunnerConfig, seeds: list[list[int]] | None = None) -> RayRunnerPool:
-        return RayRunnerPool(config, [[] for _ in range(self.workers)] if seeds is None else seeds)
+        return RayRunnerPool(config, seeds, self.workers)
 
     def submit(self, fn: Callable, *args) -> Future:
         remote = self._remote.get(fn)

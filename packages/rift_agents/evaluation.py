@@ -9,10 +9,14 @@ compares two reports on identical episodes.
 Policies:
 
 * a planner (:class:`~rift_agents.planner.model.PlutoPolicy`, or a greedy
-  :class:`~rift_agents.agent.PlannerAgent`): the env workers step in parallel and the CBVs of each
-  are planned in one batched call per step (:func:`rift_agents.rollout.collect` with
-  ``batch_per_runner``, so the planner's inputs, and its outputs to the last bit, do not depend on the
-  number of workers), the greedy candidate is executed;
+  :class:`~rift_agents.agent.PlannerAgent`): ``concurrent_scenarios`` scenarios run at once, each a
+  stream of the episodes (:func:`rift_agents.rollout.collect`), spread over the env workers and stepped
+  in lock step, and the CBVs of all of them are planned in one batched call per step; the greedy
+  candidate is executed. The planner's floats depend on its batch, so the report depends on
+  ``concurrent_scenarios`` (to rounding, seen as a near-tie decided the other way now and then), never
+  on the number of workers or the backend. ``concurrent_scenarios=None`` plans each scenario's CBVs in
+  a call of their own, whatever runs beside it: the evaluations recorded before the option existed,
+  reproduced bit for bit, and about half as fast;
   ``horizon > 0`` also forward-simulates every candidate for the mean executed return (a diagnostic);
 * any callable from one CBV observation to its action (e.g. :class:`rift_env.ReferenceLineFollower`,
   a sampling :class:`~rift_agents.agent.PlannerAgent`, a Stable-Baselines3 ``predict`` wrapper with
@@ -58,6 +62,7 @@ import torch
 
 from rift_agents.backends import BackendConfig, backend_config, make_executor
 from rift_agents.planner.model import PlutoPolicy
+from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS
 from rift_env.io import atomic_write_json
 from rift_env.metrics import METRICS, PAPER, EpisodeRecord, MetricOptions, MetricsRecorder
 from rift_env.metrics.recorder import episode_record_from_dict, episode_record_to_dict
@@ -628,7 +633,7 @@ def _overrides_key(overrides: Mapping[str, Any] | None) -> tuple:
 def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[str, Any], horizon: int,
                  workers: int, pool, keep_transitions: bool,
                  episode_overrides: Mapping[Episode, Mapping[str, Any]] | None = None,
-                 backend: BackendConfig | None = None):
+                 backend: BackendConfig | None = None, concurrent_scenarios: int | None = None):
     from rift_agents.rollout import CollectConfig, Transitions, collect
     from rift_agents.scenarios import scenario_of
 
@@ -655,9 +660,11 @@ def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[st
         with fixed_parameter_state(planner):
             for (group, extra), seeds in groups.items():
                 config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style,
-                                       env_overrides={**env, **dict(extra)}, scenarios=group, record_teacher=False)
+                                       env_overrides={**env, **dict(extra)}, scenarios=group, record_teacher=False,
+                                       concurrent_scenarios=concurrent_scenarios)
                 data, stats = collect(planner, 0, seeds, config, whole_episodes=True, workers=workers,
-                                      record_metrics=True, pool=pool, batch_per_runner=True)
+                                      record_metrics=True, pool=pool,
+                                      batch_per_runner=concurrent_scenarios is None)
                 for seed, record in zip(stats["episode_seeds"], stats["episode_records"], strict=True):
                     by_episode[Episode(scenario_of(seed, group), seed)] = record
                 parts.append(data)
@@ -767,7 +774,8 @@ def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: I
              env_overrides: Mapping[str, Any] | None = None, pairing: Literal["cross", "cycle"] = "cross",
              horizon: int = 0, options: MetricOptions = PAPER, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
              pool=None, keep_transitions: bool = False, name: str | None = None,
-             meta: Mapping[str, Any] | None = None, backend: BackendConfig | None = None) -> EvaluationReport:
+             meta: Mapping[str, Any] | None = None, backend: BackendConfig | None = None,
+             concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS) -> EvaluationReport:
     """Evaluate a CBV policy on seeded episodes; metrics with bootstrap intervals (module docstring).
 
     Args:
@@ -800,6 +808,10 @@ def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: I
         backend: where the env workers run (:class:`~rift_agents.backends.BackendConfig`: the local
             pool, or Ray with ``kind="ray"``); None: the local pool of ``workers``. The report is the same
             on either.
+        concurrent_scenarios: planner path: scenarios run at once, their CBVs planned in one call
+            (:attr:`rift_agents.rollout.CollectConfig.concurrent_scenarios`); the report depends on it
+            to rounding, not on ``workers``. None: one planner call per scenario (the earlier
+            evaluations, bit for bit).
 
     Raises:
         ValueError: bad arguments, or no episode ran a CBV step.
@@ -843,7 +855,8 @@ def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: I
         env.update(max_cbvs=max_cbvs, reward_style=reward_style)
         ran, releases, executed, steps, transitions = _run_planner(planner, episodes, env, horizon, workers, pool,
                                                                    keep_transitions, episode_overrides,
-                                                                   backend=backend)
+                                                                   backend=backend,
+                                                                   concurrent_scenarios=concurrent_scenarios)
     elif callable(policy):
         if horizon:
             raise ValueError("horizon > 0 needs a planner policy (a callable has no candidates to forward-simulate)")

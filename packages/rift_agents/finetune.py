@@ -62,6 +62,7 @@ from rift_agents.planner.model import DEFAULT_PRETRAINED, PlutoPolicy, bundled_c
 from rift_agents.rollout import CollectConfig, Transitions, collect, load_transitions, save_transitions
 from rift_agents.run_state import CorruptFileError, RunState, canonical_json, load_run_state, save_run_state
 from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
+from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS
 from rift_env.io import atomic_path, atomic_write_json
 from rift_env.metrics import PAPER, EpisodeRecord, MetricOptions
 
@@ -74,9 +75,10 @@ BEFORE_FILE = "evaluation_before.json"
 AFTER_FILE = "evaluation_after.json"
 FEASIBILITY_FILE = "feasibility.pt"
 EVALUATION_FORMAT = "rift-evaluation/2"
-ABSENT_FIELDS = {"pretrained": "intersection"}
+ABSENT_FIELDS = {"pretrained": "intersection", "collect.concurrent_scenarios": None}
 """What a field that a stored run configuration lacks meant when that run started, where it differs from
-the field's default today: runs before ``pretrained`` existed started from the Intersection planner."""
+the field's default today: runs before ``pretrained`` existed started from the Intersection planner, and
+runs before ``collect.concurrent_scenarios`` ran one scenario per worker."""
 RESUMABLE_FIELDS = frozenset({"rounds", "resume", "progress", "workers", "backend", "ray_address", "logdir",
                               "output_dir"})
 """Configuration fields that may differ between the parts of a resumed run (``rounds``: extend it)."""
@@ -214,7 +216,8 @@ def load_evaluation(path: str | Path) -> Evaluation:
 def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers: int = 1, max_cbvs: int = 2,
              env_overrides: dict | None = None, horizon: int = 40, pool: Pool | None = None,
              scenarios: tuple[str, ...] = ("intersection",), bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
-             options: MetricOptions = PAPER, backend: BackendConfig | None = None) -> Evaluation:
+             options: MetricOptions = PAPER, backend: BackendConfig | None = None,
+             concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS) -> Evaluation:
     """The planner drives the CBVs of the evaluation seeds (greedy, whole scenarios), through
     :func:`rift_agents.evaluation.evaluate` (inference mode, fixed parameter state, bootstrap intervals).
 
@@ -229,11 +232,13 @@ def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers:
             scenario (:attr:`Evaluation.metrics_by_scenario`).
         bootstrap, options: interval settings and metric conventions.
         backend: where the env workers run (None: the local pool of ``workers``); the same results.
+        concurrent_scenarios: scenarios run at once (:func:`rift_agents.evaluation.evaluate`; None: the
+            evaluations recorded before it existed, bit for bit).
     """
     report = evaluate_policy(policy, tuple(scenarios), evaluation_seeds(episodes), workers=workers,
                              max_cbvs=max_cbvs, reward_style=style, env_overrides=env_overrides, pairing="cycle",
                              horizon=horizon, pool=pool, keep_transitions=True, bootstrap=bootstrap, options=options,
-                             backend=backend)
+                             backend=backend, concurrent_scenarios=concurrent_scenarios)
     data = report.transitions
     return Evaluation(report=dataclasses.replace(report, transitions=None), data=data)
 
@@ -412,7 +417,8 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
         stored = _stored_before(out, config) if cfg.resume else None
         if stored is None:
             stored = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool,
-                              scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides)
+                              scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides,
+                              concurrent_scenarios=cfg.collect.concurrent_scenarios)
             save_evaluation(out / BEFORE_FILE, stored, meta=meta)
         evaluations["before"] = stored
         print(f"pre-trained: mean executed forward-simulation return {stored.mean_executed_return:.3f}")
@@ -457,7 +463,8 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
 
     if cfg.eval_episodes > 0:
         evaluations["after"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool,
-                                        scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides)
+                                        scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides,
+                                        concurrent_scenarios=cfg.collect.concurrent_scenarios)
         save_evaluation(out / AFTER_FILE, evaluations["after"], with_data=False, meta=meta)
     paired = None
     if "before" in evaluations and evaluations["before"].data is not None and not method.train_generator:

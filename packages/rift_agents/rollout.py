@@ -33,7 +33,7 @@ from rift_agents.losses import group_advantages
 from rift_agents.planner.model import PlutoPolicy
 from rift_agents.returns import path_speed, successor_index
 from rift_agents.run_state import CorruptFileError, load_tensor_file, save_tensor_file
-from rift_agents.workers import Plan, RunnerConfig, RunnerPool
+from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS, Plan, RunnerConfig, RunnerPool
 
 
 @dataclass
@@ -222,10 +222,18 @@ class CollectConfig:
     env_overrides: dict[str, Any] = field(default_factory=dict)
     """Further :class:`rift_env.EnvConfig` overrides for every scenario (e.g. ``av_policy``); not the
     scenario itself (``scenarios``)."""
+    concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS
+    """Scenarios run at once: ``R`` runners, runner ``r`` taking the seeds ``seeds[r::R]`` in order,
+    stepped in lock step with one planner call for the CBVs of all of them (batches of about ``1.5 R``
+    CBVs: the planner's cost per CBV falls from about 7 ms alone to 3 ms in a batch of 16) and spread
+    over the workers. The transitions depend on ``R`` (the planner's floats depend on its batch), not
+    on the number of workers or the backend. None: one runner per worker (the behaviour before this
+    field existed; the results then depend on ``workers``)."""
 
     def __post_init__(self) -> None:
         if self.exploration not in ("greedy", "sample"):
             raise ValueError(f"exploration must be 'greedy' or 'sample', got {self.exploration!r}")
+        check_concurrency(self.concurrent_scenarios)
 
     def runner_config(self, record_metrics: bool) -> RunnerConfig:
         env = {"max_cbvs": self.max_cbvs, "reward_style": self.reward_style, **self.env_overrides}
@@ -233,6 +241,18 @@ class CollectConfig:
                             record_metrics=record_metrics, scenarios=tuple(self.scenarios),
                             exploration_seed=int(self.exploration_seed), record_av_context=self.record_av_context,
                             record_teacher=self.record_teacher)
+
+
+def check_concurrency(value: int | None) -> None:
+    """Raise a ``ValueError`` unless ``value`` is None or an int >= 1 (scenarios run at once)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"concurrent_scenarios must be None or an int >= 1, got {value!r}")
+
+
+def runner_count(concurrent_scenarios: int | None, workers: int) -> int:
+    """The runners of a collection: ``concurrent_scenarios``, or one per worker where it is None."""
+    check_concurrency(concurrent_scenarios)
+    return workers if concurrent_scenarios is None else concurrent_scenarios
 
 
 def _store_av_context(store: dict[str, list], contexts: list) -> None:
@@ -300,9 +320,11 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
             backend: BackendConfig | None = None) -> tuple[Transitions, dict]:
     """Run scenarios from ``seeds`` until ``steps`` CBV steps are stored.
 
-    Runner ``w`` of ``workers`` takes ``seeds[w::workers]`` in order; ``workers > 1`` runs each in its
-    own process. With ``workers = 1`` everything runs in this process. ``backend`` runs the runners
-    elsewhere (e.g. as Ray actors, :mod:`rift_agents.backends`) with the same results.
+    ``R`` runners (:attr:`CollectConfig.concurrent_scenarios`; one per worker where it is None) run
+    scenarios at once, runner ``r`` taking ``seeds[r::R]`` in order; ``workers > 1`` spreads them over
+    that many processes (runner ``r`` on worker ``r % workers``), with the same results. With
+    ``workers = 1`` everything runs in this process. ``backend`` runs the runners elsewhere (e.g. on
+    Ray actors, :mod:`rift_agents.backends`) with the same results.
 
     Args:
         progress: an optional tqdm bar, advanced by the stored steps.
@@ -311,13 +333,14 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
         record_metrics: record the metrics suite of every scenario (``stats["episode_records"]``, in
             seed order, and their seeds ``stats["episode_seeds"]``).
         store_observations: keep the planner inputs (for methods that train the generator).
-        in_process: run all ``workers`` runners in this process (same results as worker processes).
-        pool: a runner pool of ``workers`` runners to reuse (a :class:`~rift_agents.workers.RunnerPool`,
-            or :meth:`rift_agents.backends.Executor.runner_pool`'s; it stays open); by default a pool is
-            made for this call and closed after it.
+        in_process: run all runners in this process (same results as worker processes).
+        pool: a runner pool to reuse (a :class:`~rift_agents.workers.RunnerPool`, or
+            :meth:`rift_agents.backends.Executor.runner_pool`'s; it stays open; its workers count as
+            ``workers``); by default a pool is made for this call and closed after it.
         batch_per_runner: one planner call per runner and step (the CBVs of one scenario) instead of
-            one over all runners: the planner's inputs then do not depend on ``workers``, so neither do
-            its outputs to the last bit (evaluation); one call over all runners is faster.
+            one over all runners: the planner's inputs are then those of the scenario alone, whatever
+            runs beside it (the evaluations recorded before ``concurrent_scenarios`` existed); one call
+            over all runners is faster.
         backend: where the pool made for this call runs (:class:`~rift_agents.backends.BackendConfig`;
             its ``workers`` are the runners, ``workers`` must then be 1 or the same); None: the local
             pool of ``workers`` (``in_process`` as above).
@@ -334,39 +357,42 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
         if workers not in (1, backend.workers):
             raise ValueError(f"workers={workers} and a backend of {backend.workers} workers; give one of them")
         workers = backend.workers
+    if pool is not None:
+        workers = pool.workers
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
+    runners = runner_count(config.concurrent_scenarios, workers)
     policy.eval()
     sample = config.exploration == "sample"
     if whole_episodes and steps <= 0:
         steps = 1 << 62
     seeds = [int(s) for s in seeds]
-    seed_lists = [seeds[w::workers] for w in range(workers)]
+    seed_lists = [seeds[r::runners] for r in range(runners)]
     own_pool = pool is None
     executor = None
     if own_pool and backend is not None and backend.kind != "local":
         executor = make_executor(backend)
         pool = executor.runner_pool(config.runner_config(record_metrics), seed_lists)
     elif own_pool:
-        pool = RunnerPool(config.runner_config(record_metrics), seed_lists, processes=workers > 1 and not in_process)
+        pool = RunnerPool(config.runner_config(record_metrics), seed_lists, 1 if in_process else workers)
     else:
         pool.configure(config.runner_config(record_metrics), seed_lists)
     store: dict[str, list] = {f.name: [] for f in fields(Transitions)}
     tracks: dict[tuple[int, int, str], int] = {}
-    episode_of = [0] * workers
+    episode_of = [0] * runners
     scenario_rows: list[str] = []
     pooled: list[torch.Tensor] = []
     after: dict[int, torch.Tensor] = {}  # row -> mean decoder state of the state after it (truncated lives)
     last_keys: dict[tuple[int, str], int] = {}
     n = 0
     try:
-        live = {w: o for w, o in pool.call("next_scenario", {w: () for w in range(workers)}).items() if o is not None}
-        for w in live:
-            episode_of[w] += 1
+        live = {r: o for r, o in pool.call("next_scenario", {r: () for r in range(runners)}).items() if o is not None}
+        for r in live:
+            episode_of[r] += 1
         while live and (whole_episodes or n < steps):
-            keys = [(w, a) for w in sorted(live) for a in live[w]]
+            keys = [(r, a) for r in sorted(live) for a in live[r]]
             if batch_per_runner:
-                groups = [[live[w][a] for a in live[w]] for w in sorted(live)]
+                groups = [[live[r][a] for a in live[r]] for r in sorted(live)]
                 batches = [collate(g, policy.config) for g in groups]
                 with torch.no_grad():
                     outs = [policy(b) for b in batches]
@@ -374,21 +400,21 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
                                        for f in fields(outs[0])})
                 batch = concat_batches(batches) if store_observations else None
             else:
-                batch = collate([live[w][a] for w, a in keys], policy.config)
+                batch = collate([live[r][a] for r, a in keys], policy.config)
                 with torch.no_grad():
                     out = policy(batch)
-            b, r, m = out.trajectories.shape[:3]
-            candidates = to_actions(out.trajectories.reshape(b, r * m, *out.trajectories.shape[-2:]))
+            b, lines, modes = out.trajectories.shape[:3]
+            candidates = to_actions(out.trajectories.reshape(b, lines * modes, *out.trajectories.shape[-2:]))
             greedy = out.logits.argmax(dim=1)
             logp = torch.log_softmax(out.logits, dim=1)
             probabilities = logp.exp().double().numpy() if sample else None
-            plans: dict[int, dict[str, Plan]] = {w: {} for w in live}
-            for i, (w, a) in enumerate(keys):
-                plans[w][a] = Plan(candidates=candidates[i], executed=int(greedy[i]),
-                                   line_of=_line_of(live[w][a]["reference_lines_mask"], r, m),
+            plans: dict[int, dict[str, Plan]] = {r: {} for r in live}
+            for i, (r, a) in enumerate(keys):
+                plans[r][a] = Plan(candidates=candidates[i], executed=int(greedy[i]),
+                                   line_of=_line_of(live[r][a]["reference_lines_mask"], lines, modes),
                                    probabilities=None if probabilities is None else probabilities[i])
-            results = pool.call("step", {w: (p,) for w, p in plans.items()})
-            by_key = {(w, s.agent): s for w, (agent_steps, _) in results.items() for s in agent_steps}
+            results = pool.call("step", {r: (p,) for r, p in plans.items()})
+            by_key = {(r, s.agent): s for r, (agent_steps, _) in results.items() for s in agent_steps}
             rows = [by_key[k] for k in keys]
             executed = torch.tensor([s.executed for s in rows], dtype=torch.long)
             scenario_rows.extend(s.scenario for s in rows)
@@ -409,8 +435,8 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
             store["teacher_speed"].append(torch.tensor([s.teacher_speed for s in rows], dtype=torch.float32))
             store["candidate_speed"].append(torch.as_tensor(path_speed(candidates, max(config.horizon, 1)),
                                                             dtype=torch.float32))
-            store["track"].append(torch.tensor([tracks.setdefault((w, episode_of[w], a), len(tracks))
-                                                for w, a in keys], dtype=torch.long))
+            store["track"].append(torch.tensor([tracks.setdefault((r, episode_of[r], a), len(tracks))
+                                                for r, a in keys], dtype=torch.long))
             _store_av_context(store, [s.av for s in rows])
             pooled.append(mean_candidate_state(out.hidden, out.candidate_mask))
             truncated = [i for i, s in enumerate(rows) if s.final_observation is not None]
@@ -424,21 +450,21 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
             n += b
             if progress is not None:
                 progress.update(min(b, max(steps - (n - b), 0)))
-            live = {w: o for w, (_, o) in results.items() if o is not None}
-            finished = [w for w, (_, o) in results.items() if o is None]
+            live = {r: o for r, (_, o) in results.items() if o is not None}
+            finished = [r for r, (_, o) in results.items() if o is None]
             if finished and n < steps:  # new scenarios only while steps are missing
-                restarted = pool.call("next_scenario", {w: () for w in finished})
-                for w, o in restarted.items():
+                restarted = pool.call("next_scenario", {r: () for r in finished})
+                for r, o in restarted.items():
                     if o is not None:
-                        live[w] = o
-                        episode_of[w] += 1
+                        live[r] = o
+                        episode_of[r] += 1
         if n < steps and not whole_episodes:
             raise ValueError(f"{len(seeds)} seeds gave only {n} of {steps} CBV steps; pass more seeds")
-        records = [rec for recs in pool.call("episode_records", {w: () for w in range(workers)}).values()
+        records = [rec for recs in pool.call("episode_records", {r: () for r in range(runners)}).values()
                    for rec in recs] if record_metrics else []
         cut = [(k, row) for k, row in last_keys.items() if k[0] in live and k[1] in live[k[0]]]
         if cut and not whole_episodes:  # lives going on after the last step: their next observation
-            states = _mean_states(policy, [live[w][a] for (w, a), _ in cut])
+            states = _mean_states(policy, [live[r][a] for (r, a), _ in cut])
             for (_, row), state in zip(cut, states, strict=True):
                 after[row] = state
     finally:

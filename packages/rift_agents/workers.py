@@ -9,9 +9,11 @@ the candidates, computes the rule-based teacher's speed (the teacher drives at t
 :class:`AgentStep` per CBV. The planner stays in the main process: :func:`collect
 <rift_agents.rollout.collect>` gathers the observations of every runner and calls it once per step.
 
-:class:`RunnerPool` runs ``W`` runners either in this process (``W = 1``) or in ``W`` worker processes
-(``spawn``), one pipe each, in lock step, so a collection is deterministic for a given ``W``. A pool
-can serve many collections (:meth:`RunnerPool.configure`), so the processes start once per run.
+:class:`RunnerPool` hosts ``R`` runners on ``W`` workers: all in this process (``W = 1``) or in ``W``
+worker processes (``spawn``, one pipe each, runner ``r`` on worker ``r % W``), stepped in lock step.
+What a runner computes depends only on its settings and seeds, so a collection over ``R`` runners is
+the same for any ``W``. A pool can serve many collections (:meth:`RunnerPool.configure`, which may
+also change ``R``), so the processes start once per run.
 Nothing on the env side needs torch.
 """
 
@@ -27,6 +29,10 @@ import rift_env
 from rift_agents.scenarios import check_scenarios, scenario_of
 from rift_env.av_context import AVContext, av_scene, distance_to, features, smallest_gap, touching
 from rift_env.metrics import EpisodeRecord, MetricsRecorder
+
+DEFAULT_CONCURRENT_SCENARIOS = 16
+"""Scenarios that a collection or an evaluation runs at once by default, stepped in lock step
+(:attr:`rift_agents.rollout.CollectConfig.concurrent_scenarios`)."""
 
 
 @dataclass(frozen=True)
@@ -229,14 +235,43 @@ class ScenarioRunner:
         return list(self.records)
 
 
-def _serve(conn, config: RunnerConfig, seeds: list[int]) -> None:
-    runner = ScenarioRunner(config, seeds)
+class RunnerHost:
+    """The runners that one worker (a process, a Ray actor, or this process) hosts, by runner index."""
+
+    def __init__(self, config: RunnerConfig, seeds: dict[int, list[int]]) -> None:
+        self.runners: dict[int, ScenarioRunner] = {}
+        self.configure(config, seeds)
+
+    def configure(self, config: RunnerConfig, seeds: dict[int, list[int]]) -> None:
+        """Host the runners named in ``seeds`` (runner index -> its seeds); runners kept from earlier
+        calls keep their envs (see :meth:`ScenarioRunner.configure`), the others are dropped."""
+        self.runners = {r: self.runners[r] if r in self.runners else ScenarioRunner(config, s)
+                        for r, s in seeds.items()}
+        for r, s in seeds.items():
+            self.runners[r].configure(config, s)
+
+    def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
+        """``command(*payload)`` on each runner named in ``payloads``, in index order."""
+        return {r: getattr(self.runners[r], command)(*payloads[r]) for r in sorted(payloads)}
+
+
+def hosted_by(runners: int, workers: int) -> list[list[int]]:
+    """The runner indices of each of ``workers`` workers: runner ``r`` runs on worker ``r % workers``."""
+    return [list(range(w, runners, workers)) for w in range(workers)]
+
+
+def _serve(conn, config: RunnerConfig, seeds: dict[int, list[int]]) -> None:
+    host = RunnerHost(config, seeds)
     try:
         while True:
             command, payload = conn.recv()
             if command == "close":
                 break
-            conn.send(getattr(runner, command)(*payload))
+            if command == "configure":
+                host.configure(*payload)
+                conn.send(None)
+            else:
+                conn.send(host.call(command, payload))
     except (EOFError, KeyboardInterrupt):
         pass
     finally:
@@ -244,46 +279,70 @@ def _serve(conn, config: RunnerConfig, seeds: list[int]) -> None:
 
 
 class RunnerPool:
-    """``W`` scenario runners, in this process when ``processes`` is False, else one process each.
+    """Scenario runners hosted by ``workers`` workers: all in this process when ``workers`` is 1, else
+    one ``spawn`` process per worker, runner ``r`` on worker ``r % workers`` (:func:`hosted_by`).
+
+    The number of runners is the number of seed lists (:meth:`configure` may change it); what they
+    compute does not depend on ``workers``, only how it is spread over the processes.
 
     Args:
         config: shared runner settings.
-        seeds: one seed list per runner.
-        processes: run each runner in its own ``spawn`` worker process.
+        seeds: one seed list per runner (None: no runner until :meth:`configure`).
+        workers: worker processes (1: none, everything in this process).
     """
 
-    def __init__(self, config: RunnerConfig, seeds: list[list[int]], processes: bool) -> None:
+    def __init__(self, config: RunnerConfig, seeds: list[list[int]] | None = None, workers: int = 1) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+        seeds = [] if seeds is None else seeds
+        self.workers = workers
         self.size = len(seeds)
-        self.processes = processes
-        if processes:
+        if workers > 1:
             ctx = mp.get_context("spawn")
             self._pipes, self._procs = [], []
-            for seed_list in seeds:
+            for members in hosted_by(len(seeds), workers):
                 parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_serve, args=(child, config, list(seed_list)), daemon=True)
+                proc = ctx.Process(target=_serve, args=(child, config, {r: list(seeds[r]) for r in members}),
+                                   daemon=True)
                 proc.start()
                 child.close()
                 self._pipes.append(parent)
                 self._procs.append(proc)
         else:
-            self._runners = [ScenarioRunner(config, list(s)) for s in seeds]
+            self._host = RunnerHost(config, {r: list(s) for r, s in enumerate(seeds)})
 
     def configure(self, config: RunnerConfig, seeds: list[list[int]]) -> None:
-        """Give every runner new settings and seeds (the worker processes stay)."""
-        if len(seeds) != self.size:
-            raise ValueError(f"{len(seeds)} seed lists for a pool of {self.size} runners")
-        self.call("configure", {w: (config, list(s)) for w, s in enumerate(seeds)})
+        """Give the pool ``len(seeds)`` runners with new settings and seeds (the worker processes stay,
+        and so do the envs of the runners they already hosted)."""
+        self.size = len(seeds)
+        if self.workers == 1:
+            self._host.configure(config, {r: list(s) for r, s in enumerate(seeds)})
+            return
+        for pipe, members in zip(self._pipes, hosted_by(len(seeds), self.workers), strict=True):
+            pipe.send(("configure", (config, {r: list(seeds[r]) for r in members})))
+        for pipe in self._pipes:
+            pipe.recv()
 
     def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
-        """Run ``command(*payload)`` on the runners named in ``payloads`` (in parallel across processes)."""
-        if not self.processes:
-            return {w: getattr(self._runners[w], command)(*p) for w, p in payloads.items()}
-        for w, p in payloads.items():
-            self._pipes[w].send((command, p))
-        return {w: self._pipes[w].recv() for w in payloads}
+        """Run ``command(*payload)`` on the runners named in ``payloads`` (in parallel across processes);
+        the results by runner index."""
+        if self.workers == 1:
+            return self._host.call(command, payloads)
+        unknown = [r for r in payloads if not 0 <= r < self.size]
+        if unknown:
+            raise ValueError(f"no runner {unknown} in a pool of {self.size}")
+        parts = {w: {r: payloads[r] for r in members if r in payloads}
+                 for w, members in enumerate(hosted_by(self.size, self.workers))}
+        parts = {w: part for w, part in parts.items() if part}
+        for w, part in parts.items():
+            self._pipes[w].send((command, part))
+        results: dict[int, Any] = {}
+        for w in parts:
+            results.update(self._pipes[w].recv())
+        return {r: results[r] for r in sorted(results)}
 
     def close(self) -> None:
-        if self.processes:
+        if self.workers > 1:
             for pipe in self._pipes:
                 try:
                     pipe.send(("close", ()))

@@ -219,7 +219,7 @@ def test_a_collection_records_the_av_context(collected, tmp_path):
 
 def test_only_a_collection_that_asks_records_the_av_context(collected):
     policy, data = collected
-    plain, _ = collect(policy, 8, seeds=[3])
+    plain, _ = collect(policy, 8, seeds=[3, 4, 5, 6])
     assert not plain.has_av_context and torch.all(torch.isinf(plain.av_distance))
     # the same steps as the recording collection: the recording changes nothing else
     assert torch.equal(plain.env_reward, data.env_reward[:len(plain)])

@@ -241,6 +241,15 @@ def planner_report(one_torch_thread):
     return policy, evaluate(policy, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200))
 
 
+def test_one_planner_call_per_scenario_does_not_depend_on_the_episodes_beside_it(planner_report):
+    policy, report = planner_report
+    bootstrap = BootstrapConfig(resamples=200)
+    both = evaluate(policy, "intersection", SEEDS, bootstrap=bootstrap, concurrent_scenarios=None)
+    alone = evaluate(policy, "intersection", SEEDS[:1], bootstrap=bootstrap, concurrent_scenarios=None, workers=2)
+    assert alone.metrics == report_of(both.records[:1], both.episodes[:1], bootstrap=bootstrap).metrics
+    assert both.episodes == report.episodes  # (batched over both, the floats differ: report != both)
+
+
 def test_a_planner_gives_the_same_report_for_any_workers_and_parameter_state(planner_report):
     policy, report = planner_report
     assert len(report.episodes) == 2 and report.cbv_steps > 0 and report.policy == "PlutoPolicy"
@@ -250,9 +259,8 @@ def test_a_planner_gives_the_same_report_for_any_workers_and_parameter_state(pla
     policy.train()
     policy.requires_grad_(False)
     policy.scorer.requires_grad_(True)
-    frozen = evaluate(policy, "intersection", SEEDS[:1], bootstrap=BootstrapConfig(resamples=200))
-    assert frozen.metrics == report_of(report.records[:1], report.episodes[:1],
-                                       bootstrap=BootstrapConfig(resamples=200)).metrics
+    frozen = evaluate(policy, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200))
+    assert frozen.metrics == report.metrics
     assert policy.training and all(p.requires_grad for p in policy.scorer.parameters())
     assert not any(p.requires_grad for p in policy.generator.parameters())
     policy.requires_grad_(True)
@@ -262,13 +270,13 @@ def test_a_planner_gives_the_same_report_for_any_workers_and_parameter_state(pla
 def test_a_greedy_planner_agent_is_the_planner(planner_report):
     policy, report = planner_report
     agent = PlannerAgent(policy)
-    as_agent = evaluate(agent, "intersection", SEEDS[:1], bootstrap=BootstrapConfig(resamples=200))
-    alone = report_of(report.records[:1], report.episodes[:1], bootstrap=BootstrapConfig(resamples=200))
-    assert as_agent.metrics == alone.metrics and as_agent.policy == "PlannerAgent"
-    # the planner's own actions through the env, one observation at a time, give the same episode (up to
-    # the last bits of batched float32 arithmetic, which the jerk's differences of accelerations amplify
-    # to about 1e-6)
-    manual_records_, planned_records = manual_records(agent, "intersection", SEEDS[:1]), report.records[:1]
+    as_agent = evaluate(agent, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200))
+    assert as_agent.metrics == report.metrics and as_agent.policy == "PlannerAgent"
+    # the planner's own actions through the env, one observation at a time, give the same episode as one
+    # planner call per step for the scenario's CBVs (up to the last bits of batched float32 arithmetic,
+    # which the jerk's differences of accelerations amplify to about 1e-6)
+    alone = evaluate(policy, "intersection", SEEDS[:1], bootstrap=BootstrapConfig(resamples=0), concurrent_scenarios=None)
+    manual_records_, planned_records = manual_records(agent, "intersection", SEEDS[:1]), alone.records
     manual, planned = describe(manual_records_), describe(planned_records)
     assert manual.count == planned.count
     np.testing.assert_array_equal(manual_records_[0].speed, planned_records[0].speed)  # the CBVs drove alike

@@ -135,7 +135,7 @@ def test_ray_evaluates_a_planner_as_the_local_pool_does(local_ray, one_torch_thr
     policy = PlutoPolicy(SMALL)
     seeds = [1_000_000, 1_000_001]
     bootstrap = BootstrapConfig(resamples=100)
-    with RunnerPool(RunnerConfig(), [[], []], processes=False) as pool:  # the 2 local runners, in this process
+    with RunnerPool(RunnerConfig()) as pool:  # the runners in this process
         local = evaluate(policy, "intersection", seeds, workers=2, horizon=5, bootstrap=bootstrap,
                          keep_transitions=True, pool=pool)
     remote = evaluate(policy, "intersection", seeds, backend=BackendConfig("ray", workers=2), horizon=5,

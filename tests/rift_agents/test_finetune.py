@@ -76,16 +76,29 @@ def test_collect_stores_what_every_method_needs(collected):
     torch.testing.assert_close(out.hidden, data.hidden[:8], atol=1e-5, rtol=1e-5)
 
 
-def test_worker_processes_give_what_the_same_runners_give_in_process():
+def assert_same_transitions(a, b):
+    for field in dataclasses.fields(a):
+        if field.name != "observations":
+            assert torch.equal(getattr(a, field.name), getattr(b, field.name)), field.name
+
+
+def test_a_collection_is_the_same_for_any_number_of_workers():
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
     seeds = [3, 4, 5, 6]
-    a, sa = collect(policy, 40, seeds, workers=2)
-    b, sb = collect(policy, 40, seeds, workers=2, in_process=True)
-    for field in dataclasses.fields(a):
-        if field.name != "observations":
-            torch.testing.assert_close(getattr(a, field.name), getattr(b, field.name))
-    assert sa["episodes"] == sb["episodes"]
+    three = CollectConfig(concurrent_scenarios=3)  # runner 0 runs seeds 3 and 6, one after the other
+    a, sa = collect(policy, 60, seeds, three, workers=2)
+    b, sb = collect(policy, 60, seeds, three, workers=3, in_process=True)
+    c, sc = collect(policy, 60, seeds, three)
+    assert_same_transitions(a, b)
+    assert_same_transitions(a, c)
+    assert sa == sb == sc and sa["episodes"] >= 3
+    # None: one runner per worker, as before the option existed
+    d, _ = collect(policy, 40, seeds, CollectConfig(concurrent_scenarios=None), workers=2, in_process=True)
+    e, _ = collect(policy, 40, seeds, CollectConfig(concurrent_scenarios=2))
+    assert_same_transitions(d, e)
+    with pytest.raises(ValueError, match="concurrent_scenarios"):
+        CollectConfig(concurrent_scenarios=0)
 
 
 @pytest.mark.parametrize("name", sorted(METHODS))
@@ -186,7 +199,7 @@ def test_a_reused_pool_gives_what_a_fresh_one_gives():
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
     fresh, _ = collect(policy, 30, [7, 8], workers=2, in_process=True)
-    with RunnerPool(CollectConfig(max_cbvs=2).runner_config(True), [[], []], processes=True) as pool:
+    with RunnerPool(CollectConfig(max_cbvs=2).runner_config(True), workers=2) as pool:
         collect(policy, 10, [3, 4], workers=2, pool=pool, record_metrics=True)  # other settings first
         reused, _ = collect(policy, 30, [7, 8], workers=2, pool=pool)
     torch.testing.assert_close(reused.returns, fresh.returns)

@@ -1,0 +1,88 @@
+"""Evaluation throughput: the planner driving the CBVs of whole held-out scenarios, metrics recorded.
+
+Usage::
+
+    python benchmarks/bench_evaluation.py                      # 40 episodes over every scenario, 2 workers
+    python benchmarks/bench_evaluation.py --episodes 200       # the protocol's 200 episodes (about 15 min)
+    python benchmarks/bench_evaluation.py --concurrency 8 16 32
+
+Each row is one :func:`rift_agents.evaluation.evaluate` of the bundled planner over the same episodes
+(seeds 1,000,000 + i cycling through the scenarios, the held-out protocol), with the same workers and
+torch threads; only how many scenarios run at once (``concurrent_scenarios``) differs. The baseline
+row, ``per scenario``, is the previous implementation: one runner per worker and one planner call per
+scenario and step (``concurrent_scenarios=None``, which reproduces the earlier evaluations bit for
+bit). The rows run one after another in this process and its workers, in the order given, after one
+untimed warm-up episode (imports, compiled kernels); the time includes starting the worker processes
+and computing the report's bootstrap intervals. The script prints the machine's load, a markdown table
+with the time of each row, its ratio to the baseline and the time that 200 episodes would take at the
+same rate, and the main metrics of each row (the rows drive the same episodes, but the planner's
+floats depend on its batch, so the rows agree within the intervals, not bit for bit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import torch
+
+from rift_agents import PlutoPolicy
+from rift_agents.evaluation import BootstrapConfig, evaluate
+from rift_agents.planner.model import DEFAULT_PRETRAINED
+from rift_env.scenario import SCENARIOS
+
+KEYS = ("CPK", "ORR", "HA", "S-WD", "RP")
+
+
+def run(policy: PlutoPolicy, scenarios: list[str], episodes: int, concurrency: int | None, args) -> tuple[float, object]:
+    seeds = range(1_000_000, 1_000_000 + episodes)
+    start = time.perf_counter()
+    report = evaluate(policy, scenarios, seeds, pairing="cycle", workers=args.workers,
+                      env_overrides={"traffic_backend": args.traffic_backend}, concurrent_scenarios=concurrency,
+                      bootstrap=BootstrapConfig(resamples=args.resamples))
+    return time.perf_counter() - start, report
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=40)
+    parser.add_argument("--scenarios", nargs="+", default=sorted(SCENARIOS))
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads of the planner (main process)")
+    parser.add_argument("--concurrency", type=int, nargs="+", default=[16],
+                        help="concurrent_scenarios of the rows after the baseline")
+    parser.add_argument("--traffic-backend", choices=("python", "compiled"), default="compiled")
+    parser.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples of each report")
+    parser.add_argument("--pretrained", default=DEFAULT_PRETRAINED)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    policy = PlutoPolicy.from_pretrained(args.pretrained)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, "
+          f"torch {torch.__version__}; load average at the start {os.getloadavg()[0]:.2f}")
+    print(f"{args.episodes} episodes over {', '.join(args.scenarios)}; {args.workers} workers, {args.threads} torch "
+          f"threads, {args.traffic_backend} traffic, planner {args.pretrained!r}")
+    evaluate(policy, args.scenarios[:1], [5], env_overrides={"traffic_backend": args.traffic_backend},
+             bootstrap=BootstrapConfig(resamples=0))  # warm-up, untimed
+    rows = [("per scenario (previous)", None)] + [(f"{c} at once", c) for c in args.concurrency]
+    results = []
+    for label, concurrency in rows:
+        seconds, report = run(policy, args.scenarios, args.episodes, concurrency, args)
+        results.append((label, seconds, report))
+        print(f"  {label}: {seconds:.1f} s, {report.cbv_steps} CBV steps", flush=True)
+    base = results[0][1]
+    print()
+    print("| scenarios at once | wall [s] | CBV steps | CBV steps/s | speed-up | 200 episodes at this rate [min] | "
+          + " | ".join(KEYS) + " |")
+    print("|---|---:|---:|---:|---:|---:|" + "---|" * len(KEYS))
+    for label, seconds, report in results:
+        cells = [f"{report.metrics[k].mean:.3g} [{report.metrics[k].ci_low:.3g}, {report.metrics[k].ci_high:.3g}]"
+                 for k in KEYS]
+        print(f"| {label} | {seconds:.1f} | {report.cbv_steps} | {report.cbv_steps / seconds:.1f} | "
+              f"{base / seconds:.2f} | {seconds * 200 / args.episodes / 60:.1f} | " + " | ".join(cells) + " |")
+    print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
