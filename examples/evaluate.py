@@ -88,6 +88,9 @@ class Args:
     traffic_backend: Literal["python", "compiled"] = "python"
     """how the envs step the rule-based traffic: "python" (highway-env's objects, the recorded results) or
     "compiled" (the array core: the same episodes to rounding, faster; docs/performance.md)"""
+    concurrent_scenarios: int | None = 16
+    """planner policies: scenarios run at once, their CBVs planned in one call (None: one planner call per
+    scenario, the evaluations recorded before this option, bit for bit; docs/metrics.md "Determinism")"""
     output: str | None = None
     """optional JSON path for the metrics (mean, 95 % interval, count) and the per-episode results (with
     several scenarios: one such entry per scenario under "scenarios", and the report of all under "report")"""
@@ -191,7 +194,8 @@ def run_scenario(args: Args, scenario: str, policy: Callable[[dict], Any] | None
     seeds = range(args.seed_offset, args.seed_offset + args.episodes)
     report = evaluate(policy, scenario, seeds, backend=_backend(args), max_cbvs=args.max_cbvs,
                       reward_style=args.style, options=options, bootstrap=bootstrap, name=args.policy,
-                      env_overrides={"traffic_backend": args.traffic_backend})
+                      env_overrides={"traffic_backend": args.traffic_backend},
+                      concurrent_scenarios=args.concurrent_scenarios)
     if report.skipped:
         raise RuntimeError(f"{scenario}: seeds {[e.seed for e in report.skipped]} selected no CBV")
     return report, time.time() - start
