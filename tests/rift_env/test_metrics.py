@@ -266,7 +266,17 @@ def test_shapiro_guards_and_seeded_subsample():
     assert c.value != a.value and 0.0 < a.value < 1.0
     small = shapiro_w(x[:100], np.random.default_rng(0))
     assert small.n == 100 and small.note == ""
+    assert small.value == scipy.stats.shapiro(x[:100]).statistic  # scipy's test, bit for bit
     assert shapiro_w(np.random.default_rng(0).normal(size=4000), 0).value > 0.99
+
+
+def test_wasserstein_is_scipys_distance():
+    rng = np.random.default_rng(3)
+    for n in (3, 10, 4999, 6000):  # 6000: a seeded subsample of 5000 pairs
+        speeds, limits = rng.gamma(4.0, 2.0, n), rng.choice([8.33, 13.9, 22.2], n)
+        stat = wasserstein(speeds, limits, 5)
+        keep = np.sort(np.random.default_rng(5).choice(n, 5000, replace=False)) if n > 5000 else slice(None)
+        assert stat.value == pytest.approx(scipy.stats.wasserstein_distance(speeds[keep], limits[keep]), rel=1e-12)
 
 
 def test_wasserstein_guards_and_values():

@@ -16,6 +16,9 @@ MAX_SAMPLES = 5000
 """Default cap on the samples of one statistic (Shapiro-Wilk's p-value is exact up to 5000)."""
 MIN_SAMPLES = 3
 """Fewest samples for which a statistic is computed (``scipy.stats.shapiro`` needs 3)."""
+_SHAPIRO = getattr(scipy.stats.shapiro, "__wrapped__", scipy.stats.shapiro)
+"""``scipy.stats.shapiro`` without its axis / NaN-policy wrapper, which costs twice the test itself on
+5000 samples; :func:`shapiro_w` passes it a 1-D array of finite values, where the two are the same."""
 
 
 @dataclass(frozen=True)
@@ -86,7 +89,7 @@ def shapiro_w(samples: np.ndarray, rng: np.random.Generator | int | None = None,
         x = x[index]
     if np.ptp(x) <= 1e-12 * max(1.0, float(np.max(np.abs(x)))):
         return Statistic(float("nan"), int(x.size), "all samples are equal: W is undefined")
-    return Statistic(float(scipy.stats.shapiro(x).statistic), int(x.size), note)
+    return Statistic(float(_SHAPIRO(x)[0]), int(x.size), note)
 
 
 def wasserstein(speeds: np.ndarray, speed_limits: np.ndarray, rng: np.random.Generator | int | None = None,
@@ -104,8 +107,11 @@ def wasserstein(speeds: np.ndarray, speed_limits: np.ndarray, rng: np.random.Gen
         max_samples: cap on the pairs used.
 
     Returns:
-        A :class:`Statistic` with ``scipy.stats.wasserstein_distance(speeds, speed_limits)`` [m/s];
-        NaN, with a note, for fewer than 3 pairs.
+        A :class:`Statistic` with the distance [m/s]: for two samples of the same size the mean absolute
+        difference of their order statistics (``mean(|sort(u) - sort(v)|)``), which is what
+        ``scipy.stats.wasserstein_distance(speeds, speed_limits)`` computes, to rounding, in a fifth of
+        the time (the bootstrap recomputes it thousands of times); NaN, with a note, for fewer than 3
+        pairs.
 
     Raises:
         ValueError: when the two arrays hold different numbers of samples.
@@ -121,4 +127,4 @@ def wasserstein(speeds: np.ndarray, speed_limits: np.ndarray, rng: np.random.Gen
     index, note = _subsample(u.size, rng, max_samples)
     if index is not None:
         u, v = u[index], v[index]
-    return Statistic(float(scipy.stats.wasserstein_distance(u, v)), int(u.size), note)
+    return Statistic(float(np.mean(np.abs(np.sort(u) - np.sort(v)))), int(u.size), note)
