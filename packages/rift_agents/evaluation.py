@@ -634,20 +634,19 @@ def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[st
                  workers: int, pool, keep_transitions: bool,
                  episode_overrides: Mapping[Episode, Mapping[str, Any]] | None = None,
                  backend: BackendConfig | None = None, concurrent_scenarios: int | None = None):
-    from rift_agents.rollout import CollectConfig, Transitions, collect
+    from rift_agents.rollout import CollectConfig, collect
     from rift_agents.scenarios import scenario_of
+    from rift_agents.workers import EpisodeJob
 
     max_cbvs = env.pop("max_cbvs")
     style = env.pop("reward_style")
     episode_overrides = episode_overrides or {}
-    groups: dict[tuple[tuple[str, ...], tuple], list[int]] = {}
     names = tuple(dict.fromkeys(e.scenario for e in episodes))
     cycled = not episode_overrides and all(scenario_of(e.seed, names) == e.scenario for e in episodes)
-    if cycled:  # one collection over every scenario (seed s runs names[s % n])
-        groups[names, ()] = [e.seed for e in episodes]
-    else:  # one collection per scenario and per set of episode overrides, in order of first appearance
-        for e in episodes:
-            groups.setdefault(((e.scenario,), _overrides_key(episode_overrides.get(e))), []).append(e.seed)
+    # one collection over every episode: plain seeds where seed s runs names[s % n], else jobs that name
+    # their scenario and settings (a route's density and time limit), so that all run concurrently
+    jobs = [e.seed if cycled else EpisodeJob(e.seed, e.scenario, _overrides_key(episode_overrides.get(e)))
+            for e in episodes]
     backend = backend_config(backend, workers)
     own = pool is None and backend.remote
     executor = make_executor(backend) if own else None
@@ -655,34 +654,22 @@ def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[st
         pool = executor.runner_pool(CollectConfig(max_cbvs=max_cbvs, reward_style=style, env_overrides=env,
                                                   horizon=horizon).runner_config(True))
     by_episode: dict[Episode, EpisodeRecord] = {}
-    parts, returns = [], []
     try:
         with fixed_parameter_state(planner):
-            for (group, extra), seeds in groups.items():
-                config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style,
-                                       env_overrides={**env, **dict(extra)}, scenarios=group, record_teacher=False,
-                                       concurrent_scenarios=concurrent_scenarios)
-                data, stats = collect(planner, 0, seeds, config, whole_episodes=True, workers=workers,
-                                      record_metrics=True, pool=pool,
-                                      batch_per_runner=concurrent_scenarios is None)
-                for seed, record in zip(stats["episode_seeds"], stats["episode_records"], strict=True):
-                    by_episode[Episode(scenario_of(seed, group), seed)] = record
-                parts.append(data)
-                returns.append(data.executed_returns)
+            config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style, env_overrides=env,
+                                   scenarios=names, record_teacher=False, concurrent_scenarios=concurrent_scenarios)
+            data, stats = collect(planner, 0, jobs, config, whole_episodes=True, workers=workers,
+                                  record_metrics=True, pool=pool, batch_per_runner=concurrent_scenarios is None)
+            for seed, scenario, record in zip(stats["episode_seeds"], stats["episode_scenarios"],
+                                              stats["episode_records"], strict=True):
+                by_episode[Episode(scenario, seed)] = record
     finally:
         if own:
             pool.close()
             executor.close()
-    steps = sum(len(d) for d in parts)
-    executed = float(torch.cat(returns).mean()) if horizon > 0 and steps else float("nan")
-    transitions = None
-    if keep_transitions:
-        import dataclasses
-
-        merged = parts[0] if len(parts) == 1 else Transitions(
-            **{f.name: torch.cat([getattr(d, f.name) for d in parts]) for f in dataclasses.fields(Transitions)
-               if f.name != "observations"})
-        transitions = _clone_out_of_inference(merged)
+    steps = len(data)
+    executed = float(data.executed_returns.mean()) if horizon > 0 and steps else float("nan")
+    transitions = _clone_out_of_inference(data) if keep_transitions else None
     return by_episode, {}, executed, steps, transitions
 
 
@@ -787,8 +774,8 @@ def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: I
         episodes: the episodes themselves, instead of ``scenarios`` and ``seeds`` (e.g. a route set's,
             :func:`evaluate_routes`).
         episode_overrides: further env settings of single episodes (e.g. a route's traffic density and
-            time limit), over ``env_overrides``; the planner path runs one collection per scenario and
-            distinct overrides.
+            time limit), over ``env_overrides``; the planner path runs all episodes in one collection
+            (:class:`~rift_agents.workers.EpisodeJob`), each with its own settings.
         workers: env worker processes (1: all in this process); results do not depend on it.
             With ``backend``, its ``workers`` (this must then be 1 or the same).
         av_policy: the AV's policy (None: the rule-based AV), an ``EnvConfig.av_policy`` value.

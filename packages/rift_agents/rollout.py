@@ -33,7 +33,7 @@ from rift_agents.losses import group_advantages
 from rift_agents.planner.model import PlutoPolicy
 from rift_agents.returns import path_speed, successor_index
 from rift_agents.run_state import CorruptFileError, load_tensor_file, save_tensor_file
-from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS, Plan, RunnerConfig, RunnerPool
+from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS, EpisodeJob, Plan, RunnerConfig, RunnerPool
 
 
 @dataclass
@@ -313,12 +313,16 @@ def _bootstrap_states(pooled: torch.Tensor, track: torch.Tensor, done: torch.Ten
     return state, has
 
 
-def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, config: CollectConfig | None = None,
+def collect(policy: PlutoPolicy, steps: int, seeds: list[int | EpisodeJob] | np.ndarray,
+            config: CollectConfig | None = None,
             progress=None, whole_episodes: bool = False, workers: int = 1, record_metrics: bool = False,
             store_observations: bool = False, in_process: bool = False,
             pool: Pool | None = None, batch_per_runner: bool = False,
             backend: BackendConfig | None = None) -> tuple[Transitions, dict]:
     """Run scenarios from ``seeds`` until ``steps`` CBV steps are stored.
+
+    A seed ``s`` runs :func:`~rift_agents.scenarios.scenario_of` ``(s, config.scenarios)``; an
+    :class:`~rift_agents.workers.EpisodeJob` names its scenario and settings of its own.
 
     ``R`` runners (:attr:`CollectConfig.concurrent_scenarios`; one per worker where it is None) run
     scenarios at once, runner ``r`` taking ``seeds[r::R]`` in order; ``workers > 1`` spreads them over
@@ -331,7 +335,8 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
         whole_episodes: finish the running scenarios after ``steps`` are reached (for evaluation), and
             run every seed when ``steps`` is 0 or less.
         record_metrics: record the metrics suite of every scenario (``stats["episode_records"]``, in
-            seed order, and their seeds ``stats["episode_seeds"]``).
+            order of seed and scenario, their seeds ``stats["episode_seeds"]`` and scenarios
+            ``stats["episode_scenarios"]``).
         store_observations: keep the planner inputs (for methods that train the generator).
         in_process: run all runners in this process (same results as worker processes).
         pool: a runner pool to reuse (a :class:`~rift_agents.workers.RunnerPool`, or
@@ -366,7 +371,7 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
     sample = config.exploration == "sample"
     if whole_episodes and steps <= 0:
         steps = 1 << 62
-    seeds = [int(s) for s in seeds]
+    seeds = [s if isinstance(s, EpisodeJob) else int(s) for s in seeds]
     seed_lists = [seeds[r::runners] for r in range(runners)]
     own_pool = pool is None
     executor = None
@@ -489,7 +494,8 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int] | np.ndarray, conf
              "mean_executed_return": float(data.executed_returns.mean()) if len(data) else float("nan"),
              "mean_env_reward": float(data.env_reward.mean()) if len(data) else float("nan")}
     if record_metrics:
-        ordered = sorted(records, key=lambda sr: sr[0])
-        stats["episode_records"] = [rec for _, rec in ordered]
-        stats["episode_seeds"] = [seed for seed, _ in ordered]
+        ordered = sorted(records, key=lambda entry: entry[:2])
+        stats["episode_records"] = [rec for *_, rec in ordered]
+        stats["episode_seeds"] = [seed for seed, *_ in ordered]
+        stats["episode_scenarios"] = [scenario for _, scenario, _ in ordered]
     return data, stats

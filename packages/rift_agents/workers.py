@@ -36,6 +36,19 @@ DEFAULT_CONCURRENT_SCENARIOS = 16
 
 
 @dataclass(frozen=True)
+class EpisodeJob:
+    """One scenario for a runner, named in full: a seed, its scenario and further env settings of that
+    episode alone (e.g. a benchmark route's traffic density and time limit) over
+    :attr:`RunnerConfig.env`. A runner's seed list may mix jobs and plain seeds; a plain seed ``s`` runs
+    :func:`~rift_agents.scenarios.scenario_of` ``(s, RunnerConfig.scenarios)`` with no further settings."""
+
+    seed: int
+    scenario: str
+    env: tuple[tuple[str, Any], ...] = ()
+    """``(name, value)`` pairs of :func:`rift_env.parallel_env` settings, sorted by name (picklable values)."""
+
+
+@dataclass(frozen=True)
 class RunnerConfig:
     """What every runner of a collection shares.
 
@@ -136,8 +149,8 @@ class ScenarioRunner:
 
     def __init__(self, config: RunnerConfig, seeds: list[int]) -> None:
         self.config: RunnerConfig | None = None
-        self.envs: dict[str, Any] = {}
-        self.recorders: dict[str, MetricsRecorder] = {}
+        self.envs: dict[tuple, Any] = {}
+        self.recorders: dict[tuple, MetricsRecorder] = {}
         self.configure(config, seeds)
 
     def configure(self, config: RunnerConfig, seeds: list[int]) -> None:
@@ -146,24 +159,26 @@ class ScenarioRunner:
         if self.config is None or config.env != self.config.env or config.record_metrics != self.config.record_metrics:
             self.envs, self.recorders = {}, {}
         self.config = config
-        self.seeds = [int(s) for s in seeds]
+        self.seeds = [s if isinstance(s, EpisodeJob) else int(s) for s in seeds]
         self.next_seed = 0
         self.current_seed: int | None = None
         self.scenario: str | None = None
-        self.records: list[tuple[int, EpisodeRecord]] = []
+        self.records: list[tuple[int, str, EpisodeRecord]] = []
         self.obs: dict[str, dict] = {}
 
-    def _use(self, scenario: str) -> None:
-        """Make ``scenario``'s env (built on first use), recorder and teacher the current ones."""
-        if scenario not in self.envs:
-            env = rift_env.parallel_env(scenario=scenario, **self.config.env)
-            self.envs[scenario] = env
+    def _use(self, scenario: str, extra: tuple[tuple[str, Any], ...] = ()) -> None:
+        """Make the env of ``scenario`` with the settings ``extra`` (built on first use), its recorder
+        and teacher the current ones."""
+        key = (scenario, extra)
+        if key not in self.envs:
+            env = rift_env.parallel_env(scenario=scenario, **{**self.config.env, **dict(extra)})
+            self.envs[key] = env
             if self.config.record_metrics:
-                self.recorders[scenario] = MetricsRecorder()
-                self.recorders[scenario].attach(env.sim)
+                self.recorders[key] = MetricsRecorder()
+                self.recorders[key].attach(env.sim)
         self.scenario = scenario
-        self.env = self.envs[scenario]
-        self.recorder = self.recorders.get(scenario)
+        self.env = self.envs[key]
+        self.recorder = self.recorders.get(key)
         speed = self.config.teacher_speed
         self.teacher_speed = float(self.env.sim.scenario.cruise_speed) if speed is None else float(speed)
         """Target speed of the teacher (the rule-based driver on the CBV's route) [m/s]."""
@@ -172,9 +187,14 @@ class ScenarioRunner:
         """Reset with the next seed that selects a CBV; the acting CBVs' observations, or None when
         the seeds are used up."""
         while self.next_seed < len(self.seeds):
-            self.current_seed = self.seeds[self.next_seed]
+            job = self.seeds[self.next_seed]
             self.next_seed += 1
-            self._use(scenario_of(self.current_seed, self.config.scenarios))
+            if isinstance(job, EpisodeJob):
+                self.current_seed = job.seed
+                self._use(job.scenario, job.env)
+            else:
+                self.current_seed = job
+                self._use(scenario_of(job, self.config.scenarios))
             self.rng = np.random.default_rng([self.config.exploration_seed, self.current_seed])
             self.obs, _ = self.env.reset(seed=self.current_seed)
             if self.env.agents:
@@ -225,13 +245,13 @@ class ScenarioRunner:
         self.obs = obs
         if not self.env.agents:
             if self.recorder is not None and self.recorder.episodes:
-                self.records.append((self.current_seed, self.recorder.episodes[-1]))
+                self.records.append((self.current_seed, self.scenario, self.recorder.episodes[-1]))
                 self.recorder.clear()
             return steps, None
         return steps, {a: obs[a] for a in self.env.agents}
 
-    def episode_records(self) -> list[tuple[int, EpisodeRecord]]:
-        """``(seed, record)`` of every finished scenario (with ``record_metrics``)."""
+    def episode_records(self) -> list[tuple[int, str, EpisodeRecord]]:
+        """``(seed, scenario, record)`` of every finished scenario (with ``record_metrics``)."""
         return list(self.records)
 
 

@@ -24,6 +24,7 @@ from rift_agents.evaluation import (
     report_of,
 )
 from rift_env.metrics import METRIC_KEYS, EpisodeRecord, MetricsRecorder, describe
+from rift_env.metrics.recorder import episode_record_to_dict
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
@@ -286,3 +287,18 @@ def test_a_greedy_planner_agent_is_the_planner(planner_report):
             assert abs(manual_records_[0].bv_harsh - planned_records[0].bv_harsh) <= 0.002 * bv, key
             continue
         assert manual.mean[key] == pytest.approx(planned.mean[key], rel=1e-5, nan_ok=True), key
+
+
+def test_episodes_with_settings_of_their_own_run_in_one_collection(planner_report):
+    """Each episode runs with its own settings (a route's density and time limit), all in one collection
+    beside the others; with one planner call per scenario its record is that of the episode alone."""
+    policy, _ = planner_report
+    one, two = Episode("intersection", SEEDS[0]), Episode("merge", SEEDS[1])
+    own = {one: {"num_vehicles": 12, "episode_duration_s": 20.0}, two: {"episode_duration_s": 15.0}}
+    both = evaluate(policy, episodes=[one, two], episode_overrides=own, bootstrap=BootstrapConfig(resamples=0),
+                    concurrent_scenarios=None)
+    for episode in (one, two):
+        alone = evaluate(policy, episodes=[episode], env_overrides=own[episode], bootstrap=BootstrapConfig(resamples=0),
+                         concurrent_scenarios=None)
+        assert episode_record_to_dict(both.records_of(episode.scenario)[0]) == episode_record_to_dict(alone.records[0])
+    assert both.records_of("merge")[0].speed.size <= 150 * 2  # 15 s at 10 Hz, at most 2 CBVs
