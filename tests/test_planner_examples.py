@@ -48,6 +48,15 @@ def test_finetune_rift_quick(tmp_path, capsys):
     assert comparison["b"]["RP"]["mean"] == pytest.approx(results["before"]["metrics"]["RP"])
     assert comparison["difference"]["RP"]["mean"] == pytest.approx(comparison["a"]["RP"]["mean"]
                                                                    - comparison["b"]["RP"]["mean"])
+    # the results file alone gives the paired differences of the ratio metrics (episode totals)
+    from rift_agents.evaluation import BootstrapConfig, EpisodeTotals, totals_difference
+
+    stored = json.loads((tmp_path / "ft" / "results.json").read_text())
+    after, before = (EpisodeTotals.from_dict(stored[k]["episode_totals"]) for k in ("after", "before"))
+    bootstrap = BootstrapConfig(**stored["after"]["report"]["bootstrap"])
+    recomputed = totals_difference(after, before, bootstrap=bootstrap).metrics
+    for key in ("CPK", "ORR", "HA", "RP", "DS"):
+        assert recomputed[key].to_dict() == comparison["difference"][key], key
     # the two evaluation seeds run the first two scenarios of the mix
     assert set(results["after"]["metrics_by_scenario"]) == {"intersection", "roundabout"}
     for name in ("rift.pt", "results.json", "distributions.png", "round_1.pt", "state.pt"):

@@ -363,16 +363,26 @@ def metric_values(key: str, records: Sequence[EpisodeRecord], draws: np.ndarray,
         ``(value, samples, resampled (B,))``.
     """
     spec = METRICS[key]
+    if spec.additive:
+        return additive_values(key, np.stack([np.asarray(spec.totals(r, options), dtype=np.float64)
+                                              for r in records]), draws)
     stat = spec.function(records, options)
     if draws.shape[0] == 0:
         return float(stat.value), stat.n, np.zeros(0)
-    if spec.additive:
-        totals = np.stack([np.asarray(spec.totals(r, options), dtype=np.float64) for r in records])
-        weights = np.stack([np.bincount(row, minlength=len(records)) for row in draws]).astype(np.float64)
-        resampled = np.asarray(spec.ratio(weights @ totals), dtype=np.float64)
-    else:
-        resampled = np.array([spec.function([records[i] for i in row], options).value for row in draws])
+    resampled = np.array([spec.function([records[i] for i in row], options).value for row in draws])
     return float(stat.value), stat.n, resampled
+
+
+def additive_values(key: str, totals: np.ndarray, draws: np.ndarray) -> tuple[float, int, np.ndarray]:
+    """:func:`metric_values` of a ratio metric from its per-episode totals ``(m, k)``
+    (:attr:`rift_env.metrics.MetricSpec.totals`), with the same floats as from the records."""
+    spec = METRICS[key]
+    summed = totals.sum(axis=0)
+    value, samples = float(spec.ratio(summed)), int(round(summed[spec.count]))
+    if draws.shape[0] == 0:
+        return value, samples, np.zeros(0)
+    weights = np.stack([np.bincount(row, minlength=totals.shape[0]) for row in draws]).astype(np.float64)
+    return value, samples, np.asarray(spec.ratio(weights @ totals), dtype=np.float64)
 
 
 def _estimate(value: float, samples: int, resampled: np.ndarray, episodes: int,
@@ -424,14 +434,10 @@ def report_of(records: Sequence[EpisodeRecord], episodes: Sequence[Episode], opt
         value, n, resampled = metric_values(key, records, overall, options)
         metrics[key] = _estimate(value, n, resampled, len(records), bootstrap)
     per_scenario = {}
-    for name, draws in strata.items():
-        members = [i for i, e in enumerate(episodes) if e.scenario == name]
-        local = {g: k for k, g in enumerate(members)}
+    for name, members, draws in _strata_members(episodes, strata):
         sub = [records[i] for i in members]
-        remapped = np.vectorize(local.__getitem__, otypes=[np.int64])(draws) if draws.size else draws
         per_scenario[name] = MappingProxyType({
-            key: _estimate(*metric_values(key, sub, remapped, options)[:3], len(sub), bootstrap)
-            for key in keys})
+            key: _estimate(*metric_values(key, sub, draws, options)[:3], len(sub), bootstrap) for key in keys})
     return EvaluationReport(metrics=MappingProxyType(metrics), per_scenario=MappingProxyType(per_scenario),
                             episodes=episodes, options=options, bootstrap=bootstrap, records=records, **info)
 
@@ -508,23 +514,130 @@ def paired_difference(a: EvaluationReport, b: EvaluationReport, keys: Sequence[s
     rec_b = dict(zip(b.episodes, b.records, strict=True))
     ra, rb = [rec_a[e] for e in episodes], [rec_b[e] for e in episodes]
     keys = [k for k in a.metrics if k in b.metrics] if keys is None else list(keys)
-    strata = _stratum_draws(episodes, config)
-    overall = _overall_draws(episodes, config, strata)
 
-    def diff(key, xa, xb, draws, n):
-        va, _, sa = metric_values(key, xa, draws, a.options)
-        vb, _, sb = metric_values(key, xb, draws, a.options)
-        return _estimate(va - vb, 0, sa - sb, n, config)
+    def diff(key, members, draws):
+        va, _, sa = metric_values(key, [ra[i] for i in members], draws, a.options)
+        vb, _, sb = metric_values(key, [rb[i] for i in members], draws, a.options)
+        return _estimate(va - vb, 0, sa - sb, len(members), config)
 
-    metrics = {k: diff(k, ra, rb, overall, len(episodes)) for k in keys}
-    per_scenario = {}
+    return _difference(episodes, keys, config, diff)
+
+
+def _strata_members(episodes: Sequence[Episode], strata: Mapping[str, np.ndarray]):
+    """``(name, members, remapped draws)`` of each scenario: its episodes' indices into ``episodes``
+    and its resamples as indices into those members."""
     for name, draws in strata.items():
         members = [i for i, e in enumerate(episodes) if e.scenario == name]
         local = {g: k for k, g in enumerate(members)}
-        remapped = np.vectorize(local.__getitem__, otypes=[np.int64])(draws) if draws.size else draws
-        per_scenario[name] = MappingProxyType({k: diff(k, [ra[i] for i in members], [rb[i] for i in members],
-                                                       remapped, len(members)) for k in keys})
+        yield name, members, np.vectorize(local.__getitem__, otypes=[np.int64])(draws) if draws.size else draws
+
+
+def _difference(episodes: tuple[Episode, ...], keys: Sequence[str], config: BootstrapConfig, diff) -> PairedDifference:
+    """A :class:`PairedDifference` from ``diff(key, members, draws) -> Estimate`` over all episodes and
+    per scenario, with :func:`report_of`'s stratified draws."""
+    strata = _stratum_draws(episodes, config)
+    overall = _overall_draws(episodes, config, strata)
+    metrics = {k: diff(k, list(range(len(episodes))), overall) for k in keys}
+    per_scenario = {name: MappingProxyType({k: diff(k, members, draws) for k in keys})
+                    for name, members, draws in _strata_members(episodes, strata)}
     return PairedDifference(MappingProxyType(metrics), MappingProxyType(per_scenario), episodes)
+
+
+TOTALS_FORMAT = "rift-episode-totals/1"
+
+
+@dataclass(frozen=True)
+class EpisodeTotals:
+    """The per-episode totals of every ratio metric of a report (:attr:`rift_env.metrics.MetricSpec.totals`).
+
+    A few numbers per episode and metric instead of the records: enough to recompute those metrics,
+    their intervals (:meth:`estimates`) and paired differences between two policies on the same
+    episodes (:func:`totals_difference`) with the same floats as from the records. What a small result
+    file keeps (the distribution metrics S-SW, S-WD and A-SW need the records).
+
+    Attributes:
+        episodes: the episodes, in the report's order.
+        totals: metric key -> ``(episodes, k)`` totals.
+        options: the metric conventions they were computed under.
+    """
+
+    episodes: tuple[Episode, ...]
+    totals: Mapping[str, np.ndarray]
+    options: MetricOptions = PAPER
+
+    @classmethod
+    def of(cls, report: EvaluationReport) -> EpisodeTotals:
+        """The totals of ``report``'s records (every ratio metric of :data:`rift_env.metrics.METRICS`)."""
+        if not report.records:
+            raise ValueError("EpisodeTotals.of needs a report with its per-episode records")
+        totals = {k: np.stack([np.asarray(spec.totals(r, report.options), dtype=np.float64) for r in report.records])
+                  for k, spec in METRICS.items() if spec.additive}
+        return cls(tuple(report.episodes), MappingProxyType(totals), report.options)
+
+    def estimates(self, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
+                  ) -> tuple[dict[str, Estimate], dict[str, dict[str, Estimate]]]:
+        """The metrics with their intervals over all episodes and per scenario, as :func:`report_of`
+        gives them for the same episodes."""
+        strata = _stratum_draws(self.episodes, bootstrap)
+        overall = _overall_draws(self.episodes, bootstrap, strata)
+
+        def estimate(key, members, draws):
+            return _estimate(*additive_values(key, self.totals[key][members], draws), len(members), bootstrap)
+
+        metrics = {k: estimate(k, list(range(len(self.episodes))), overall) for k in self.totals}
+        per_scenario = {name: {k: estimate(k, members, draws) for k in self.totals}
+                        for name, members, draws in _strata_members(self.episodes, strata)}
+        return metrics, per_scenario
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": TOTALS_FORMAT, "episodes": [[e.scenario, e.seed] for e in self.episodes],
+                "options": self.options.to_dict(),
+                "totals": {k: [[_json_float(x) for x in row] for row in v.tolist()] for k, v in self.totals.items()}}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EpisodeTotals:
+        """The totals that :meth:`to_dict` wrote.
+
+        Raises:
+            ValueError: not totals of this format, or misaligned.
+        """
+        if not isinstance(data, Mapping) or data.get("format") != TOTALS_FORMAT:
+            raise ValueError(f"not episode totals of format {TOTALS_FORMAT!r}")
+        episodes = tuple(Episode(str(s), int(seed)) for s, seed in data["episodes"])
+        totals = {str(k): np.array([[float(x) for x in row] for row in v], dtype=np.float64).reshape(len(episodes), -1)
+                  for k, v in data["totals"].items()}
+        unknown = [k for k in totals if k not in METRICS or not METRICS[k].additive]
+        if unknown:
+            raise ValueError(f"totals of unknown or non-ratio metrics {unknown}")
+        return cls(episodes, MappingProxyType(totals), MetricOptions.from_dict(data["options"]))
+
+
+def totals_difference(a: EpisodeTotals, b: EpisodeTotals, keys: Sequence[str] | None = None,
+                      bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP) -> PairedDifference:
+    """:func:`paired_difference` of the ratio metrics from two :class:`EpisodeTotals` on identical
+    episodes (the same floats as from the records).
+
+    Raises:
+        ValueError: different episodes or options, or an unknown key.
+    """
+    if set(a.episodes) != set(b.episodes):
+        raise ValueError("the totals cover different episodes; a paired difference needs identical seeds")
+    if a.options != b.options:
+        raise ValueError(f"the totals use different metric options ({a.options} vs {b.options})")
+    keys = [k for k in a.totals if k in b.totals] if keys is None else list(keys)
+    missing = [k for k in keys if k not in a.totals or k not in b.totals]
+    if missing:
+        raise ValueError(f"no totals of {missing}")
+    episodes = tuple(sorted(a.episodes))
+    order_a, order_b = ({e: i for i, e in enumerate(t.episodes)} for t in (a, b))
+    ia, ib = [order_a[e] for e in episodes], [order_b[e] for e in episodes]
+
+    def diff(key, members, draws):
+        va, _, sa = additive_values(key, a.totals[key][ia][members], draws)
+        vb, _, sb = additive_values(key, b.totals[key][ib][members], draws)
+        return _estimate(va - vb, 0, sa - sb, len(members), bootstrap)
+
+    return _difference(episodes, keys, bootstrap, diff)
 
 
 # --- running the episodes -------------------------------------------------------------------------

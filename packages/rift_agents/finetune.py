@@ -55,7 +55,13 @@ from tqdm import tqdm
 
 from rift_agents.adversarial import FeasibilityValue, fit_feasibility, load_feasibility, save_feasibility
 from rift_agents.backends import BackendConfig, Pool, make_executor
-from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig, EvaluationReport, paired_comparison
+from rift_agents.evaluation import (
+    DEFAULT_BOOTSTRAP,
+    BootstrapConfig,
+    EpisodeTotals,
+    EvaluationReport,
+    paired_comparison,
+)
 from rift_agents.evaluation import evaluate as evaluate_policy
 from rift_agents.methods import MethodConfig, get_method
 from rift_agents.planner.model import DEFAULT_PRETRAINED, PlutoPolicy, bundled_checkpoint
@@ -139,13 +145,18 @@ class Evaluation:
 
     def to_dict(self) -> dict:
         """The results.json entry: ``metrics`` (means), ``metrics_ci`` (key -> [low, high]), the
-        executed return, and the whole report without its records under ``report``."""
+        executed return, the whole report without its records under ``report``, and, where the
+        report has its records, their :class:`~rift_agents.evaluation.EpisodeTotals` under
+        ``episode_totals`` (about 0.4 kB per episode: the ratio metrics and paired differences of
+        two runs on the same episodes can then be recomputed from the two results files alone)."""
         out = {"mean_executed_return": self.mean_executed_return, "cbv_steps": self.cbv_steps,
                "metrics": self.metrics,
                "metrics_ci": {k: [e.ci_low, e.ci_high] for k, e in self.report.metrics.items()}}
         if self.metrics_by_scenario:
             out["metrics_by_scenario"] = self.metrics_by_scenario
         out["report"] = self.report.to_dict(records=False)
+        if self.report.records:
+            out["episode_totals"] = EpisodeTotals.of(self.report).to_dict()
         return out
 
 

@@ -16,12 +16,14 @@ from rift_agents.agent import PlannerAgent
 from rift_agents.evaluation import (
     BootstrapConfig,
     Episode,
+    EpisodeTotals,
     EvaluationReport,
     episodes_for,
     evaluate,
     evaluate_routes,
     paired_difference,
     report_of,
+    totals_difference,
 )
 from rift_env.metrics import METRIC_KEYS, EpisodeRecord, MetricsRecorder, describe
 from rift_env.metrics.recorder import episode_record_to_dict
@@ -106,6 +108,32 @@ def test_episodes_pair_scenarios_and_seeds():
             episodes_for(*bad)
     with pytest.raises(ValueError, match="pairing"):
         episodes_for("merge", [1], "zip")
+
+
+def test_episode_totals_give_the_ratio_metrics_and_differences_of_the_records():
+    rng = np.random.default_rng(4)
+    episodes = [Episode("merge" if i % 3 else "town", i) for i in range(18)]
+    bootstrap = BootstrapConfig(resamples=300)
+    a = report_of([synthetic(rng, 25) for _ in episodes], episodes, bootstrap=bootstrap)
+    b = report_of([synthetic(rng, 25, ds=50.0) for _ in episodes], episodes[::-1][::-1], bootstrap=bootstrap)
+    totals_a = EpisodeTotals.from_dict(json.loads(json.dumps(EpisodeTotals.of(a).to_dict())))  # through JSON
+    ratio_keys = sorted(totals_a.totals)
+    assert "CPK" in ratio_keys and "DS" in ratio_keys and "S-SW" not in ratio_keys
+    metrics, per_scenario = totals_a.estimates(bootstrap)
+    assert metrics == {k: a.metrics[k] for k in ratio_keys}  # the same floats as report_of
+    assert per_scenario == {n: {k: m[k] for k in ratio_keys} for n, m in a.per_scenario.items()}
+    # b's episodes in another order: the paired difference is that of the records, key by key
+    reordered = report_of([b.records[i] for i in range(17, -1, -1)], [b.episodes[i] for i in range(17, -1, -1)],
+                          bootstrap=bootstrap)
+    from_totals = totals_difference(totals_a, EpisodeTotals.of(reordered), bootstrap=bootstrap)
+    from_records = paired_difference(a, b, keys=ratio_keys, bootstrap=bootstrap)
+    assert dict(from_totals.metrics) == dict(from_records.metrics) and from_totals.episodes == from_records.episodes
+    assert {n: dict(m) for n, m in from_totals.per_scenario.items()} == \
+        {n: dict(m) for n, m in from_records.per_scenario.items()}
+    with pytest.raises(ValueError, match="different episodes"):
+        totals_difference(totals_a, EpisodeTotals.of(report_of(a.records[:5], episodes[:5], bootstrap=bootstrap)))
+    with pytest.raises(ValueError, match="records"):
+        EpisodeTotals.of(EvaluationReport.from_dict(a.to_dict(records=False)))
 
 
 def test_paired_difference_cancels_what_both_share():

@@ -155,6 +155,7 @@ class MetricSpec:
         ratio: for ratio metrics, ``ratio(summed_totals (..., k)) -> (...)``, vectorised: the value of
             the episodes whose totals were summed (``function`` equals it).
         subject: whose behaviour it measures: "cbv", "bv" or "av".
+        count: for ratio metrics, the index of the total that counts the samples behind the value.
     """
 
     function: Callable[[Sequence[EpisodeRecord], MetricOptions], Statistic]
@@ -164,6 +165,7 @@ class MetricSpec:
     totals: Callable[[EpisodeRecord, MetricOptions], np.ndarray] | None = field(default=None, repr=False)
     ratio: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)
     subject: Literal["cbv", "bv", "av"] = "cbv"
+    count: int | None = None
 
     @property
     def additive(self) -> bool:
@@ -247,7 +249,7 @@ def _ratio_metric(totals, ratio, count: int, unit: str, description: str, better
         return Statistic(float(ratio(summed)), int(round(summed[count])))
 
     return MetricSpec(function=function, unit=unit, description=description, better=better, totals=totals,
-                      ratio=ratio, subject=subject)
+                      ratio=ratio, subject=subject, count=count)
 
 
 def _pooled(records: Sequence[EpisodeRecord], name: str) -> np.ndarray:
