@@ -29,6 +29,7 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -49,8 +50,10 @@ from rift_agents.finetune import (
 )
 from rift_agents.methods import ABLATIONS, ADVERSARIAL, BASELINES, VARIANTS
 from rift_agents.plots import distribution_figure
+from rift_agents.rollout import CollectConfig
+from rift_agents.scenarios import parse_scenarios
 from rift_agents.trainer import TrainConfig
-from rift_env.io import atomic_path, atomic_write_text
+from rift_env.io import atomic_path, atomic_write_json, atomic_write_text
 
 LABELS = {"pluto": "Pluto (pre-trained)", "ppo": "PPO-Pluto", "reinforce": "REINFORCE-Pluto", "grpo": "GRPO-Pluto",
           "sft": "SFT-Pluto", "rs": "RS-Pluto", "rtr": "RTR-Pluto", "rift": "RIFT-Pluto", "sb3-ppo": "PPO (SB3, pure RL)",
@@ -80,6 +83,18 @@ class Args:
     """held-out scenarios with the pre-trained planner driving the AV (Table 2)"""
     sb3_timesteps: int = 20_000
     """Stable-Baselines3 PPO training steps per seed (0: no SB3 row)"""
+    scenarios: str = "intersection"
+    """scenarios of training and evaluation: a name, a comma-separated list, or "mixed" (all five); the
+    evaluation seeds cycle through them"""
+    traffic_backend: Literal["python", "compiled"] = "python"
+    """how the envs step the rule-based traffic (compiled: the same episodes to rounding, faster)"""
+    concurrent_scenarios: int | None = None
+    """scenarios run at once in collection and evaluation (None: one per worker, as the recorded runs)"""
+    record_dir: str | None = None
+    """where each finished run's results.json (with its episode totals) is copied, as
+    ``<record_dir>/<method>/seed<k>.json`` (and the pre-trained planner's evaluation as
+    ``<record_dir>/pluto/eval_<style>.json``): small files to commit, so that a later session rebuilds the
+    report without rerunning"""
     workers: int = 2
     """env worker processes"""
     threads: int = 2
@@ -145,19 +160,38 @@ def run_sb3(args: Args, seed: int, out: Path) -> None:
     _save_eval(out / "eval_planner_av.json", evaluate_callable(act, args.av_episodes, {**flat, **_planner_av_overrides(args)}))
 
 
+def _protocol(args: Args) -> dict:
+    """The evaluation settings every run of the comparison shares."""
+    return {"scenarios": parse_scenarios(args.scenarios), "env_overrides": {"traffic_backend": args.traffic_backend},
+            "concurrent_scenarios": args.concurrent_scenarios}
+
+
+def _record(args: Args, source: Path, name: str) -> None:
+    """Copy a finished run's small JSON file into ``args.record_dir`` (atomically), to be committed."""
+    if args.record_dir is not None:
+        target = Path(args.record_dir) / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(target, source.read_text())
+
+
 def run_all(args: Args) -> None:
     root = Path(args.output_dir)
     styles = {"normal", "aggressive"} if any("aggressive" in m for m in methods_of(args)) else {"normal"}
     pluto = PlutoPolicy.from_pretrained(args.pretrained)
+    protocol = _protocol(args)
     before: dict[str, Evaluation] = {}
     for style in sorted(styles):
         path = root / "pluto" / f"eval_{style}.json"
         ev = _load_eval(path)
         if ev is None:
-            ev = evaluate(pluto, args.eval_episodes, style, args.workers)
+            ev = evaluate(pluto, args.eval_episodes, style, args.workers, **protocol)
             _save_eval(path, ev, with_data=True)
+        recorded = None if args.record_dir is None else Path(args.record_dir) / "pluto" / f"eval_{style}.json"
+        if recorded is not None and not recorded.exists():
+            recorded.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(recorded, ev.to_dict(), indent=2, default=float)  # as in a run's results.json
         before[style] = ev
-    if not (root / "pluto" / "eval_planner_av.json").exists():
+    if args.av_episodes > 0 and not (root / "pluto" / "eval_planner_av.json").exists():
         _save_eval(root / "pluto" / "eval_planner_av.json",
                    evaluate(pluto, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides(args)))
     for seed in args.seeds:
@@ -168,6 +202,9 @@ def run_all(args: Args) -> None:
                 cfg = FinetuneConfig(method=method, rounds=args.rounds, steps_per_round=args.steps_per_round,
                                      eval_episodes=args.eval_episodes, seed=seed, workers=args.workers,
                                      train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
+                                     collect=CollectConfig(scenarios=protocol["scenarios"],
+                                                           concurrent_scenarios=args.concurrent_scenarios),
+                                     traffic_backend=args.traffic_backend,
                                      output_dir=str(out), logdir=str(out / "tensorboard"), pretrained=args.pretrained,
                                      resume=True, progress=False)
                 style = cfg.method_config().reward_style
@@ -176,7 +213,9 @@ def run_all(args: Args) -> None:
                       f"{results['after']['mean_executed_return']:.3f}, paired "
                       f"{results['after'].get('paired_return', {}).get('after', float('nan')):.3f} "
                       f"({(time.time() - start) / 60:.1f} min)", flush=True)
-            if method in BASELINES + ADVERSARIAL and not (out / "eval_planner_av.json").exists():
+            if (out / "results.json").exists():
+                _record(args, out / "results.json", f"{method}/seed{seed}.json")
+            if args.av_episodes > 0 and method in BASELINES + ADVERSARIAL and not (out / "eval_planner_av.json").exists():
                 policy = PlutoPolicy.load(out / f"{method}.pt")
                 _save_eval(out / "eval_planner_av.json",
                            evaluate(policy, args.av_episodes, horizon=0, env_overrides=_planner_av_overrides(args)))

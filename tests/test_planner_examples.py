@@ -73,8 +73,14 @@ def test_compare_methods_quick_writes_the_report(tmp_path):
     compare = load_example("compare_methods")
     report = tmp_path / "docs" / "results.md"
     compare.main(compare.Args(quick=True, output_dir=str(tmp_path / "runs"), results=str(report), workers=1,
-                              threads=1))
+                              threads=1, record_dir=str(tmp_path / "record")))
     text = report.read_text()
+    # the small files to commit: each run's results.json and the pre-trained planner's evaluation
+    recorded = json.loads((tmp_path / "record" / "rift" / "seed0.json").read_text())
+    assert recorded == json.loads((tmp_path / "runs" / "rift" / "seed0" / "results.json").read_text())
+    assert "episode_totals" in recorded["after"] and "comparison" in recorded
+    pluto = json.loads((tmp_path / "record" / "pluto" / "eval_normal.json").read_text())
+    assert pluto["episode_totals"]["episodes"] == recorded["after"]["episode_totals"]["episodes"]
     for label in ("Pluto (pre-trained)", "RIFT-Pluto", "PPO-Pluto", "PPO (SB3, pure RL)"):
         assert f"| {label} | 1 |" in text
     assert "## Table 2" in text and (tmp_path / "docs" / "images" / "compare_distributions.png").exists()
