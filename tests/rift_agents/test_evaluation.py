@@ -330,3 +330,44 @@ def test_episodes_with_settings_of_their_own_run_in_one_collection(planner_repor
                          concurrent_scenarios=None)
         assert episode_record_to_dict(both.records_of(episode.scenario)[0]) == episode_record_to_dict(alone.records[0])
     assert both.records_of("merge")[0].speed.size <= 150 * 2  # 15 s at 10 Hz, at most 2 CBVs
+
+
+def test_methods_compare_from_their_result_files(tmp_path):
+    from rift_agents.evaluation import paired_comparison
+    from rift_agents.method_comparison import (
+        load_record_dir,
+        method_difference,
+        pooled_totals,
+        seed_differences,
+    )
+
+    rng = np.random.default_rng(6)
+    episodes = [Episode("merge" if i % 2 else "town", i) for i in range(12)]
+    bootstrap = BootstrapConfig(resamples=200)
+    base = report_of([synthetic(rng, 30) for _ in episodes], episodes, bootstrap=bootstrap)
+    runs = [report_of([synthetic(rng, 30) for _ in episodes], episodes, bootstrap=bootstrap) for _ in range(2)]
+    (tmp_path / "pluto").mkdir()
+    (tmp_path / "pluto" / "eval_normal.json").write_text(json.dumps(
+        {"report": base.to_dict(records=False), "episode_totals": EpisodeTotals.of(base).to_dict()}))
+    (tmp_path / "rift").mkdir()
+    for seed, run in enumerate(runs):
+        results = {"after": {"report": run.to_dict(records=False), "episode_totals": EpisodeTotals.of(run).to_dict()},
+                   "comparison": paired_comparison(run, base)}
+        (tmp_path / "rift" / f"seed{seed}.json").write_text(json.dumps(results))
+    baselines, by_method = load_record_dir(tmp_path)
+    assert set(baselines) == {"normal"} and [r.seed for r in by_method["rift"]] == [0, 1]
+    # pooled over the two runs: CPK is all collisions over all kilometres of both, by hand
+    pooled = pooled_totals([r.totals for r in by_method["rift"]]).estimates(bootstrap)[0]
+    collisions = sum(r.cbv_collisions for run in runs for r in run.records)
+    km = sum(r.distance.sum() for run in runs for r in run.records) / 1000.0
+    assert pooled["CPK"].mean == pytest.approx(collisions / km)
+    # one run against the pre-trained planner: the difference of the records
+    one = method_difference([by_method["rift"][0].totals], [baselines["normal"].totals], keys=["CPK", "ORR"],
+                            bootstrap=bootstrap)
+    assert dict(one.metrics) == dict(paired_difference(runs[0], base, keys=["CPK", "ORR"], bootstrap=bootstrap).metrics)
+    # the distribution statistics from each run's own comparison
+    seeds = seed_differences(by_method["rift"], "S-SW")
+    assert seeds.mean == pytest.approx(np.mean([run.metrics["S-SW"].mean - base.metrics["S-SW"].mean for run in runs]))
+    assert len(seeds.significant) == 2 and seeds.summary().endswith("/2)")
+    with pytest.raises(ValueError, match="different episodes"):
+        pooled_totals([by_method["rift"][0].totals, EpisodeTotals.of(report_of(base.records[:4], episodes[:4]))])
