@@ -15,8 +15,9 @@ epochs. The frozen parts always run in eval mode, so the ratios start at exactly
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 import torch
@@ -201,56 +202,119 @@ def prepare_targets(data: Transitions, method: MethodConfig, value_head: ValueHe
     return targets
 
 
+@dataclass(frozen=True)
+class LossInputs:
+    """What an objective reads on one minibatch: the method, the trainable scores ``logits`` ``(B, G)``
+    and their log-softmax ``logp``, the value head's ``values`` ``(B,)`` (None without one), the
+    minibatch and its round targets."""
+
+    method: MethodConfig
+    logits: torch.Tensor
+    logp: torch.Tensor
+    values: torch.Tensor | None
+    batch: Transitions
+    targets: RoundTargets
+
+
+def _group_kl(x: LossInputs) -> torch.Tensor | None:
+    t = x.targets
+    return kl_to_reference(x.logp, t.logp_ref, x.batch.candidate_mask) if t.logp_ref is not None else None
+
+
+def _rift(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    m, b, kl = x.method, x.batch, _group_kl(x)
+    loss = rift_loss(x.logp, x.targets.logp_old, b.advantages, b.candidate_mask, clip_eps=m.clip_eps,
+                     dual_clip=m.dual_clip, weighting=m.weighting)
+    if m.kl_beta > 0:
+        loss = loss + m.kl_beta * kl
+    return loss, ({} if kl is None else {"kl_to_pretrained": kl})
+
+
+def _grpo(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    m, b, kl = x.method, x.batch, _group_kl(x)
+    loss = grpo_loss(x.logp, x.targets.logp_old, b.advantages, x.targets.logp_ref, b.candidate_mask,
+                     clip_eps=m.clip_eps, beta=m.kl_beta, weighting=m.weighting)
+    return loss, ({} if kl is None else {"kl_to_pretrained": kl})
+
+
+def _ppo_terms(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    m, b, t = x.method, x.batch, x.targets
+    loss = ppo_loss(x.logp, b.behaviour_logp, b.executed, t.action_advantages, x.values, t.value_targets,
+                    clip_eps=m.clip_eps, value_coef=m.value_coef, entropy_coef=m.entropy_coef,
+                    normalize_advantages=m.normalizes_advantages)
+    return loss, {"value_loss": torch.nn.functional.mse_loss(x.values, t.value_targets)}
+
+
+def _rtr(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    ppo, stats = _ppo_terms(x)
+    return rtr_loss(ppo, sft_loss(x.logits, x.targets.labels), x.method.rtr_ppo_weight), stats
+
+
+def _reinforce(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    b = x.batch  # importance-weighted by the behaviour log-probability of the executed candidate
+    return reinforce_loss(x.logp, b.executed, x.targets.action_returns, b.behaviour_logp), {}
+
+
+def _sft(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    return sft_loss(x.logits, x.targets.labels), {}
+
+
+@dataclass(frozen=True)
+class Objective:
+    """One entry of :data:`LOSSES`: the loss of a minibatch with its extra statistics, and whether it
+    weighs every valid candidate (group-relative) or the executed one."""
+
+    loss: Callable[[LossInputs], tuple[torch.Tensor, dict[str, torch.Tensor]]]
+    group: bool
+
+
+LOSSES: Mapping[str, Objective] = MappingProxyType({
+    "rift": Objective(_rift, group=True),
+    "grpo": Objective(_grpo, group=True),
+    "ppo": Objective(_ppo_terms, group=False),
+    "rtr": Objective(_rtr, group=False),
+    "reinforce": Objective(_reinforce, group=False),
+    "rs": Objective(_reinforce, group=False),
+    "sft": Objective(_sft, group=False),
+})
+"""The objectives of :data:`rift_agents.methods.OBJECTIVES` by name (:attr:`MethodConfig.objective`)."""
+
+
+def _ratios(x: LossInputs, group: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """The log-ratios new / old of what the objective weighs and the advantages they multiply: every
+    valid candidate against the old policy (group objectives), or the executed one against its
+    behaviour log-probability."""
+    b, t = x.batch, x.targets
+    if group:
+        mask = b.candidate_mask
+        return torch.where(mask, x.logp - t.logp_old, torch.zeros_like(x.logp))[mask], b.advantages[mask]
+    log_ratio = x.logp.gather(1, b.executed[:, None]).squeeze(1) - b.behaviour_logp
+    if t.action_advantages is not None:  # PPO, RTR: normalised as in ppo_loss
+        advantages = t.action_advantages
+        if advantages.numel() > 1 and x.method.normalizes_advantages:
+            advantages = (advantages - advantages.mean()) / (advantages.std(unbiased=False) + 1e-8)
+    elif t.action_returns is not None:  # REINFORCE, RS: the baselined return
+        advantages = t.action_returns - t.action_returns.mean()
+    else:
+        advantages = torch.zeros_like(log_ratio)
+    return log_ratio, advantages
+
+
 def objective(method: MethodConfig, logits: torch.Tensor, values: torch.Tensor | None, batch: Transitions,
               targets: RoundTargets) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """The method's loss on a minibatch and the statistics to log (ratios over the candidates that
-    the objective weighs: all valid ones for RIFT/GRPO, the executed one otherwise, against its
-    behaviour log-probability): ratio mean and maximum, ``clip_fraction`` and ``dual_clip_fraction``
-    (:func:`~rift_agents.losses.clip_fractions`, with the method's dual clip ``c`` or, without one, the
-    default ``c = 3``: whether it would bind), approximate KL to the old policy."""
-    logp = torch.log_softmax(logits, dim=1)
-    mask = batch.candidate_mask
-    stats: dict[str, torch.Tensor] = {"entropy": entropy(logp)}
-    kind = method.objective
-    if kind in ("rift", "grpo"):
-        kl = kl_to_reference(logp, targets.logp_ref, mask) if targets.logp_ref is not None else None
-        if kind == "grpo":
-            loss = grpo_loss(logp, targets.logp_old, batch.advantages, targets.logp_ref, mask,
-                             clip_eps=method.clip_eps, beta=method.kl_beta, weighting=method.weighting)
-        else:
-            loss = rift_loss(logp, targets.logp_old, batch.advantages, mask, clip_eps=method.clip_eps,
-                             dual_clip=method.dual_clip, weighting=method.weighting)
-            if method.kl_beta > 0:
-                loss = loss + method.kl_beta * kl
-        if kl is not None:
-            stats["kl_to_pretrained"] = kl
-        log_ratio = torch.where(mask, logp - targets.logp_old, torch.zeros_like(logp))[mask]
-        ratio_advantages = batch.advantages[mask]
-    else:
-        action = batch.executed
-        logp_old_action = batch.behaviour_logp  # the log-probability the executed candidate was drawn with
-        log_ratio = logp.gather(1, action[:, None]).squeeze(1) - logp_old_action
-        if targets.action_advantages is not None:  # PPO, RTR: normalised as in ppo_loss
-            ratio_advantages = targets.action_advantages
-            if ratio_advantages.numel() > 1 and method.normalizes_advantages:
-                ratio_advantages = ((ratio_advantages - ratio_advantages.mean())
-                                    / (ratio_advantages.std(unbiased=False) + 1e-8))
-        elif targets.action_returns is not None:  # REINFORCE, RS: the baselined return
-            ratio_advantages = targets.action_returns - targets.action_returns.mean()
-        else:
-            ratio_advantages = torch.zeros_like(log_ratio)
-        if kind in ("ppo", "rtr"):
-            ppo = ppo_loss(logp, logp_old_action, action, targets.action_advantages, values, targets.value_targets,
-                           clip_eps=method.clip_eps, value_coef=method.value_coef, entropy_coef=method.entropy_coef,
-                           normalize_advantages=method.normalizes_advantages)
-            stats["value_loss"] = torch.nn.functional.mse_loss(values, targets.value_targets)
-            loss = ppo if kind == "ppo" else rtr_loss(ppo, sft_loss(logits, targets.labels), method.rtr_ppo_weight)
-        elif kind in ("reinforce", "rs"):
-            loss = reinforce_loss(logp, action, targets.action_returns, logp_old_action)  # importance-weighted
-        else:  # sft
-            loss = sft_loss(logits, targets.labels)
-        if targets.labels is not None:
-            stats["teacher_accuracy"] = (logits.argmax(dim=1) == targets.labels).float().mean()
+    """The method's loss on a minibatch (:data:`LOSSES`) and the statistics to log (ratios over the
+    candidates that the objective weighs: all valid ones for RIFT/GRPO, the executed one otherwise,
+    against its behaviour log-probability): ratio mean and maximum, ``clip_fraction`` and
+    ``dual_clip_fraction`` (:func:`~rift_agents.losses.clip_fractions`, with the method's dual clip ``c``
+    or, without one, the default ``c = 3``: whether it would bind), approximate KL to the old policy."""
+    spec = LOSSES[method.objective]
+    x = LossInputs(method, logits, torch.log_softmax(logits, dim=1), values, batch, targets)
+    stats: dict[str, torch.Tensor] = {"entropy": entropy(x.logp)}
+    loss, extra = spec.loss(x)
+    stats.update(extra)
+    if not spec.group and targets.labels is not None:
+        stats["teacher_accuracy"] = (logits.argmax(dim=1) == targets.labels).float().mean()
+    log_ratio, ratio_advantages = _ratios(x, spec.group)
     ratio = log_ratio.exp()
     stats["ratio_mean"] = ratio.mean()
     stats["ratio_max"] = ratio.max()

@@ -101,6 +101,14 @@ def test_a_collection_is_the_same_for_any_number_of_workers():
         CollectConfig(concurrent_scenarios=0)
 
 
+def test_every_objective_has_its_loss():
+    from rift_agents.methods import OBJECTIVES
+    from rift_agents.trainer import LOSSES
+
+    assert set(LOSSES) == set(OBJECTIVES)
+    assert {name for name, spec in LOSSES.items() if spec.group} == {"rift", "grpo"}
+
+
 @pytest.mark.parametrize("name", sorted(METHODS))
 def test_every_method_updates_its_parameters_only(collected, name):
     policy0, data, _ = collected
