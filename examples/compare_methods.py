@@ -166,12 +166,30 @@ def _protocol(args: Args) -> dict:
             "concurrent_scenarios": args.concurrent_scenarios}
 
 
+def code_version() -> dict:
+    """The git commit of this checkout and whether its tracked files differ from it (None outside git):
+    runs recorded in different sessions compare only when they ran the same code."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
+
+
 def _record(args: Args, source: Path, name: str) -> None:
-    """Copy a finished run's small JSON file into ``args.record_dir`` (atomically), to be committed."""
+    """Copy a finished run's results file into ``args.record_dir`` (atomically) with the code version
+    that ran it (``recorded_with``), to be committed."""
     if args.record_dir is not None:
         target = Path(args.record_dir) / name
         target.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(target, source.read_text())
+        results = json.loads(source.read_text())
+        results["recorded_with"] = code_version()
+        atomic_write_json(target, results, indent=2)
 
 
 def run_all(args: Args) -> None:
@@ -189,7 +207,8 @@ def run_all(args: Args) -> None:
         recorded = None if args.record_dir is None else Path(args.record_dir) / "pluto" / f"eval_{style}.json"
         if recorded is not None and not recorded.exists():
             recorded.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(recorded, ev.to_dict(), indent=2, default=float)  # as in a run's results.json
+            atomic_write_json(recorded, {**ev.to_dict(), "recorded_with": code_version()}, indent=2,
+                              default=float)  # as in a run's results.json
         before[style] = ev
     if args.av_episodes > 0 and not (root / "pluto" / "eval_planner_av.json").exists():
         _save_eval(root / "pluto" / "eval_planner_av.json",

@@ -77,6 +77,7 @@ def test_compare_methods_quick_writes_the_report(tmp_path):
     text = report.read_text()
     # the small files to commit: each run's results.json and the pre-trained planner's evaluation
     recorded = json.loads((tmp_path / "record" / "rift" / "seed0.json").read_text())
+    assert set(recorded.pop("recorded_with")) == {"commit", "dirty"}
     assert recorded == json.loads((tmp_path / "runs" / "rift" / "seed0" / "results.json").read_text())
     assert "episode_totals" in recorded["after"] and "comparison" in recorded
     pluto = json.loads((tmp_path / "record" / "pluto" / "eval_normal.json").read_text())
