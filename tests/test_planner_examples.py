@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 from example_loader import load_example
 
 
@@ -86,3 +87,17 @@ def test_compare_methods_quick_writes_the_report(tmp_path):
         assert f"| {label} | 1 |" in text
     assert "## Table 2" in text and (tmp_path / "docs" / "images" / "compare_distributions.png").exists()
     assert (tmp_path / "runs" / "rift" / "seed0" / "rift.pt").exists()
+
+
+def test_algorithm1_fine_tunes_the_scoring_head_only():
+    from rift_agents import PlutoPolicy
+
+    example = load_example("algorithm1")
+    policy, metrics = example.main(example.Args(rounds=1, steps=16, epochs=1, eval_episodes=0, workers=1,
+                                                concurrent_scenarios=1))
+    pretrained = PlutoPolicy.from_pretrained()
+    assert all(torch.equal(a, b) for a, b in zip(policy.generator.state_dict().values(),
+                                                 pretrained.generator.state_dict().values(), strict=True))
+    assert any(not torch.equal(a, b) for a, b in zip(policy.scorer.state_dict().values(),
+                                                     pretrained.scorer.state_dict().values(), strict=True))
+    assert metrics == {}  # no evaluation asked for
