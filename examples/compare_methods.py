@@ -103,6 +103,9 @@ class Args:
     """one folder per run"""
     results: str = "docs/results.md"
     """the report"""
+    methods: tuple[str, ...] | None = None
+    """the methods to run, in this order (None: every method and ablation); the report takes whatever
+    runs have finished"""
     report_only: bool = False
     """only rewrite the report from finished runs"""
     quick: bool = False
@@ -112,7 +115,13 @@ class Args:
 def methods_of(args: Args) -> list[str]:
     if args.quick:
         return ["rift", "ppo"]
-    return list(dict.fromkeys(BASELINES + ABLATIONS + VARIANTS + ADVERSARIAL))
+    every = list(dict.fromkeys(BASELINES + ABLATIONS + VARIANTS + ADVERSARIAL))
+    if args.methods is None:
+        return every
+    unknown = [m for m in args.methods if m not in every]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown}; known: {every}")
+    return list(dict.fromkeys(args.methods))
 
 
 def _planner_av_overrides(args: Args) -> dict:
