@@ -45,7 +45,7 @@ def run(policy: PlutoPolicy, scenarios: list[str], episodes: int, concurrency: i
     return time.perf_counter() - start, report
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--scenarios", nargs="+", default=sorted(SCENARIOS))
@@ -56,7 +56,7 @@ def main() -> None:
     parser.add_argument("--traffic-backend", choices=("python", "compiled"), default="compiled")
     parser.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples of each report")
     parser.add_argument("--pretrained", default=DEFAULT_PRETRAINED)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     policy = PlutoPolicy.from_pretrained(args.pretrained)
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, "
