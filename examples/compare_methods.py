@@ -192,11 +192,14 @@ def code_version() -> dict:
 
 def _record(args: Args, source: Path, name: str) -> None:
     """Copy a finished run's results file into ``args.record_dir`` (atomically) with the code version
-    that ran it (``recorded_with``), to be committed."""
+    that ran it (``recorded_with``), to be committed; the report and episode totals of the evaluation
+    before are left out (they are the pre-trained planner's, recorded once in ``pluto/``)."""
     if args.record_dir is not None:
         target = Path(args.record_dir) / name
         target.parent.mkdir(parents=True, exist_ok=True)
         results = json.loads(source.read_text())
+        for bulky in ("report", "episode_totals"):  # the pre-trained planner's: in pluto/eval_<style>.json
+            results.get("before", {}).pop(bulky, None)
         results["recorded_with"] = code_version()
         atomic_write_json(target, results, indent=2)
 

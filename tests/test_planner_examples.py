@@ -79,7 +79,9 @@ def test_compare_methods_quick_writes_the_report(tmp_path):
     # the small files to commit: each run's results.json and the pre-trained planner's evaluation
     recorded = json.loads((tmp_path / "record" / "rift" / "seed0.json").read_text())
     assert set(recorded.pop("recorded_with")) == {"commit", "dirty"}
-    assert recorded == json.loads((tmp_path / "runs" / "rift" / "seed0" / "results.json").read_text())
+    full = json.loads((tmp_path / "runs" / "rift" / "seed0" / "results.json").read_text())
+    assert "report" in full["before"] and "report" not in recorded["before"]
+    assert {k: v for k, v in recorded.items() if k != "before"} == {k: v for k, v in full.items() if k != "before"}
     assert "episode_totals" in recorded["after"] and "comparison" in recorded
     pluto = json.loads((tmp_path / "record" / "pluto" / "eval_normal.json").read_text())
     assert pluto["episode_totals"]["episodes"] == recorded["after"]["episode_totals"]["episodes"]
