@@ -87,6 +87,9 @@ class Args:
     "compiled" (the array core: the same episodes to rounding, faster; docs/performance.md)"""
     threads: int = 2
     """torch CPU threads"""
+    concurrent_scenarios: int = 16
+    """scenarios run at once in collection and evaluation, their CBVs planned in one call (the results
+    depend on it, not on the workers)"""
     quick: bool = False
     """a small run: 1 round of 256 CBV steps, 2 epochs, 2 evaluation episodes"""
     resume: bool = False
@@ -105,8 +108,9 @@ def config_of(args: Args) -> FinetuneConfig:
     except ValueError as err:
         raise SystemExit(str(err)) from None
     if args.quick:
-        args = replace(args, rounds=1, steps_per_round=256, epochs=2, eval_episodes=2)
-    return FinetuneConfig(method=args.method, style=args.style, rounds=args.rounds, collect=CollectConfig(scenarios=scenarios),
+        args = replace(args, rounds=1, steps_per_round=256, epochs=2, eval_episodes=2, concurrent_scenarios=4)
+    collect = CollectConfig(scenarios=scenarios, concurrent_scenarios=args.concurrent_scenarios)
+    return FinetuneConfig(method=args.method, style=args.style, rounds=args.rounds, collect=collect,
                           steps_per_round=args.steps_per_round, eval_episodes=args.eval_episodes, seed=args.seed,
                           workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                           traffic_backend=args.traffic_backend, train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),

@@ -272,6 +272,7 @@ def test_a_tiny_adversarial_finetuning_run(tmp_path, name, small_feasibility_dat
     torch.manual_seed(0)
     PlutoPolicy(SMALL).save(tmp_path / "start.pt")
     cfg = FinetuneConfig(method=name, rounds=1, steps_per_round=32, eval_episodes=0, train=TINY_TRAIN,
+                         collect=CollectConfig(concurrent_scenarios=2),
                          checkpoint=str(tmp_path / "start.pt"), logdir=None, progress=False,
                          output_dir=str(tmp_path / "run"))
     results = finetune(cfg)
@@ -290,6 +291,7 @@ def test_a_resumed_frea_run_reuses_its_feasibility_value(tmp_path, small_feasibi
     torch.manual_seed(0)
     PlutoPolicy(SMALL).save(tmp_path / "start.pt")
     base = FinetuneConfig(method="frea", rounds=2, steps_per_round=24, eval_episodes=0, train=TINY_TRAIN,
+                          collect=CollectConfig(concurrent_scenarios=2),
                           checkpoint=str(tmp_path / "start.pt"), logdir=None, progress=False)
     full = finetune(dataclasses.replace(base, output_dir=str(tmp_path / "full")))
     finetune(dataclasses.replace(base, rounds=1, output_dir=str(tmp_path / "cut")))

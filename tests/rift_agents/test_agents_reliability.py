@@ -32,7 +32,7 @@ from rift_agents.finetune import (
     save_evaluation,
 )
 from rift_agents.planner.model import bundled_checkpoint
-from rift_agents.rollout import Transitions, load_transitions, save_transitions
+from rift_agents.rollout import CollectConfig, Transitions, load_transitions, save_transitions
 from rift_agents.run_state import load_run_state
 from rift_agents.trainer import TrainConfig
 from rift_env.io import atomic_path, atomic_write_bytes, atomic_write_json, atomic_write_text
@@ -314,6 +314,7 @@ def runs(tmp_path_factory):
     torch.manual_seed(0)
     PlutoPolicy(SMALL).save(root / "start.pt")
     base = FinetuneConfig(method="rift", rounds=2, steps_per_round=24, eval_episodes=1,
+                          collect=CollectConfig(concurrent_scenarios=2),  # a few steps: few scenarios at once
                           train=TrainConfig(epochs=2, batch_size=8, warmup_epochs=1, lr=1e-3),
                           checkpoint=str(root / "start.pt"), logdir=None, progress=False)
     full = finetune(dataclasses.replace(base, output_dir=str(root / "full")))

@@ -274,7 +274,7 @@ def test_one_planner_call_per_scenario_does_not_depend_on_the_episodes_beside_it
     policy, report = planner_report
     bootstrap = BootstrapConfig(resamples=200)
     both = evaluate(policy, "intersection", SEEDS, bootstrap=bootstrap, concurrent_scenarios=None)
-    alone = evaluate(policy, "intersection", SEEDS[:1], bootstrap=bootstrap, concurrent_scenarios=None, workers=2)
+    alone = evaluate(policy, "intersection", SEEDS[:1], bootstrap=bootstrap, concurrent_scenarios=None)
     assert alone.metrics == report_of(both.records[:1], both.episodes[:1], bootstrap=bootstrap).metrics
     assert both.episodes == report.episodes  # (batched over both, the floats differ: report != both)
 

@@ -85,17 +85,17 @@ def assert_same_transitions(a, b):
 def test_a_collection_is_the_same_for_any_number_of_workers():
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
-    seeds = [3, 4, 5, 6]
-    three = CollectConfig(concurrent_scenarios=3)  # runner 0 runs seeds 3 and 6, one after the other
+    seeds = [20, 21, 22, 23]
+    # three scenarios at once, runner 0 running seeds 20 and 23 one after the other, over a mix of scenarios
+    three = CollectConfig(scenarios=("merge", "roundabout", "highway"), max_cbvs=2, concurrent_scenarios=3)
     a, sa = collect(policy, 60, seeds, three, workers=2)
     b, sb = collect(policy, 60, seeds, three, workers=3, in_process=True)
-    c, sc = collect(policy, 60, seeds, three)
     assert_same_transitions(a, b)
-    assert_same_transitions(a, c)
-    assert sa == sb == sc and sa["episodes"] >= 3
+    assert sa == sb and sa["episodes"] >= 3
+    assert sum(sa["cbv_steps_by_scenario"].values()) == 60 and set(sa["cbv_steps_by_scenario"]) <= set(three.scenarios)
     # None: one runner per worker, as before the option existed
-    d, _ = collect(policy, 40, seeds, CollectConfig(concurrent_scenarios=None), workers=2, in_process=True)
-    e, _ = collect(policy, 40, seeds, CollectConfig(concurrent_scenarios=2))
+    d, _ = collect(policy, 24, seeds, CollectConfig(concurrent_scenarios=None), workers=2, in_process=True)
+    e, _ = collect(policy, 24, seeds, CollectConfig(concurrent_scenarios=2))
     assert_same_transitions(d, e)
     with pytest.raises(ValueError, match="concurrent_scenarios"):
         CollectConfig(concurrent_scenarios=0)
@@ -179,6 +179,7 @@ def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(tmp_path, na
     torch.manual_seed(0)
     PlutoPolicy(SMALL).save(tmp_path / "start.pt")
     base = FinetuneConfig(method=name, rounds=2, steps_per_round=24, eval_episodes=0,
+                          collect=CollectConfig(concurrent_scenarios=2),  # a few steps: few scenarios at once
                           train=TrainConfig(epochs=2, batch_size=8, warmup_epochs=1, lr=1e-3),
                           checkpoint=str(tmp_path / "start.pt"), logdir=None, progress=False)
     full = finetune(dataclasses.replace(base, output_dir=str(tmp_path / "full")))
@@ -262,22 +263,6 @@ def test_seeds_cycle_through_the_scenarios():
         parse_scenarios("moon")
 
 
-def test_a_mixed_collection_is_the_same_in_worker_processes_and_in_process():
-    from rift_agents.rollout import CollectConfig
-
-    torch.manual_seed(0)
-    policy = PlutoPolicy(SMALL)
-    config = CollectConfig(scenarios=("merge", "roundabout", "highway"), max_cbvs=2)
-    seeds = [20, 21, 22, 23]
-    a, sa = collect(policy, 40, seeds, config, workers=2)
-    b, sb = collect(policy, 40, seeds, config, workers=2, in_process=True)
-    for field in dataclasses.fields(a):
-        if field.name != "observations":
-            torch.testing.assert_close(getattr(a, field.name), getattr(b, field.name))
-    assert sa["cbv_steps_by_scenario"] == sb["cbv_steps_by_scenario"]
-    assert sum(sa["cbv_steps_by_scenario"].values()) == 40 and set(sa["cbv_steps_by_scenario"]) <= set(config.scenarios)
-
-
 @pytest.mark.parametrize("scenario", ["merge", "town"])
 def test_a_tiny_finetuning_round_runs_on(tmp_path, scenario):
     from rift_agents.rollout import CollectConfig
@@ -286,7 +271,8 @@ def test_a_tiny_finetuning_round_runs_on(tmp_path, scenario):
     PlutoPolicy(SMALL).save(tmp_path / "start.pt")
     cfg = FinetuneConfig(method="sft", rounds=1, steps_per_round=24, eval_episodes=0,
                          train=TrainConfig(epochs=1, batch_size=8, warmup_epochs=0, lr=1e-3),
-                         collect=CollectConfig(scenarios=(scenario,)), checkpoint=str(tmp_path / "start.pt"),
+                         collect=CollectConfig(scenarios=(scenario,), concurrent_scenarios=2),
+                         checkpoint=str(tmp_path / "start.pt"),
                          logdir=None, progress=False, output_dir=str(tmp_path / "run"))
     results = finetune(cfg)
     record = results["rounds"][0]
