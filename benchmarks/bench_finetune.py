@@ -92,7 +92,6 @@ def main() -> None:
     print(f"  2 worker processes, {args.concurrency} scenarios at once: {rate_c2:7.1f} CBV steps/s   "
           f"ratio to 1 scenario per worker {rate_c2 / rate_2:.2f}x")
     print(f"  (starting the 2 worker processes, once per run: {started:.1f} s)")
-    rate_2 = max(rate_2, rate_c2)
 
     cached = update_seconds(policy, data, True, args.epochs)
     uncached = update_seconds(policy, data, False, args.epochs)
@@ -100,8 +99,9 @@ def main() -> None:
     print(f"update, {args.epochs} epochs of batch 256 on {args.steps} steps:")
     print(f"  with the frozen-feature cache:    {cached:7.2f} s")
     print(f"  without (generator every batch):  {uncached:7.2f} s   ratio without/with {uncached / cached:.1f}x")
-    collect_round = args.round_steps / rate_2
-    print(f"estimated round of {args.round_steps} CBV steps with 2 workers and the cache: "
+    collect_round = args.round_steps / rate_c2  # the default: several scenarios at once
+    print(f"estimated round of {args.round_steps} CBV steps with 2 workers, {args.concurrency} scenarios at once "
+          "and the cache: "
           f"{collect_round:.0f} s collection + {cached * scale:.0f} s updates = {collect_round + cached * scale:.0f} s "
           f"(without the cache: {collect_round + uncached * scale:.0f} s)")
 

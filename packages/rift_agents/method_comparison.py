@@ -35,7 +35,6 @@ from rift_agents.evaluation import (
     PairedDifference,
     totals_difference,
 )
-from rift_env.metrics import METRICS
 
 
 @dataclass(frozen=True)
@@ -164,8 +163,3 @@ def seed_differences(runs: Sequence[RunRecord], key: str) -> SeedDifferences:
         means.append(estimate.mean)
         significant.append(estimate.excludes_zero)
     return SeedDifferences(tuple(means), tuple(significant))
-
-
-def is_ratio_metric(key: str) -> bool:
-    """Whether ``key`` is carried by the episode totals (every metric but the distribution statistics)."""
-    return key in METRICS and METRICS[key].additive
