@@ -15,6 +15,7 @@ Prints each iteration's sampled steps, steps per second and mean episode return.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -71,6 +72,13 @@ def make_config(args: Args):
     )
 
 
+def _count(value) -> int:
+    """A count from RLlib's metrics: absent or NaN (no episode ended in the window) is 0."""
+    if value is None or not math.isfinite(float(value)):
+        return 0
+    return int(value)
+
+
 def main(args: Args) -> dict:
     import ray
     import torch
@@ -85,11 +93,11 @@ def main(args: Args) -> dict:
             result = algo.train()
             seconds = time.time() - start
             runners = result["env_runners"]
-            steps = int(runners.get("num_env_steps_sampled", 0))
+            steps = _count(runners.get("num_env_steps_sampled"))
             row = {"iteration": i + 1, "env_steps": steps, "seconds": seconds,
                    "env_steps_per_s": steps / seconds if seconds > 0 else float("nan"),
                    "episode_return_mean": float(runners.get("episode_return_mean", float("nan"))),
-                   "episodes": int(runners.get("num_episodes", 0))}
+                   "episodes": _count(runners.get("num_episodes"))}
             history.append(row)
             print(f"iteration {row['iteration']}: {row['env_steps']} env steps in {seconds:.1f} s "
                   f"({row['env_steps_per_s']:.1f} steps/s), {row['episodes']} episodes done, "

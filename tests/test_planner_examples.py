@@ -70,7 +70,9 @@ def test_finetune_rift_quick(tmp_path, capsys):
     assert any(p.name.startswith("events.out.tfevents") for p in (tmp_path / "tb").iterdir())
 
 
+@pytest.mark.slow
 def test_compare_methods_quick_writes_the_report(tmp_path):
+    # slow: the report itself is tested from record folders (tests/rift_agents/test_comparison_report.py)
     compare = load_example("compare_methods")
     report = tmp_path / "docs" / "results.md"
     compare.main(compare.Args(quick=True, output_dir=str(tmp_path / "runs"), results=str(report), workers=1,
@@ -85,9 +87,11 @@ def test_compare_methods_quick_writes_the_report(tmp_path):
     assert "episode_totals" in recorded["after"] and "comparison" in recorded
     pluto = json.loads((tmp_path / "record" / "pluto" / "eval_normal.json").read_text())
     assert pluto["episode_totals"]["episodes"] == recorded["after"]["episode_totals"]["episodes"]
+    sb3 = json.loads((tmp_path / "record" / "sb3-ppo" / "seed0.json").read_text())
+    assert sb3["after"]["episode_totals"]["episodes"] == pluto["episode_totals"]["episodes"]
     for label in ("Pluto (pre-trained)", "RIFT-Pluto", "PPO-Pluto", "PPO (SB3, pure RL)"):
         assert f"| {label} | 1 |" in text
-    assert "## Table 2" in text and (tmp_path / "docs" / "images" / "compare_distributions.png").exists()
+    assert "## Verdicts on the paper's claims" in text and "**pending**" in text
     assert (tmp_path / "runs" / "rift" / "seed0" / "rift.pt").exists()
 
 

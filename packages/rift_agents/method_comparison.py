@@ -6,8 +6,8 @@ Every finished run of ``examples/compare_methods.py --record-dir DIR`` leaves ``
 and the pre-trained planner's evaluation ``DIR/pluto/eval_<style>.json``. From those files alone:
 
 * :func:`load_record_dir` reads them (:class:`RunRecord`, :class:`Baseline`);
-* :func:`pooled_totals` sums the episode totals of a method's runs episode by episode, so each scenario
-  carries all training seeds of the method: the ratio metrics over the seeds and their paired
+* :func:`pooled_totals` averages the episode totals of a method's runs episode by episode, so each
+  scenario carries all training seeds of the method: the ratio metrics over the seeds and their paired
   differences (to the pre-trained planner or to another method) then have a bootstrap interval over
   scenarios, the resampling unit of the evaluation (:func:`method_difference`);
 * the distribution statistics (S-SW, S-WD, A-SW), which need the records, come from each run's own
@@ -98,8 +98,11 @@ def load_record_dir(path: str | Path) -> tuple[dict[str, Baseline], dict[str, li
 
 
 def pooled_totals(totals: Sequence[EpisodeTotals]) -> EpisodeTotals:
-    """The episode totals of several runs on the same episodes, summed episode by episode (in sorted
-    episode order): each episode then stands for that scenario under every run.
+    """The episode totals of several runs on the same episodes, averaged episode by episode (in sorted
+    episode order): each episode then stands for that scenario under the mean run. A ratio of totals
+    (CPK: collisions over kilometres) is the ratio of the runs' sums; a plain total (RP, the distance
+    driven) is the mean run's, so one run and three compare on the same scale. The sample counts of the
+    estimates are then per run (rounded).
 
     Raises:
         ValueError: no totals, or runs on different episodes or under different options.
@@ -113,14 +116,14 @@ def pooled_totals(totals: Sequence[EpisodeTotals]) -> EpisodeTotals:
         if t.options != totals[0].options:
             raise ValueError("the runs use different metric options")
     keys = [k for k in totals[0].totals if all(k in t.totals for t in totals)]
-    summed = {}
+    averaged = {}
     for key in keys:
         parts = []
         for t in totals:
             order = {e: i for i, e in enumerate(t.episodes)}
             parts.append(t.totals[key][[order[e] for e in episodes]])
-        summed[key] = np.sum(parts, axis=0)
-    return EpisodeTotals(episodes, MappingProxyType(summed), totals[0].options)
+        averaged[key] = np.mean(parts, axis=0)
+    return EpisodeTotals(episodes, MappingProxyType(averaged), totals[0].options)
 
 
 def method_estimates(runs: Sequence[RunRecord], bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP) -> dict[str, Estimate]:

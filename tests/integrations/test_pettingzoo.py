@@ -21,8 +21,13 @@ from rift_env.scenario import SCENARIOS
 POLICY = rift_env.ReferenceLineFollower()
 
 
-@pytest.mark.parametrize("max_cbvs", [2, 3])
-@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+# every scenario with 3 CBVs, and 2 on the intersection, by default; the full grid with -m slow
+SEED_TEST_GRID = [pytest.param(scenario, max_cbvs, marks=() if max_cbvs == 3 or scenario == "intersection"
+                               else pytest.mark.slow)
+                  for scenario in sorted(SCENARIOS) for max_cbvs in (2, 3)]
+
+
+@pytest.mark.parametrize("scenario, max_cbvs", SEED_TEST_GRID)
 def test_seed_tests_pass_on_every_scenario(scenario, max_cbvs):
     parallel_seed_test(lambda: rift_env.parallel_env(scenario, max_cbvs=max_cbvs))
     seed_test(lambda: rift_env.env(scenario, max_cbvs=max_cbvs))

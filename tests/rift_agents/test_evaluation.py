@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import scipy.stats
 import torch
+from synthetic_records import synthetic, write_record_dir
 
 import rift_env
 from rift_agents import PlannerConfig, PlutoPolicy
@@ -25,26 +26,13 @@ from rift_agents.evaluation import (
     report_of,
     totals_difference,
 )
-from rift_env.metrics import METRIC_KEYS, EpisodeRecord, MetricsRecorder, describe
+from rift_env.metrics import METRIC_KEYS, MetricsRecorder, describe
 from rift_env.metrics.recorder import episode_record_to_dict
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
 SEEDS = [1_000_000, 1_000_001]
-
-
-def synthetic(rng: np.random.Generator, n: int, ds: float | None = None) -> EpisodeRecord:
-    """A record of ``n`` CBV samples with random kinematics (no simulation)."""
-    empty_f, empty_i = np.zeros(0), np.zeros(0, dtype=np.int64)
-    return EpisodeRecord(
-        cbv_id=np.zeros(n, dtype=np.int64), step=np.arange(n, dtype=np.int64), speed=rng.random(n) * 10,
-        acceleration=rng.normal(size=n) * 2, lateral_acceleration=np.zeros(n), jerk=rng.normal(size=n),
-        speed_limit=np.full(n, 10.0), offroad=rng.random(n) < rng.random(), distance=rng.random(n),
-        cbv_collisions=int(rng.integers(0, 3)), pair_step=empty_i, pair_actor=empty_i, pair_cbv=np.zeros(0, bool),
-        pair_distance=empty_f, pair_ttc=empty_f, pair_act=empty_f, interaction_radius=60.0, bv_samples=10 * n,
-        bv_harsh=int(rng.integers(0, n + 1)), harsh_acceleration=3.0, av_speed=np.full(5, 5.0), av_route_length=100.0,
-        av_route_remaining=0.0, route_completion=100.0, av_collisions=0, blocked=bool(rng.random() < 0.3),
-        driving_score=float(rng.random() * 100) if ds is None else ds, end_reason="av_goal")
+PLANNER_EPISODES = {"episode_duration_s": 20.0}  # the planner's scenarios: half the time limit, enough to compare
 
 
 def test_intervals_agree_with_scipy_bootstrap():
@@ -191,9 +179,9 @@ def test_verdicts_follow_each_metrics_direction():
                                "HA": "no significant difference"}
 
 
-def manual_records(policy, scenario, seeds):
+def manual_records(policy, scenario, seeds, **overrides):
     """Independent loop: the env, a recorder, the policy on every CBV."""
-    env = rift_env.parallel_env(scenario=scenario, max_cbvs=2)
+    env = rift_env.parallel_env(scenario=scenario, max_cbvs=2, **overrides)
     recorder = MetricsRecorder()
     recorder.attach(env.sim)
     for seed in seeds:
@@ -267,14 +255,17 @@ def one_torch_thread():
 def planner_report(one_torch_thread):
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
-    return policy, evaluate(policy, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200))
+    return policy, evaluate(policy, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200),
+                            env_overrides=PLANNER_EPISODES)
 
 
 def test_one_planner_call_per_scenario_does_not_depend_on_the_episodes_beside_it(planner_report):
     policy, report = planner_report
     bootstrap = BootstrapConfig(resamples=200)
-    both = evaluate(policy, "intersection", SEEDS, bootstrap=bootstrap, concurrent_scenarios=None)
-    alone = evaluate(policy, "intersection", SEEDS[:1], bootstrap=bootstrap, concurrent_scenarios=None)
+    both = evaluate(policy, "intersection", SEEDS, bootstrap=bootstrap, concurrent_scenarios=None,
+                    env_overrides=PLANNER_EPISODES)
+    alone = evaluate(policy, "intersection", SEEDS[:1], bootstrap=bootstrap, concurrent_scenarios=None,
+                     env_overrides=PLANNER_EPISODES)
     assert alone.metrics == report_of(both.records[:1], both.episodes[:1], bootstrap=bootstrap).metrics
     assert both.episodes == report.episodes  # (batched over both, the floats differ: report != both)
 
@@ -282,13 +273,15 @@ def test_one_planner_call_per_scenario_does_not_depend_on_the_episodes_beside_it
 def test_a_planner_gives_the_same_report_for_any_workers_and_parameter_state(planner_report):
     policy, report = planner_report
     assert len(report.episodes) == 2 and report.cbv_steps > 0 and report.policy == "PlutoPolicy"
-    again = evaluate(policy, "intersection", SEEDS, workers=2, bootstrap=BootstrapConfig(resamples=200))
+    again = evaluate(policy, "intersection", SEEDS, workers=2, bootstrap=BootstrapConfig(resamples=200),
+                     env_overrides=PLANNER_EPISODES)
     assert again.metrics == report.metrics and again.per_scenario == report.per_scenario
     # training mode and requires_grad on part of it: the same numbers, and the state is given back
     policy.train()
     policy.requires_grad_(False)
     policy.scorer.requires_grad_(True)
-    frozen = evaluate(policy, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200))
+    frozen = evaluate(policy, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200),
+                      env_overrides=PLANNER_EPISODES)
     assert frozen.metrics == report.metrics
     assert policy.training and all(p.requires_grad for p in policy.scorer.parameters())
     assert not any(p.requires_grad for p in policy.generator.parameters())
@@ -299,13 +292,16 @@ def test_a_planner_gives_the_same_report_for_any_workers_and_parameter_state(pla
 def test_a_greedy_planner_agent_is_the_planner(planner_report):
     policy, report = planner_report
     agent = PlannerAgent(policy)
-    as_agent = evaluate(agent, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200))
+    as_agent = evaluate(agent, "intersection", SEEDS, bootstrap=BootstrapConfig(resamples=200),
+                        env_overrides=PLANNER_EPISODES)
     assert as_agent.metrics == report.metrics and as_agent.policy == "PlannerAgent"
     # the planner's own actions through the env, one observation at a time, give the same episode as one
     # planner call per step for the scenario's CBVs (up to the last bits of batched float32 arithmetic,
     # which the jerk's differences of accelerations amplify to about 1e-6)
-    alone = evaluate(policy, "intersection", SEEDS[:1], bootstrap=BootstrapConfig(resamples=0), concurrent_scenarios=None)
-    manual_records_, planned_records = manual_records(agent, "intersection", SEEDS[:1]), alone.records
+    alone = evaluate(policy, "intersection", SEEDS[:1], bootstrap=BootstrapConfig(resamples=0), concurrent_scenarios=None,
+                     env_overrides=PLANNER_EPISODES)
+    manual_records_ = manual_records(agent, "intersection", SEEDS[:1], **PLANNER_EPISODES)
+    planned_records = alone.records
     manual, planned = describe(manual_records_), describe(planned_records)
     assert manual.count == planned.count
     np.testing.assert_array_equal(manual_records_[0].speed, planned_records[0].speed)  # the CBVs drove alike
@@ -333,7 +329,6 @@ def test_episodes_with_settings_of_their_own_run_in_one_collection(planner_repor
 
 
 def test_methods_compare_from_their_result_files(tmp_path):
-    from rift_agents.evaluation import paired_comparison
     from rift_agents.method_comparison import (
         load_record_dir,
         method_difference,
@@ -346,21 +341,16 @@ def test_methods_compare_from_their_result_files(tmp_path):
     bootstrap = BootstrapConfig(resamples=200)
     base = report_of([synthetic(rng, 30) for _ in episodes], episodes, bootstrap=bootstrap)
     runs = [report_of([synthetic(rng, 30) for _ in episodes], episodes, bootstrap=bootstrap) for _ in range(2)]
-    (tmp_path / "pluto").mkdir()
-    (tmp_path / "pluto" / "eval_normal.json").write_text(json.dumps(
-        {"report": base.to_dict(records=False), "episode_totals": EpisodeTotals.of(base).to_dict()}))
-    (tmp_path / "rift").mkdir()
-    for seed, run in enumerate(runs):
-        results = {"after": {"report": run.to_dict(records=False), "episode_totals": EpisodeTotals.of(run).to_dict()},
-                   "comparison": paired_comparison(run, base)}
-        (tmp_path / "rift" / f"seed{seed}.json").write_text(json.dumps(results))
+    write_record_dir(tmp_path, base, {"rift": runs})
     baselines, by_method = load_record_dir(tmp_path)
     assert set(baselines) == {"normal"} and [r.seed for r in by_method["rift"]] == [0, 1]
-    # pooled over the two runs: CPK is all collisions over all kilometres of both, by hand
+    # pooled over the two runs: CPK is all collisions over all kilometres of both, by hand; RP (a total
+    # distance) is the mean run's, on the scale of one run
     pooled = pooled_totals([r.totals for r in by_method["rift"]]).estimates(bootstrap)[0]
     collisions = sum(r.cbv_collisions for run in runs for r in run.records)
     km = sum(r.distance.sum() for run in runs for r in run.records) / 1000.0
     assert pooled["CPK"].mean == pytest.approx(collisions / km)
+    assert pooled["RP"].mean == pytest.approx(km * 1000.0 / 2)
     # one run against the pre-trained planner: the difference of the records
     one = method_difference([by_method["rift"][0].totals], [baselines["normal"].totals], keys=["CPK", "ORR"],
                             bootstrap=bootstrap)

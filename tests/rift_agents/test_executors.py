@@ -135,11 +135,12 @@ def test_ray_evaluates_a_planner_as_the_local_pool_does(local_ray, one_torch_thr
     policy = PlutoPolicy(SMALL)
     seeds = [1_000_000, 1_000_001]
     bootstrap = BootstrapConfig(resamples=100)
+    short = {"episode_duration_s": 12.0}  # the equality is what is tested, not whole scenarios
     with RunnerPool(RunnerConfig()) as pool:  # the runners in this process
         local = evaluate(policy, "intersection", seeds, workers=2, horizon=5, bootstrap=bootstrap,
-                         keep_transitions=True, pool=pool)
+                         keep_transitions=True, pool=pool, env_overrides=short)
     remote = evaluate(policy, "intersection", seeds, backend=BackendConfig("ray", workers=2), horizon=5,
-                      bootstrap=bootstrap, keep_transitions=True)
+                      bootstrap=bootstrap, keep_transitions=True, env_overrides=short)
     assert remote.to_dict() == local.to_dict() and remote.cbv_steps > 0
     assert_same_transitions(local.transitions, remote.transitions)
 
@@ -147,7 +148,7 @@ def test_ray_evaluates_a_planner_as_the_local_pool_does(local_ray, one_torch_thr
 def test_ray_evaluates_a_callable_as_the_local_pool_does(local_ray):
     follower = rift_env.ReferenceLineFollower()
     seeds = [1_000_000, 1_000_001]
-    short = {"episode_duration_s": 15.0}  # the equality is what is tested, not whole scenarios
+    short = {"episode_duration_s": 12.0}  # the equality is what is tested, not whole scenarios
     local = evaluate(follower, "intersection", seeds, bootstrap=BootstrapConfig(resamples=100), env_overrides=short)
     remote = evaluate(follower, "intersection", seeds, backend=BackendConfig("ray", workers=2),
                       bootstrap=BootstrapConfig(resamples=100), env_overrides=short)

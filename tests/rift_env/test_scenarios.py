@@ -61,8 +61,14 @@ def test_scenario_builds_and_validates(name):
         make_config(scenario=name, episode_duration_s=-1.0)
 
 
-@pytest.mark.parametrize("name", NAMES)
-@pytest.mark.parametrize("action_type", ["trajectory", "candidates", "continuous"])
+ACTION_TYPES = ("trajectory", "candidates", "continuous")
+# every scenario once and every action type at least once by default; the full grid with -m slow
+CHECK_ENV_GRID = [pytest.param(name, action, marks=() if action == ACTION_TYPES[i % len(ACTION_TYPES)]
+                               else pytest.mark.slow)
+                  for i, name in enumerate(NAMES) for action in ACTION_TYPES]
+
+
+@pytest.mark.parametrize("name, action_type", CHECK_ENV_GRID)
 def test_gymnasium_check_env(name, action_type):
     env = gym.make(SCENARIOS[name].env_id, action_type=action_type, **SHORT)
     with warnings.catch_warnings():

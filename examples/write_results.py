@@ -1,0 +1,45 @@
+"""Write docs/results.md from the recorded runs of the method comparison (no run is repeated).
+
+Usage::
+
+    python examples/write_results.py                                   # docs/data/protocol -> docs/results.md
+    python examples/write_results.py --record-dir outputs/compare/record --output outputs/results.md
+
+The record folder holds the pre-trained planner's evaluation and one small result file per finished
+fine-tuning run (written by ``examples/compare_methods.py --record-dir``); the report
+(:mod:`rift_agents.comparison_report`) has the method tables with 95 % intervals, each method's
+difference to the pre-trained planner on the same scenarios, the clip fractions per round, and a verdict
+on each claim of the paper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import tyro
+
+from rift_agents.comparison_report import Records, judge, write_results
+from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig
+
+
+@dataclass(frozen=True)
+class Args:
+    record_dir: str = "docs/data/protocol"
+    """the recorded runs"""
+    output: str = "docs/results.md"
+    """the report"""
+    resamples: int = DEFAULT_BOOTSTRAP.resamples
+    """bootstrap resamples over scenarios"""
+
+
+def main(args: Args) -> str:
+    bootstrap = BootstrapConfig(resamples=args.resamples)
+    text = write_results(args.record_dir, args.output, bootstrap)
+    for result in judge(Records.load(args.record_dir), bootstrap=bootstrap):
+        print(f"{result.verdict:>15}: {result.claim.statement}")
+    print(f"wrote {args.output}")
+    return text
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
