@@ -7,6 +7,13 @@ import pytest
 # Headless rendering: pygame draws real frames only when SDL_VIDEODRIVER is unset.
 os.environ.pop("SDL_VIDEODRIVER", None)
 
+# One thread per test worker: pytest-xdist runs one worker per core, and torch's (or OpenMP's) own
+# threads on top of that oversubscribe the cores (the planner tests take about 2.7x as long on 2 cores).
+# Before torch is imported; a test that needs more threads sets them itself.
+if "PYTEST_XDIST_WORKER" in os.environ:
+    for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")
+
 
 @pytest.fixture(scope="session")
 def scenario():

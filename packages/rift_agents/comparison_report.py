@@ -16,7 +16,9 @@ How a difference ``a - b`` gets its interval (:func:`difference`):
   is bootstrapped over scenarios, the resampling unit of the evaluation;
 * a distribution statistic (S-SW, S-WD, A-SW), which the result files carry only as each run's value:
   Welch's t interval over the training seeds (a one-sample interval against a single run, none between
-  two single runs). With three seeds a side this interval is wide.
+  two single runs; with three seeds a side this interval is wide). A single run against the
+  pre-trained planner has its own paired comparison, bootstrapped over scenarios while the run had
+  the records (``results["comparison"]``): that interval is used.
 
 The verdict rules (:func:`verdict`), on the predictions of a claim, each a difference whose interval lies in
 the claimed direction (*as claimed*), in the other (*opposite*), or covers 0:
@@ -197,6 +199,12 @@ def difference(records: Records, a: str, b: str, key: str,
         return None
     if METRICS[key].additive:
         return method_difference(records.totals(a), records.totals(b), [key], bootstrap).metrics[key]
+    for x, y, sign in ((a, b, 1.0), (b, a, -1.0)):  # one run against the pre-trained planner: its own
+        if y == PRETRAINED and records.count(x) == 1:  # paired comparison (bootstrap over scenarios)
+            own = records.runs[x][0].comparison.get("difference", {}).get(key)
+            if own is not None:
+                e = Estimate.from_dict(own)
+                return e if sign > 0 else Estimate(-e.mean, -e.ci_high, -e.ci_low, e.episodes, e.samples, e.undefined)
     va, vb = records.values(a, key), records.values(b, key)
     low, high = _t_interval(va, vb, bootstrap.confidence)
     return Estimate(float(np.mean(va) - np.mean(vb)), low, high, records.episodes(), len(va) + len(vb))

@@ -21,8 +21,10 @@ from rift_env.scenario import SCENARIOS
 POLICY = rift_env.ReferenceLineFollower()
 
 
-# every scenario with 3 CBVs, and 2 on the intersection, by default; the full grid with -m slow
-SEED_TEST_GRID = [pytest.param(scenario, max_cbvs, marks=() if max_cbvs == 3 or scenario == "intersection"
+# by default the intersection with 2 and 3 CBVs, the merge and the roundabout with 3 (the longest
+# scenarios, highway and town, and every other pair with -m slow)
+SEED_TEST_DEFAULT = {("intersection", 2), ("intersection", 3), ("merge", 3), ("roundabout", 3)}
+SEED_TEST_GRID = [pytest.param(scenario, max_cbvs, marks=() if (scenario, max_cbvs) in SEED_TEST_DEFAULT
                                else pytest.mark.slow)
                   for scenario in sorted(SCENARIOS) for max_cbvs in (2, 3)]
 

@@ -22,7 +22,14 @@ from rift_agents.comparison_report import (
     results_markdown,
     verdict,
 )
-from rift_agents.evaluation import BootstrapConfig, Episode, Estimate, paired_difference, report_of
+from rift_agents.evaluation import (
+    BootstrapConfig,
+    Episode,
+    Estimate,
+    paired_comparison,
+    paired_difference,
+    report_of,
+)
 
 BOOTSTRAP = BootstrapConfig(resamples=200)
 EPISODES = [Episode(("merge", "town")[i % 2], 1_000_000 + i) for i in range(12)]
@@ -77,8 +84,14 @@ def test_a_distribution_statistic_difference_is_welchs_interval_over_the_runs(re
     against = difference(loaded, "rift", "pluto", "S-WD", BOOTSTRAP)
     half = scipy.stats.t.ppf(0.975, 2) * c.std(ddof=1) / math.sqrt(3)
     assert (against.ci_low, against.ci_high) == pytest.approx((c.mean() - half, c.mean() + half))
+    # one run against the pre-trained planner: the run's own paired comparison; two single runs: no interval
     single = difference(loaded, "rift-kl", "pluto", "S-WD", BOOTSTRAP)
-    assert math.isnan(single.ci_low) and not single.excludes_zero
+    own = Estimate.from_dict(paired_comparison(runs["rift-kl"][0], base)["difference"]["S-WD"])
+    assert single == own and math.isfinite(own.ci_low)
+    reverse = difference(loaded, "pluto", "rift-kl", "S-WD", BOOTSTRAP)
+    assert (reverse.mean, reverse.ci_low, reverse.ci_high) == (-own.mean, -own.ci_high, -own.ci_low)
+    rp_only = Records(loaded.baselines, {"rift-kl": loaded.runs["rift-kl"], "rs": loaded.runs["rift-kl"]})
+    assert math.isnan(difference(rp_only, "rift-kl", "rs", "S-WD").ci_low)
     assert difference(loaded, "rs", "pluto", "S-WD") is None  # no run of rs
 
 

@@ -145,6 +145,7 @@ def test_ray_evaluates_a_planner_as_the_local_pool_does(local_ray, one_torch_thr
     assert_same_transitions(local.transitions, remote.transitions)
 
 
+@pytest.mark.slow  # the planner's evaluation above takes the same path through Ray
 def test_ray_evaluates_a_callable_as_the_local_pool_does(local_ray):
     follower = rift_env.ReferenceLineFollower()
     seeds = [1_000_000, 1_000_001]

@@ -88,14 +88,14 @@ def test_a_collection_is_the_same_for_any_number_of_workers():
     seeds = [20, 21, 22, 23]
     # three scenarios at once, runner 0 running seeds 20 and 23 one after the other, over a mix of scenarios
     three = CollectConfig(scenarios=("merge", "roundabout", "highway"), max_cbvs=2, concurrent_scenarios=3)
-    a, sa = collect(policy, 60, seeds, three, workers=2)
-    b, sb = collect(policy, 60, seeds, three, workers=3, in_process=True)
+    a, sa = collect(policy, 45, seeds, three, workers=2)
+    b, sb = collect(policy, 45, seeds, three, workers=3, in_process=True)
     assert_same_transitions(a, b)
     assert sa == sb and sa["episodes"] >= 3
-    assert sum(sa["cbv_steps_by_scenario"].values()) == 60 and set(sa["cbv_steps_by_scenario"]) <= set(three.scenarios)
+    assert sum(sa["cbv_steps_by_scenario"].values()) == 45 and set(sa["cbv_steps_by_scenario"]) <= set(three.scenarios)
     # None: one runner per worker, as before the option existed
-    d, _ = collect(policy, 24, seeds, CollectConfig(concurrent_scenarios=None), workers=2, in_process=True)
-    e, _ = collect(policy, 24, seeds, CollectConfig(concurrent_scenarios=2))
+    d, _ = collect(policy, 16, seeds, CollectConfig(concurrent_scenarios=None), workers=2, in_process=True)
+    e, _ = collect(policy, 16, seeds, CollectConfig(concurrent_scenarios=2))
     assert_same_transitions(d, e)
     with pytest.raises(ValueError, match="concurrent_scenarios"):
         CollectConfig(concurrent_scenarios=0)

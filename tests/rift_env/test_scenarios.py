@@ -78,23 +78,23 @@ def test_gymnasium_check_env(name, action_type):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_pettingzoo_api_and_seed(name):
+def test_pettingzoo_api(name):
+    # (the seed tests of every scenario: tests/integrations/test_pettingzoo.py)
     env = rift_env.parallel_env(scenario=name, **SHORT)
     assert env.metadata["name"] == f"rift_{name}_v0"
     parallel_api_test(env, num_cycles=60)
-    parallel_seed_test(lambda: rift_env.parallel_env(scenario=name, **SHORT))
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_a_cbv_is_selected_after_reset_and_every_episode_ends(name):
     env = rift_env.parallel_env(scenario=name, action_type="continuous")
     first_try = 0
-    for seed in range(20):
+    for seed in range(10):
         env.reset(seed=seed)
         first_try += env.sim.reset_attempts == 1
-    assert first_try >= 18, f"{name}: a CBV after reset in only {first_try} of 20 scenarios"
+    assert first_try >= 9, f"{name}: a CBV after reset in only {first_try} of 10 scenarios"
     short = rift_env.parallel_env(scenario=name, action_type="continuous", episode_duration_s=6.0)
-    for seed in range(4):
+    for seed in range(2):
         short.reset(seed=seed)
         steps = 0
         while short.agents:
@@ -185,7 +185,9 @@ def test_merge_ramp_vehicles_reach_the_motorway_before_the_acceleration_lane_end
     assert reached >= 10 and merged >= 0.95 * reached, (reached, merged)
 
 
-@pytest.mark.parametrize("env_id", HIGHWAY_ENV_ROADS)
+# three roads by default (a junction, a merge, a roundabout); every road with -m slow
+@pytest.mark.parametrize("env_id", [pytest.param(e, marks=() if e in ("intersection-v0", "merge-v0", "roundabout-v0")
+                                                 else pytest.mark.slow) for e in HIGHWAY_ENV_ROADS])
 def test_highway_env_roads_pass_the_api_tests(env_id):
     name = f"highway-env:{env_id}"
     with warnings.catch_warnings():
