@@ -59,8 +59,17 @@ class Args:
     cbv_method: str = "pretrained"
     """who drives the CBVs: "pretrained" (a bundled planner, ``cbv_checkpoint``) or "rule" (rule-based CBVs)"""
     cbv_checkpoint: str = "scenarios"
-    """the bundled planner of ``--cbv-method pretrained``: "scenarios" (the default, all five scenarios) or
-    "intersection" (the Intersection-only planner, with which the tables of docs/av_testing.md were measured)"""
+    """the planner of ``--cbv-method pretrained``: a bundled one, "scenarios" (the default, all five
+    scenarios) or "intersection" (the Intersection-only planner, with which the tables of
+    docs/av_testing.md were measured), or the path of a planner checkpoint (``*.pt``, e.g. a fine-tuned
+    one: ``outputs/protocol/rift/seed0/rift.pt``; checked against its checksum)"""
+    cbv_name: str | None = None
+    """the CBV method's name in ``--record-dir`` (default: "rule", the bundled planner's "pretrained", or
+    a checkpoint file's parent folders, e.g. "rift-seed0")"""
+    record_dir: str | None = None
+    """where to record the run's small result file for Table 2 (``<record_dir>/<cbv name>/<AV>.json``:
+    the summary and the per-route totals of the AV and of the reference AV, no records;
+    :func:`rift_agents.comparison_report.av_table` reads the folder)"""
     scenarios: str | None = None
     """only the routes of these scenarios (comma-separated; default: all of ROUTES_V1)"""
     routes_per_scenario: int | None = None
@@ -116,11 +125,20 @@ def load_av(path: str):
     return resolve_callable("--av", path)
 
 
+def is_checkpoint_path(checkpoint: str) -> bool:
+    """Whether ``--cbv-checkpoint`` names a checkpoint file rather than a bundled planner."""
+    return checkpoint.endswith(".pt")
+
+
 def cbv_policy(method: str, checkpoint: str = "scenarios"):
-    """The CBV policy of ``--cbv-method`` (``checkpoint``: the bundled planner of "pretrained")."""
+    """The CBV policy of ``--cbv-method`` (``checkpoint``: the planner of "pretrained", bundled or a file)."""
     if method == "pretrained":
         from rift_agents import PlutoPolicy
 
+        if is_checkpoint_path(checkpoint):
+            if not Path(checkpoint).is_file():
+                raise FileNotFoundError(f"--cbv-checkpoint: no checkpoint file {checkpoint}")
+            return PlutoPolicy.load(checkpoint)
         return PlutoPolicy.from_pretrained(checkpoint)
     if method == "rule":
         from rift_env.benchmark import RuleBasedCBVs
@@ -130,8 +148,23 @@ def cbv_policy(method: str, checkpoint: str = "scenarios"):
 
 
 def cbv_label(args: Args) -> str:
-    """``--cbv-method``, with the bundled planner's name for "pretrained"."""
+    """``--cbv-method``, with the planner's name for "pretrained"."""
     return f"pretrained ({args.cbv_checkpoint})" if args.cbv_method == "pretrained" else args.cbv_method
+
+
+def cbv_name(args: Args) -> str:
+    """The CBV method's name in the record folder (``--cbv-name``, or one derived from the method)."""
+    if args.cbv_name is not None:
+        return args.cbv_name
+    if args.cbv_method == "pretrained" and is_checkpoint_path(args.cbv_checkpoint):
+        path = Path(args.cbv_checkpoint).resolve()
+        return f"{path.parent.parent.name}-{path.parent.name}"  # <method>/seed<k>/<method>.pt -> method-seedk
+    return args.cbv_method
+
+
+def av_name(av: str) -> str:
+    """A file name for the AV's import path (``rift_env.avs:IDMOnlyAV`` -> ``rift_env.avs.IDMOnlyAV``)."""
+    return av.replace(":", ".").replace("/", ".")
 
 
 def _children_cpu() -> float:
@@ -162,6 +195,8 @@ def reference_key(args: Args, routes) -> str:
                 "end_on_av_collision": args.end_on_av_collision, "resamples": args.resamples}
     if args.cbv_method == "pretrained":  # (references kept before the option existed drove another planner)
         settings["cbv_checkpoint"] = args.cbv_checkpoint
+        if is_checkpoint_path(args.cbv_checkpoint):  # a file: its content, not its name
+            settings["cbv_checkpoint"] = hashlib.sha256(Path(args.cbv_checkpoint).read_bytes()).hexdigest()
     if args.traffic_backend != "python":  # (keys of references kept before the option existed stay valid)
         settings["traffic_backend"] = args.traffic_backend
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
@@ -244,6 +279,27 @@ def _json(value: Any) -> Any:
     return value
 
 
+def record(args: Args, routes, report, reference, summary: dict[str, Any]) -> Path:
+    """Write the run's small result file for Table 2 into ``--record-dir`` (atomically); its path."""
+    import subprocess
+
+    from rift_agents.evaluation import EpisodeTotals
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, text=True,
+                                capture_output=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = None
+    path = Path(args.record_dir) / cbv_name(args) / f"{av_name(args.av)}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, _json({
+        "format": "rift-av-record/1", "cbv": cbv_name(args), "av": args.av, "args": dataclasses.asdict(args),
+        "route_set_sha256": routes.digest(), "summary": summary,
+        "av_totals": EpisodeTotals.of(report).to_dict(), "reference_totals": EpisodeTotals.of(reference).to_dict(),
+        "recorded_with": {"commit": commit}}), indent=1, allow_nan=False)
+    return path
+
+
 def main(args: Args) -> dict[str, Any]:
     """Evaluate the AV and its reference; print the table; returns :func:`summary_of` with the wall times."""
     import torch
@@ -285,6 +341,8 @@ def main(args: Args) -> dict[str, Any]:
                 print(f"WARNING: the {who} did not drive routes {bad} (reset rebuilt from a derived seed)")
         if report.skipped:
             print(f"WARNING: routes without any CBV step: {summary['skipped']}")
+    if args.record_dir is not None:
+        record(args, routes, report, reference, summary)
     if args.output is not None:
         path = Path(args.output)
         path.parent.mkdir(parents=True, exist_ok=True)

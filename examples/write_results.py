@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import tyro
 
-from rift_agents.comparison_report import Records, judge, write_results
+from rift_agents.comparison_report import Records, av_claim_result, judge, load_av_records, write_results
 from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig
 
 
@@ -26,6 +26,8 @@ from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig
 class Args:
     record_dir: str = "docs/data/protocol"
     """the recorded runs"""
+    av_record_dir: str = "docs/data/av_testing"
+    """the recorded AV evaluations of Table 2 (``examples/evaluate_av.py --record-dir``; none yet is fine)"""
     output: str = "docs/results.md"
     """the report"""
     resamples: int = DEFAULT_BOOTSTRAP.resamples
@@ -34,8 +36,10 @@ class Args:
 
 def main(args: Args) -> str:
     bootstrap = BootstrapConfig(resamples=args.resamples)
-    text = write_results(args.record_dir, args.output, bootstrap)
-    for result in judge(Records.load(args.record_dir), bootstrap=bootstrap):
+    text = write_results(args.record_dir, args.output, bootstrap, args.av_record_dir)
+    results = judge(Records.load(args.record_dir), bootstrap=bootstrap)
+    results.append(av_claim_result(load_av_records(args.av_record_dir), bootstrap))
+    for result in results:
         print(f"{result.verdict:>15}: {result.claim.statement}")
     print(f"wrote {args.output}")
     return text

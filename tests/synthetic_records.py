@@ -42,3 +42,13 @@ def write_record_dir(root: Path, base: EvaluationReport, runs: Mapping[str, Sequ
                        "after": {"report": run.to_dict(records=False), "episode_totals": EpisodeTotals.of(run).to_dict()},
                        "comparison": paired_comparison(run, base)}
             (root / method / f"seed{seed}.json").write_text(json.dumps(results))
+
+
+def write_av_record(root: Path, cbv_folder: str, av: str, report: EvaluationReport,
+                    reference: EvaluationReport) -> None:
+    """An AV record as ``examples/evaluate_av.py --record-dir`` leaves it (the parts the report reads)."""
+    folder = root / cbv_folder
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{av.replace(':', '.')}.json").write_text(json.dumps(
+        {"format": "rift-av-record/1", "cbv": cbv_folder, "av": av,
+         "av_totals": EpisodeTotals.of(report).to_dict(), "reference_totals": EpisodeTotals.of(reference).to_dict()}))

@@ -12,7 +12,8 @@ def test_evaluate_av_on_two_routes(tmp_path, capsys):
     evaluate_av = load_example("evaluate_av")
     argv = ["--av", "rift_env.avs:IDMOnlyAV", "--cbv-method", "rule", "--scenarios", "intersection",
             "--routes-per-scenario", "2", "--workers", "1", "--resamples", "200",
-            "--reference-dir", str(tmp_path / "reference"), "--output", str(tmp_path / "av.json")]
+            "--reference-dir", str(tmp_path / "reference"), "--output", str(tmp_path / "av.json"),
+            "--record-dir", str(tmp_path / "record")]
     summary = evaluate_av.main(evaluate_av.parse_args(argv))
     printed = capsys.readouterr().out
     for word in ("DS", "RC", "IP", "BR", "dDS", "Collisions", "Off-road", "Right-of-way", "Blocked", "Timeouts",
@@ -33,6 +34,13 @@ def test_evaluate_av_on_two_routes(tmp_path, capsys):
         assert r["driving_score"] == pytest.approx(r["route_completion"] * 0.6 ** r["av_collisions"]
                                                    * 0.65 ** r["av_offroad"] * 0.7 ** r["av_right_of_way"])
     assert summary["reference_wall_s"] is not None
+    # the small record for Table 2: the per-route totals of both AVs give the summary's DS
+    from rift_agents.comparison_report import load_av_records
+
+    (run,) = load_av_records(tmp_path / "record")["rule"]["rift_env.avs:IDMOnlyAV"]
+    assert (tmp_path / "record" / "rule" / "rift_env.avs.IDMOnlyAV.json").exists()
+    assert run.av_totals.estimates()[0]["DS"].mean == pytest.approx(av["DS"]["mean"])
+    assert run.reference_totals.estimates()[0]["DS"].mean == pytest.approx(ref["DS"]["mean"])
     # a later run reuses the kept reference report
     args = evaluate_av.parse_args(argv)
     routes = evaluate_av.select_routes(args)
@@ -49,3 +57,18 @@ def test_evaluate_av_rejects_bad_arguments():
         evaluate_av.select_routes(evaluate_av.Args(scenarios="parking"))
     with pytest.raises(ValueError, match="--av"):
         evaluate_av.load_av("rift_env.avs:NoSuchAV")
+
+
+def test_a_checkpoint_file_drives_the_cbvs_and_names_the_record(tmp_path):
+    evaluate_av = load_example("evaluate_av")
+    args = evaluate_av.parse_args(["--cbv-checkpoint", str(tmp_path / "rift" / "seed0" / "rift.pt")])
+    assert evaluate_av.cbv_name(args) == "rift-seed0" and evaluate_av.av_name(args.av) == "rift_env.avs.RuleBasedAV"
+    assert evaluate_av.cbv_name(evaluate_av.parse_args(["--cbv-method", "rule"])) == "rule"
+    assert evaluate_av.cbv_name(evaluate_av.parse_args(["--cbv-name", "mine"])) == "mine"
+    with pytest.raises(FileNotFoundError, match="no checkpoint file"):
+        evaluate_av.cbv_policy("pretrained", args.cbv_checkpoint)
+    from rift_agents import PlutoPolicy
+
+    PlutoPolicy.from_pretrained("intersection").save(tmp_path / "p.pt")
+    loaded = evaluate_av.cbv_policy("pretrained", str(tmp_path / "p.pt"))
+    assert loaded.config == PlutoPolicy.from_pretrained("intersection").config

@@ -40,7 +40,13 @@ from typing import Literal
 import numpy as np
 from scipy import stats
 
-from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig, EpisodeTotals, Estimate
+from rift_agents.evaluation import (
+    DEFAULT_BOOTSTRAP,
+    BootstrapConfig,
+    EpisodeTotals,
+    Estimate,
+    totals_difference,
+)
 from rift_agents.method_comparison import (
     Baseline,
     RunRecord,
@@ -83,6 +89,8 @@ class Prediction:
     b: str
     metric: str
     expect: Expectation
+    av: str | None = None
+    """Table 2 only: the difference is of this AV's ΔDS (``metric`` "DS") instead of the reference AV's metric"""
 
     def __post_init__(self) -> None:
         if self.metric not in METRICS:
@@ -137,6 +145,7 @@ class Records:
 
     @classmethod
     def load(cls, path: str | Path) -> Records:
+        """The records of a record folder (:func:`~rift_agents.method_comparison.load_record_dir`)."""
         return cls(*load_record_dir(path))
 
     def count(self, method: str) -> int:
@@ -146,6 +155,7 @@ class Records:
         return len(self.runs.get(method, ()))
 
     def totals(self, method: str) -> list[EpisodeTotals]:
+        """The episode totals of each evaluation of the method."""
         if method == PRETRAINED:
             return [self.baselines["normal"].totals] if "normal" in self.baselines else []
         return [r.totals for r in self.runs.get(method, ())]
@@ -157,6 +167,7 @@ class Records:
         return [r.report.metrics[key].mean for r in self.runs.get(method, ())]
 
     def episodes(self) -> int:
+        """How many held-out scenarios the evaluations ran (0 without the pre-trained planner's)."""
         return len(self.baselines["normal"].totals.episodes) if "normal" in self.baselines else 0
 
 
@@ -241,6 +252,8 @@ def verdict(claim: Claim, outcomes: Sequence[Outcome | None]) -> Verdict:
 
 @dataclass(frozen=True)
 class ClaimResult:
+    """A claim's differences (None: a run is missing), where each lies, and the verdict."""
+
     claim: Claim
     differences: tuple[Estimate | None, ...]
     outcomes: tuple[Outcome | None, ...]
@@ -332,6 +345,7 @@ def _per_round(rounds: Sequence[Sequence[Mapping]], field: str) -> str:
 
 
 def claims_table(results: Sequence[ClaimResult]) -> list[str]:
+    """The verdicts as a markdown table, with the counts of the outcomes and the differences."""
     rows = ["| claim | verdict | predictions as claimed / opposite / not significant | evidence |", "|---|---|---|---|"]
     for r in results:
         counts = "–" if r.verdict == "pending" else \
@@ -347,8 +361,11 @@ def claims_table(results: Sequence[ClaimResult]) -> list[str]:
 
 
 def results_markdown(records: Records, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
-                     claims: Sequence[Claim] = CLAIMS, source: str = "docs/data/protocol") -> str:
-    """The whole report (docs/results.md) from the records."""
+                     claims: Sequence[Claim] = CLAIMS, source: str = "docs/data/protocol",
+                     av_records: Mapping[str, Mapping[str, Sequence[AVRun]]] | None = None,
+                     av_source: str = "docs/data/av_testing") -> str:
+    """The whole report (docs/results.md) from the records (and Table 2 from ``av_records``,
+    :func:`load_av_records`)."""
     methods = list(dict.fromkeys(m for _, ms in SECTIONS for m in ms if m != PRETRAINED))
     recorded = {m: len(records.runs.get(m, ())) for m in methods}
     expected = 3 * len([m for m in methods if m != "sb3-ppo"]) + recorded["sb3-ppo"]
@@ -356,6 +373,8 @@ def results_markdown(records: Records, bootstrap: BootstrapConfig = DEFAULT_BOOT
     commits = sorted({str((r.results.get("recorded_with") or {}).get("commit", "not recorded"))[:7]
                       for rs in records.runs.values() for r in rs})
     results = judge(records, claims, bootstrap)
+    av_records = {} if av_records is None else av_records
+    results.append(av_claim_result(av_records, bootstrap))
     lines = [
         "# Results: the fine-tuning methods compared",
         "",
@@ -394,6 +413,11 @@ def results_markdown(records: Records, bootstrap: BootstrapConfig = DEFAULT_BOOT
     for title, ms in SECTIONS:
         reference = "rift" if ms[0] == "rift" else PRETRAINED
         lines += [f"## {title}", "", *method_table(records, ms, bootstrap, reference), ""]
+    lines += ["## Table 2: the AVs under each CBV method", "",
+              "Each AV drives the frozen route benchmark `ROUTES_V1` (every registered scenario) under the CBVs "
+              f"of each method, recorded by `python examples/evaluate_av.py --record-dir {av_source} "
+              "--cbv-checkpoint <a run's checkpoint>` ([av_testing.md](av_testing.md)); ΔDS = DS(AV) - DS(reference "
+              "AV) paired by route, 95 % intervals over routes.", "", *av_table(av_records, bootstrap), ""]
     lines += ["## Clip and dual-clip fractions", "",
               "Share of the update's samples at the PPO clip and at the dual clip (negative advantage, ratio above "
               "c = 3), mean over the runs, and the largest probability ratio of any round.", "",
@@ -401,10 +425,157 @@ def results_markdown(records: Records, bootstrap: BootstrapConfig = DEFAULT_BOOT
     return "\n".join(lines)
 
 
-def write_results(record_dir: str | Path, output: str | Path,
-                  bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP) -> str:
-    """Write :func:`results_markdown` of ``record_dir`` to ``output`` (atomically); returns the text."""
-    text = results_markdown(Records.load(record_dir), bootstrap, source=str(record_dir))
+# --- Table 2: the AVs under each CBV method --------------------------------------------------------
+REFERENCE_AV = "rift_env.avs:RuleBasedAV"
+"""The privileged rule-based AV every AV is compared with (ΔDS)."""
+AV_RECORD_FORMAT = "rift-av-record/1"
+
+
+@dataclass(frozen=True)
+class AVRun:
+    """One run of ``examples/evaluate_av.py --record-dir``: an AV and the reference AV over the same
+    routes, under one CBV method (a training seed of it)."""
+
+    cbv: str
+    seed: int | None
+    av: str
+    av_totals: EpisodeTotals
+    reference_totals: EpisodeTotals
+
+
+def _cbv_method(folder: str) -> tuple[str, int | None]:
+    """The CBV method and training seed of a record folder's name ("rift-seed0", "pretrained", "rule")."""
+    head, _, seed = folder.rpartition("-seed")
+    if head and seed.isdigit():
+        return head, int(seed)
+    return (PRETRAINED if folder == "pretrained" else folder), None
+
+
+def load_av_records(path: str | Path) -> dict[str, dict[str, list[AVRun]]]:
+    """CBV method -> AV -> runs (one per training seed) of an AV record folder (empty if none).
+
+    Raises:
+        ValueError: a file of another format.
+    """
+    import json
+
+    root = Path(path)
+    out: dict[str, dict[str, list[AVRun]]] = {}
+    if not root.is_dir():
+        return out
+    for file in sorted(root.glob("*/*.json")):
+        data = json.loads(file.read_text())
+        if data.get("format") != AV_RECORD_FORMAT:
+            raise ValueError(f"{file}: not an AV record of format {AV_RECORD_FORMAT!r}")
+        method, seed = _cbv_method(file.parent.name)
+        run = AVRun(method, seed, str(data["av"]), EpisodeTotals.from_dict(data["av_totals"]),
+                    EpisodeTotals.from_dict(data["reference_totals"]))
+        out.setdefault(method, {}).setdefault(run.av, []).append(run)
+    return out
+
+
+def delta_totals(av: EpisodeTotals, reference: EpisodeTotals) -> EpisodeTotals:
+    """Per-route totals of ΔDS = DS(AV) - DS(reference) (key "DS"), on the routes both drove to a defined DS.
+
+    Raises:
+        ValueError: the two ran different routes.
+    """
+    from types import MappingProxyType
+
+    if list(av.episodes) != list(reference.episodes):
+        raise ValueError("the AV and the reference AV ran different routes")
+    a, r = av.totals["DS"], reference.totals["DS"]
+    both = (a[:, 1] > 0) & (r[:, 1] > 0)
+    delta = np.stack([np.where(both, a[:, 0] - r[:, 0], 0.0), both.astype(float)], axis=1)
+    return EpisodeTotals(av.episodes, MappingProxyType({"DS": delta}), av.options)
+
+
+def _pooled(runs: Sequence[AVRun], part: Literal["av", "reference", "delta"]) -> EpisodeTotals:
+    totals = [r.av_totals if part == "av" else r.reference_totals if part == "reference"
+              else delta_totals(r.av_totals, r.reference_totals) for r in runs]
+    return pooled_totals(totals)
+
+
+def _reference_runs(by_av: Mapping[str, Sequence[AVRun]]) -> list[AVRun]:
+    """The reference AV's evaluations of a CBV method: in every record (one per seed)."""
+    first = next(iter(by_av.values()))
+    return list(first)
+
+
+def av_predictions(av_records: Mapping[str, Mapping[str, Sequence[AVRun]]], method: str = "rift") -> tuple[Prediction, ...]:
+    """The paper's Table 2 claim as predictions: under ``method``'s CBVs, against every other CBV method,
+    the reference AV's DS is higher and its BR lower, and every learned AV's ΔDS is lower."""
+    others = [m for m in av_records if m != method]
+    avs = sorted({av for by_av in av_records.values() for av in by_av if av != REFERENCE_AV})
+    out = []
+    for other in others:
+        out += [Prediction(method, other, "DS", "better"), Prediction(method, other, "BR", "better")]
+        out += [Prediction(method, other, "DS", "lower", av=av) for av in avs]
+    return tuple(out)
+
+
+def av_difference(av_records: Mapping[str, Mapping[str, Sequence[AVRun]]], prediction: Prediction,
+                  bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP) -> Estimate | None:
+    """The difference of a Table 2 prediction, paired by route (None while a run is missing)."""
+    a, b = av_records.get(prediction.a), av_records.get(prediction.b)
+    if not a or not b:
+        return None
+    if prediction.av is not None:
+        av = prediction.av
+        if av not in a or av not in b:
+            return None
+        return totals_difference(_pooled(a[av], "delta"), _pooled(b[av], "delta"), ["DS"], bootstrap).metrics["DS"]
+    return totals_difference(_pooled(_reference_runs(a), "reference"), _pooled(_reference_runs(b), "reference"),
+                             [prediction.metric], bootstrap).metrics[prediction.metric]
+
+
+def av_table(av_records: Mapping[str, Mapping[str, Sequence[AVRun]]],
+             bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP) -> list[str]:
+    """Table 2: per CBV method, the reference AV's DS and BR, and each learned AV's DS and ΔDS, with
+    their 95 % intervals over routes (ΔDS paired by route)."""
+    if not av_records:
+        return ["No AV evaluation is recorded yet."]
+    avs = sorted({av for by_av in av_records.values() for av in by_av if av != REFERENCE_AV})
+    head = "| CBV method | runs | reference AV: DS | reference AV: BR | " + " | ".join(
+        f"{av.rpartition(':')[2]}: DS | {av.rpartition(':')[2]}: ΔDS" for av in avs) + " |"
+    rows = [head, "|---|---|---|---|" + "---|---|" * len(avs)]
+    order = [m for _, ms in SECTIONS for m in ms if m in av_records] + sorted(
+        m for m in av_records if m not in {m for _, ms in SECTIONS for m in ms})
+    for method in dict.fromkeys(order):
+        by_av = av_records[method]
+        reference = _pooled(_reference_runs(by_av), "reference").estimates(bootstrap)[0]
+        cells = [cell(reference["DS"], "DS"), cell(reference["BR"], "BR")]
+        for av in avs:
+            if av not in by_av:
+                cells += ["–", "–"]
+                continue
+            ds = _pooled(by_av[av], "av").estimates(bootstrap)[0]["DS"]
+            delta = _pooled(by_av[av], "delta").estimates(bootstrap)[0]["DS"]
+            cells += [cell(ds, "DS"), cell(delta, "DS", mark=True)]
+        rows.append(f"| {LABELS.get(method, method)} | {len(_reference_runs(by_av))} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def av_claim_result(av_records: Mapping[str, Mapping[str, Sequence[AVRun]]],
+                    bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP) -> ClaimResult:
+    """The verdict on the paper's Table 2 claim (pending until RIFT and another CBV method are recorded)."""
+    predictions = av_predictions(av_records)
+    claim = Claim("rift-av-testing", "RIFT traffic gives the reference AV the highest DS and the lowest BR, and "
+                                     "the learned AVs the largest loss of driving score (ΔDS)", predictions, "majority")
+    if "rift" not in av_records or not predictions:
+        return ClaimResult(claim, (), (), "pending", ("rift",) if "rift" not in av_records else ("another method",))
+    diffs = tuple(av_difference(av_records, p, bootstrap) for p in predictions)
+    outs = tuple(None if d is None else outcome(p, d) for p, d in zip(predictions, diffs, strict=True))
+    return ClaimResult(claim, diffs, outs, verdict(claim, outs))
+
+
+def write_results(record_dir: str | Path, output: str | Path, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
+                  av_record_dir: str | Path | None = None) -> str:
+    """Write :func:`results_markdown` of ``record_dir`` (and Table 2 of ``av_record_dir``) to
+    ``output`` (atomically); returns the text."""
+    av_records = None if av_record_dir is None else load_av_records(av_record_dir)
+    text = results_markdown(Records.load(record_dir), bootstrap, source=str(record_dir), av_records=av_records,
+                            av_source=str(av_record_dir or "docs/data/av_testing"))
     Path(output).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(output, text)
     return text

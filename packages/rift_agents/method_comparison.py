@@ -147,6 +147,7 @@ class SeedDifferences:
 
     @property
     def mean(self) -> float:
+        """The mean difference over the runs (NaN without a run)."""
         return float(np.mean(self.means)) if self.means else float("nan")
 
     def summary(self) -> str:

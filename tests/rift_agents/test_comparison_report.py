@@ -8,16 +8,21 @@ import math
 import numpy as np
 import pytest
 import scipy.stats
-from synthetic_records import synthetic, write_record_dir
+from synthetic_records import synthetic, write_av_record, write_record_dir
 
 from rift_agents.comparison_report import (
     CLAIMS,
     Claim,
     Prediction,
     Records,
+    av_claim_result,
+    av_difference,
+    av_table,
+    delta_totals,
     difference,
     estimate,
     judge,
+    load_av_records,
     outcome,
     results_markdown,
     verdict,
@@ -164,3 +169,54 @@ def test_the_write_results_example_writes_the_report(tmp_path):
     write_record_dir(record_dir, _report(rng), {"rift": [_report(rng)]})
     text = example.main(example.Args(record_dir=str(record_dir), output=str(output), resamples=50))
     assert output.read_text() == text and "| RIFT-Pluto | 1 |" in text
+
+
+# --- Table 2 -------------------------------------------------------------------------------------------
+def _av_report(rng, ds: float):
+    return report_of([synthetic(rng, 10, ds=float(np.clip(ds + rng.normal() * 5, 0, 100))) for _ in EPISODES],
+                     EPISODES, bootstrap=BOOTSTRAP)
+
+
+@pytest.fixture(scope="module")
+def av_records(tmp_path_factory):
+    rng = np.random.default_rng(5)
+    root = tmp_path_factory.mktemp("av")
+    reports = {}
+    for folder, ref_ds, av_ds in (("rift-seed0", 90.0, 40.0), ("rift-seed1", 88.0, 42.0), ("pretrained", 70.0, 65.0)):
+        reference, av = _av_report(rng, ref_ds), _av_report(rng, av_ds)
+        write_av_record(root, folder, "rift_env.avs:IDMOnlyAV", av, reference)
+        reports[folder] = (av, reference)
+    return load_av_records(root), reports
+
+
+def test_table_2_differences_are_paired_by_route(av_records):
+    loaded, reports = av_records
+    assert set(loaded) == {"rift", "pluto"} and [r.seed for r in loaded["rift"]["rift_env.avs:IDMOnlyAV"]] == [0, 1]
+    ds = {k: (np.array([r.driving_score for r in av.records]), np.array([r.driving_score for r in ref.records]))
+          for k, (av, ref) in reports.items()}
+    # the delta of one run, by hand
+    run = loaded["pluto"]["rift_env.avs:IDMOnlyAV"][0]
+    delta = delta_totals(run.av_totals, run.reference_totals).estimates(BOOTSTRAP)[0]["DS"]
+    assert delta.mean == pytest.approx(np.mean(ds["pretrained"][0] - ds["pretrained"][1]))
+    # RIFT's ΔDS (the mean of its two seeds, route by route) minus the pre-trained planner's
+    rift_delta = np.mean([ds[k][0] - ds[k][1] for k in ("rift-seed0", "rift-seed1")], axis=0)
+    diff = av_difference(loaded, Prediction("rift", "pluto", "DS", "lower", av="rift_env.avs:IDMOnlyAV"), BOOTSTRAP)
+    assert diff.mean == pytest.approx(np.mean(rift_delta - (ds["pretrained"][0] - ds["pretrained"][1])))
+    assert diff.ci_high < 0  # RIFT's CBVs cost the AV about 45 points more
+    reference = av_difference(loaded, Prediction("rift", "pluto", "DS", "better"), BOOTSTRAP)
+    assert reference.mean == pytest.approx(np.mean(np.mean([ds[k][1] for k in ("rift-seed0", "rift-seed1")], axis=0)
+                                                   - ds["pretrained"][1]))
+
+
+def test_table_2_rows_and_the_claim(av_records, records):
+    loaded, _ = av_records
+    rows = av_table(loaded, BOOTSTRAP)
+    assert rows[0].startswith("| CBV method | runs | reference AV: DS | reference AV: BR | IDMOnlyAV: DS | IDMOnlyAV: ΔDS |")
+    assert rows[2].startswith("| Pluto (pre-trained) | 1 |") and rows[3].startswith("| RIFT-Pluto | 2 |")
+    result = av_claim_result(loaded, BOOTSTRAP)
+    assert [p.metric for p in result.claim.predictions] == ["DS", "BR", "DS"]
+    assert result.outcomes[0] == "as claimed" and result.outcomes[2] == "as claimed"
+    assert av_claim_result({}, BOOTSTRAP).verdict == "pending"
+    text = results_markdown(records[0], BOOTSTRAP, av_records=loaded)
+    assert "## Table 2: the AVs under each CBV method" in text and "| RIFT-Pluto | 2 |" in text
+    assert "RIFT traffic gives the reference AV the highest DS" in text
