@@ -47,7 +47,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import cProfile
 import io
 import os
@@ -61,6 +60,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import tyro
+
+from rift_env.scenario import SCENARIOS
 
 DT = 0.1  # [s] the step of every simulation measured here
 MIN_SPACING = 15.0  # [m] highway-env's IntersectionEnv spawns a vehicle only this far from all others
@@ -74,8 +76,40 @@ HIGHWAY_ENV_PREFIX = "highway-env:"
 
 
 @dataclass(frozen=True)
+class Args:
+    """Steps per second of RIFT's traffic against highway-env's traffic on the matching road, per scenario."""
+
+    scenarios: tuple[str, ...] = tuple(SCENARIOS)
+    """RIFT scenarios to measure (default: every registered one); also highway-env:ENV_ID for ENV_ID in
+    intersection-v0, roundabout-v0, merge-v0, highway-v0 (RIFT on highway-env's own road)"""
+    steps: int | None = None
+    """timed steps per run (None: 600, 100 with --quick)"""
+    warmup: int | None = None
+    """untimed steps before each run (None: 50, 20 with --quick)"""
+    repeats: int = 3
+    """runs per measurement; the median is reported"""
+    counts: tuple[int, ...] = (10, 20, 40)
+    """background vehicle counts"""
+    seed: int = 0
+    """seed of the first run (run r uses seed + 1000 r)"""
+    quick: bool = False
+    """a fast run: 100 timed and 20 warm-up steps"""
+    selection_analysis: bool = False
+    """also measure RIFT traffic with delta=1e-6 instead of cbv_warmup_s=1e5: the periodic CBV-selection
+    analysis runs and selects nothing (the method of the earlier intersection-only figures)"""
+    profile: bool = False
+    """also print a cProfile (top 15) of RIFT's world stepping at the largest count, per scenario"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
+
+
+@dataclass(frozen=True)
 class BenchArgs:
-    """What to measure and for how long."""
+    """What to measure and for how long (:class:`Args` with the defaults that depend on ``--quick``
+    resolved, see :func:`settings`)."""
 
     scenarios: tuple[str, ...] = tuple(COUNTERPARTS)
     counts: tuple[int, ...] = (10, 20, 40)
@@ -577,40 +611,24 @@ LEGEND = """\
   mean background vehicles (BVs and CBVs)."""
 
 
-def parse_args(argv: list[str] | None = None) -> BenchArgs:
-    from rift_env.scenario import SCENARIOS
-
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), metavar="NAME",
-                        help=f"RIFT scenarios to measure (default: every registered one, {' '.join(SCENARIOS)}); "
-                             f"also {HIGHWAY_ENV_PREFIX}ENV_ID for ENV_ID in {' '.join(HIGHWAY_ENV_TRAFFIC)}")
-    parser.add_argument("--steps", type=int, default=None, help="timed steps per run (default 600, 100 with --quick)")
-    parser.add_argument("--warmup", type=int, default=None, help="untimed steps before each run (default 50)")
-    parser.add_argument("--repeats", type=int, default=3, help="runs per measurement; the median is reported")
-    parser.add_argument("--counts", type=int, nargs="+", default=[10, 20, 40], help="background vehicle counts")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--quick", action="store_true", help="a fast run: 100 timed and 20 warm-up steps")
-    parser.add_argument("--selection-analysis", action="store_true",
-                        help="also measure RIFT traffic with delta=1e-6 instead of cbv_warmup_s=1e5: the periodic "
-                             "CBV-selection analysis runs and selects nothing (the method of the earlier "
-                             "intersection-only figures)")
-    parser.add_argument("--profile", action="store_true",
-                        help="also print a cProfile (top 15) of RIFT's world stepping at the largest count, "
-                             "per scenario")
-    ns = parser.parse_args(argv)
-    steps = ns.steps if ns.steps is not None else (100 if ns.quick else 600)
-    warmup = ns.warmup if ns.warmup is not None else (20 if ns.quick else 50)
-    if steps < 1 or warmup < 0 or ns.repeats < 1 or min(ns.counts) < 1:
-        parser.error("--steps, --repeats and --counts must be positive and --warmup non-negative")
-    for name in ns.scenarios:
+def settings(args: Args) -> BenchArgs:
+    """The measurement of ``args``: the defaults of ``--steps`` and ``--warmup`` resolved, the scenarios
+    checked and without repeats; a ValueError for invalid arguments."""
+    steps = args.steps if args.steps is not None else (100 if args.quick else 600)
+    warmup = args.warmup if args.warmup is not None else (20 if args.quick else 50)
+    if steps < 1 or warmup < 0 or args.repeats < 1 or not args.counts or min(args.counts) < 1:
+        raise ValueError("--steps, --repeats and --counts must be positive and --warmup non-negative")
+    if not args.scenarios:
+        raise ValueError("--scenarios needs at least one scenario")
+    for name in args.scenarios:
         if name.startswith(HIGHWAY_ENV_PREFIX):
             if counterpart(name) not in HIGHWAY_ENV_TRAFFIC:
-                parser.error(f"{name}: highway-env traffic is measured on {', '.join(HIGHWAY_ENV_TRAFFIC)} only")
+                raise ValueError(f"{name}: highway-env traffic is measured on {', '.join(HIGHWAY_ENV_TRAFFIC)} only")
         elif name not in SCENARIOS:
-            parser.error(f"unknown scenario {name!r}; registered: {', '.join(SCENARIOS)}")
-    return BenchArgs(scenarios=tuple(dict.fromkeys(ns.scenarios)), counts=tuple(ns.counts), steps=steps,
-                     warmup=warmup, repeats=ns.repeats, seed=ns.seed, profile=ns.profile,
-                     selection_analysis=ns.selection_analysis)
+            raise ValueError(f"unknown scenario {name!r}; registered: {', '.join(SCENARIOS)}")
+    return BenchArgs(scenarios=tuple(dict.fromkeys(args.scenarios)), counts=tuple(args.counts), steps=steps,
+                     warmup=warmup, repeats=args.repeats, seed=args.seed, profile=args.profile,
+                     selection_analysis=args.selection_analysis)
 
 
 def run_details(scenario: str, n: int, ours: Measurement, theirs: Measurement | None,
@@ -645,8 +663,8 @@ def run_details(scenario: str, n: int, ours: Measurement, theirs: Measurement | 
     return lines
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
+def main(args: Args) -> int:
+    args = settings(args)
     warnings.filterwarnings("ignore", message=".*is out of date")  # highway-env's v0 ids are the ones asked for
     print(f"# Environment step benchmark (dt = {DT} s)\n")
     print(f"Machine: {machine()}")
@@ -700,4 +718,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(parse_args()))

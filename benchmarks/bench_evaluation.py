@@ -21,12 +21,14 @@ floats depend on its batch, so the rows agree within the intervals, not bit for 
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import time
+from dataclasses import dataclass
+from typing import Literal
 
 import torch
+import tyro
 
 from rift_agents import PlutoPolicy
 from rift_agents.evaluation import BootstrapConfig, evaluate
@@ -36,7 +38,35 @@ from rift_env.scenario import SCENARIOS
 KEYS = ("CPK", "ORR", "HA", "S-WD", "RP")
 
 
-def run(policy: PlutoPolicy, scenarios: list[str], episodes: int, concurrency: int | None, args) -> tuple[float, object]:
+@dataclass(frozen=True)
+class Args:
+    """Evaluation throughput: the planner driving the CBVs of whole held-out scenarios, metrics recorded."""
+
+    episodes: int = 40
+    """episodes of each row (seeds 1,000,000 + i cycling through the scenarios)"""
+    scenarios: tuple[str, ...] = tuple(sorted(SCENARIOS))
+    """the scenarios the episodes cycle through"""
+    workers: int = 2
+    """env worker processes"""
+    threads: int = 2
+    """torch threads of the planner (main process)"""
+    concurrency: tuple[int, ...] = (16,)
+    """concurrent_scenarios of the rows after the baseline"""
+    traffic_backend: Literal["python", "compiled"] = "compiled"
+    """how the envs step the rule-based traffic"""
+    resamples: int = 2000
+    """bootstrap resamples of each report"""
+    pretrained: str = DEFAULT_PRETRAINED
+    """the bundled planner ('scenarios' or 'intersection')"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
+
+
+def run(policy: PlutoPolicy, scenarios: list[str], episodes: int, concurrency: int | None,
+        args: Args) -> tuple[float, object]:
     seeds = range(1_000_000, 1_000_000 + episodes)
     start = time.perf_counter()
     report = evaluate(policy, scenarios, seeds, pairing="cycle", workers=args.workers,
@@ -45,30 +75,22 @@ def run(policy: PlutoPolicy, scenarios: list[str], episodes: int, concurrency: i
     return time.perf_counter() - start, report
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=40)
-    parser.add_argument("--scenarios", nargs="+", default=sorted(SCENARIOS))
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads of the planner (main process)")
-    parser.add_argument("--concurrency", type=int, nargs="+", default=[16],
-                        help="concurrent_scenarios of the rows after the baseline")
-    parser.add_argument("--traffic-backend", choices=("python", "compiled"), default="compiled")
-    parser.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples of each report")
-    parser.add_argument("--pretrained", default=DEFAULT_PRETRAINED)
-    args = parser.parse_args(argv)
+def main(args: Args) -> None:
+    if not args.scenarios:
+        raise ValueError("--scenarios needs at least one scenario")
     torch.set_num_threads(args.threads)
     policy = PlutoPolicy.from_pretrained(args.pretrained)
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, "
           f"torch {torch.__version__}; load average at the start {os.getloadavg()[0]:.2f}")
     print(f"{args.episodes} episodes over {', '.join(args.scenarios)}; {args.workers} workers, {args.threads} torch "
           f"threads, {args.traffic_backend} traffic, planner {args.pretrained!r}")
-    evaluate(policy, args.scenarios[:1], [5], env_overrides={"traffic_backend": args.traffic_backend},
+    scenarios = list(args.scenarios)
+    evaluate(policy, scenarios[:1], [5], env_overrides={"traffic_backend": args.traffic_backend},
              bootstrap=BootstrapConfig(resamples=0))  # warm-up, untimed
     rows = [("per scenario (previous)", None)] + [(f"{c} at once", c) for c in args.concurrency]
     results = []
     for label, concurrency in rows:
-        seconds, report = run(policy, args.scenarios, args.episodes, concurrency, args)
+        seconds, report = run(policy, scenarios, args.episodes, concurrency, args)
         results.append((label, seconds, report))
         print(f"  {label}: {seconds:.1f} s, {report.cbv_steps} CBV steps", flush=True)
     base = results[0][1]
@@ -85,4 +107,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(parse_args())

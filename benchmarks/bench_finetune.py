@@ -20,10 +20,12 @@ figure comes from this run; ratios compare settings measured in the same run.
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass
+from typing import Literal
 
 import torch
+import tyro
 
 from rift_agents import PlutoPolicy
 from rift_agents.finetune import training_seeds
@@ -32,6 +34,32 @@ from rift_agents.planner.model import DEFAULT_PRETRAINED
 from rift_agents.rollout import CollectConfig, collect
 from rift_agents.trainer import TrainConfig, trainable_parameters, update
 from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS, RunnerPool
+
+
+@dataclass(frozen=True)
+class Args:
+    """Fine-tuning throughput: collection with 1 and 2 env workers and with several scenarios at once, and
+    update rounds with and without the frozen-feature cache."""
+
+    steps: int = 1024
+    """CBV steps collected per setting"""
+    round_steps: int = 4096
+    """CBV steps of the estimated round"""
+    epochs: int = 16
+    """epochs of each timed update"""
+    threads: int = 2
+    """torch threads"""
+    pretrained: str = DEFAULT_PRETRAINED
+    """the bundled planner ('scenarios' or 'intersection')"""
+    concurrency: int = DEFAULT_CONCURRENT_SCENARIOS
+    """scenarios at once of the last collection rows"""
+    traffic_backend: Literal["python", "compiled"] = "python"
+    """how the envs step the rule-based traffic"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
 
 
 def collection_rate(policy: PlutoPolicy, steps: int, workers: int, store: bool = False,
@@ -63,17 +91,7 @@ def update_seconds(policy: PlutoPolicy, data, cache: bool, epochs: int) -> float
     return time.perf_counter() - start
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--steps", type=int, default=1024, help="CBV steps collected per setting")
-    parser.add_argument("--round-steps", type=int, default=4096, help="CBV steps of the estimated round")
-    parser.add_argument("--epochs", type=int, default=16)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--pretrained", default=DEFAULT_PRETRAINED, help="the bundled planner ('scenarios' or 'intersection')")
-    parser.add_argument("--concurrency", type=int, default=DEFAULT_CONCURRENT_SCENARIOS,
-                        help="scenarios at once of the last collection rows")
-    parser.add_argument("--traffic-backend", choices=("python", "compiled"), default="python")
-    args = parser.parse_args()
+def main(args: Args) -> None:
     torch.set_num_threads(args.threads)
     policy = PlutoPolicy.from_pretrained(args.pretrained)
     env = {"traffic_backend": args.traffic_backend}
@@ -107,4 +125,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(parse_args())

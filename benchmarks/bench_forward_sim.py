@@ -51,7 +51,7 @@ os.environ["OMP_NUM_THREADS"] = "1"
 os.environ["OPENBLAS_NUM_THREADS"] = "1"
 os.environ["MKL_NUM_THREADS"] = "1"
 
-import argparse
+import dataclasses
 import math
 import platform
 import shutil
@@ -62,6 +62,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import tyro
 
 # rift_env (and numba) are imported inside the functions, so that ``--numba-cache`` / the temporary
 # cache directory can be chosen before numba reads its configuration.
@@ -493,25 +494,42 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--calls", type=int, default=None, help="timed forward_simulate calls (default 200)")
-    parser.add_argument("--loop-calls", type=int, default=None, help="timed loop calls (default 3)")
-    parser.add_argument("--seed", type=int, default=0, help="scene seed (env reset and synthetic neighbours)")
-    parser.add_argument("--quick", action="store_true", help="30 timed calls and one loop call")
-    parser.add_argument("--numba-cache", action="store_true",
-                        help="use numba's on-disk cache (the first call may load it instead of compiling)")
-    parser.add_argument("--cpu", type=int, default=0, help="CPU to pin the process to (default 0)")
-    args = parser.parse_args(argv)
-    args.calls = args.calls if args.calls is not None else (30 if args.quick else 200)
-    args.loop_calls = args.loop_calls if args.loop_calls is not None else (1 if args.quick else 3)
+@dataclass(frozen=True)
+class Args:
+    """Speed of the forward simulation (SPEC section 7) against a plain Python loop computing the same thing."""
+
+    calls: int | None = None
+    """timed forward_simulate calls (None: 200, 30 with --quick)"""
+    loop_calls: int | None = None
+    """timed loop calls (None: 3, 1 with --quick)"""
+    seed: int = 0
+    """scene seed (env reset and synthetic neighbours)"""
+    quick: bool = False
+    """30 timed calls and one loop call"""
+    numba_cache: bool = False
+    """use numba's on-disk cache (the first call may load it instead of compiling)"""
+    cpu: int = 0
+    """CPU to pin the process to"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
+
+
+def resolved(args: Args) -> Args:
+    """``args`` with the defaults of ``--calls`` and ``--loop-calls`` filled in (they depend on ``--quick``);
+    a ValueError where either is below 1."""
+    args = dataclasses.replace(
+        args, calls=args.calls if args.calls is not None else (30 if args.quick else 200),
+        loop_calls=args.loop_calls if args.loop_calls is not None else (1 if args.quick else 3))
     if args.calls < 1 or args.loop_calls < 1:
-        parser.error("--calls and --loop-calls must be >= 1")
+        raise ValueError("--calls and --loop-calls must be >= 1")
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
+def main(args: Args) -> int:
+    args = resolved(args)
     pinned = "not available"
     if hasattr(os, "sched_setaffinity"):
         try:
@@ -532,7 +550,7 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(cache_dir, ignore_errors=True)
 
 
-def run(args: argparse.Namespace, pinned: str, cache_dir: str | None) -> int:
+def run(args: Args, pinned: str, cache_dir: str | None) -> int:
     import numba
 
     from rift_env.sim import kernels
@@ -618,4 +636,4 @@ def run(args: argparse.Namespace, pinned: str, cache_dir: str | None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(parse_args()))

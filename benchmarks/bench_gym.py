@@ -24,18 +24,44 @@ seconds per wall second, and this tree / baseline for steps and resets.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
+import tyro
 
 BACKENDS = ("python", "compiled")
+
+
+@dataclass(frozen=True)
+class Args:
+    """Gymnasium step and reset of ``RIFT-Intersection-v0`` against highway-env's ``intersection-v0`` and,
+    optionally, against an earlier checkout of this project, in one run."""
+
+    steps: int = 500
+    """timed env steps per run"""
+    resets: int = 20
+    """timed resets per run"""
+    repeats: int = 3
+    """runs of every column, interleaved; the medians are reported"""
+    seed: int = 0
+    """seed of the first repeat (repeat r uses seed + 1000 r)"""
+    baseline_tree: str | None = None
+    """a checkout whose packages/ are the baseline"""
+    worker: Literal["python", "compiled"] | None = None
+    """internal: run as a baseline subprocess on this backend and print one JSON line"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
 
 
 def time_gym_env(env, steps: int, resets: int, seed: int, simulated_s) -> dict[str, float]:
@@ -99,15 +125,7 @@ def _baseline(tree: str, backend: str, steps: int, resets: int, seed: int) -> di
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=500, help="timed env steps per run")
-    parser.add_argument("--resets", type=int, default=20, help="timed resets per run")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--baseline-tree", default=None, help="a checkout whose packages/ are the baseline")
-    parser.add_argument("--worker", choices=BACKENDS, default=None, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+def main(args: Args) -> int:
     if args.worker is not None:  # a baseline subprocess: one JSON line, after loading the kernels untimed
         time_rift(args.worker, 5, 1, args.seed)
         print(json.dumps(time_rift(args.worker, args.steps, args.resets, args.seed)))
@@ -148,4 +166,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(parse_args()))

@@ -13,14 +13,34 @@ default size.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
+from dataclasses import dataclass
 
 import torch
+import tyro
 
 import rift_env
 from rift_agents import PRESETS, PlutoPolicy, collate
+
+
+@dataclass(frozen=True)
+class Args:
+    """Planner inference latency on CPU: one CBV and a batch of 32, with 1 and 2 threads, and its size."""
+
+    calls: int = 50
+    """timed forward passes per figure (the batch of 32: a fifth of them, at least 5)"""
+    seed: int = 0
+    """seed of the env episodes the observations come from"""
+    published: bool = False
+    """also time the published size"""
+    batch_sizes: tuple[int, ...] | None = None
+    """instead: the bundled planner's time per call and per CBV at these batch sizes"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
 
 
 def observations(n: int, seed: int) -> list[dict]:
@@ -47,14 +67,9 @@ def median_ms(fn, calls: int) -> float:
     return statistics.median(times)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--calls", type=int, default=50)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--published", action="store_true", help="also time the published size")
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=None,
-                        help="instead: the bundled planner's time per call and per CBV at these batch sizes")
-    args = parser.parse_args()
+def main(args: Args) -> None:
+    if args.batch_sizes is not None and not args.batch_sizes:
+        raise ValueError("--batch-sizes needs at least one batch size")
     if args.batch_sizes:
         by_batch_size(args)
         return
@@ -76,7 +91,7 @@ def main() -> None:
             print(f"| {name} | {params:,} | {threads} | {t1:.2f} | {t32:.1f} | {t32 / 32:.2f} | {tc:.2f} |")
 
 
-def by_batch_size(args) -> None:
+def by_batch_size(args: Args) -> None:
     """The bundled planner at each batch size, 1 and 2 threads (what a collection or an evaluation with
     several scenarios at once gains: its batches hold about 1.5 CBVs per scenario)."""
     policy = PlutoPolicy.from_pretrained().eval()
@@ -93,4 +108,4 @@ def by_batch_size(args) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(parse_args())

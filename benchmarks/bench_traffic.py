@@ -34,7 +34,6 @@ over the repeats of timed steps / summed ``time.perf_counter`` of the timed call
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import shutil
@@ -45,8 +44,33 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import tyro
 
 DT = 0.1  # [s]
+
+
+@dataclass(frozen=True)
+class Args:
+    """Steps per second of rule-based traffic (the object-based world, the array traffic core, SUMO) and of
+    the full PettingZoo step on both traffic backends."""
+
+    cases: tuple[str, ...] = ("intersection:20", "intersection:40", "town:200")
+    """SCENARIO:VEHICLES of the traffic table"""
+    steps: int = 300
+    """timed steps per run"""
+    repeats: int = 3
+    """runs of every column, interleaved; the medians are reported"""
+    seed: int = 0
+    """seed of the first repeat (repeat r uses seed + 1000 r)"""
+    sumo: bool = True
+    """measure SUMO; --no-sumo skips it (e.g. where it is not installed)"""
+    env_cases: tuple[str, ...] = ("intersection:20", "roundabout:24", "town:60")
+    """SCENARIO:VEHICLES of the full PettingZoo step on both backends (none: skip)"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
 
 
 @dataclass(frozen=True)
@@ -232,21 +256,13 @@ def time_sumo(case: Case, steps: int, seed: int, workdir: str) -> tuple[float, f
     return steps / total, count / steps
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cases", nargs="+", default=["intersection:20", "intersection:40", "town:200"],
-                        help="SCENARIO:VEHICLES")
-    parser.add_argument("--steps", type=int, default=300, help="timed steps per run")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-sumo", action="store_true", help="skip SUMO (e.g. where it is not installed)")
-    parser.add_argument("--env-cases", nargs="*", default=["intersection:20", "roundabout:24", "town:60"],
-                        help="SCENARIO:VEHICLES of the full PettingZoo step on both backends (none: skip)")
-    args = parser.parse_args(argv)
+def main(args: Args) -> int:
+    if not args.cases:
+        raise ValueError("--cases needs at least one SCENARIO:VEHICLES")
     cases = [Case(c.split(":")[0], int(c.split(":")[1])) for c in args.cases]
     try:
         import libsumo  # noqa: F401
-        sumo_ok = not args.no_sumo
+        sumo_ok = args.sumo
     except ImportError:
         sumo_ok = False
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
@@ -303,4 +319,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main(parse_args()))

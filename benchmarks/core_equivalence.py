@@ -25,20 +25,54 @@ per-episode values included, to ``--output`` as JSON.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import math
 import os
 import platform
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tyro
 from scipy import stats
+
+from rift_env.scenario import SCENARIOS
 
 BACKENDS = ("python", "compiled")
 STATISTICS = ("mean_speed", "flow", "lane_changes_per_km", "bv_collisions_per_km", "cbv_selections_per_min",
               "duration_s")
+
+
+@dataclass(frozen=True)
+class Args:
+    """Traffic statistics of the two traffic backends over many seeds: does the compiled core drive the same
+    traffic as the Python world?"""
+
+    seeds: int = 50
+    """episodes per scenario and backend"""
+    seed: int = 3_000_000
+    """first seed"""
+    scenarios: tuple[str, ...] = tuple(SCENARIOS)
+    """the scenarios (default: every registered one)"""
+    output: str | None = None
+    """JSON file for the table and the per-episode values"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
+
+
+def command_line(args: Args) -> str:
+    """The command that reproduces ``args``, every flag spelled out (whatever the defaults become)."""
+    words = ["benchmarks/core_equivalence.py"]
+    for field in dataclasses.fields(Args):
+        value = getattr(args, field.name)
+        if value is not None:
+            words += [f"--{field.name.replace('_', '-')}", *map(str, value if isinstance(value, tuple) else (value,))]
+    return " ".join(words)
 
 
 class TrafficTally:
@@ -119,15 +153,9 @@ def summarise(python: list[float], compiled: list[float]) -> dict[str, float | b
             "within_spread": bool(abs(float(diff.mean())) <= spread)}
 
 
-def main(argv: list[str] | None = None) -> int:
-    from rift_env.scenario import SCENARIOS
-
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=50, help="episodes per scenario and backend")
-    parser.add_argument("--seed", type=int, default=3_000_000, help="first seed")
-    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
-    parser.add_argument("--output", default=None, help="JSON file for the table and the per-episode values")
-    args = parser.parse_args(argv)
+def main(args: Args) -> int:
+    if not args.scenarios:
+        raise ValueError("--scenarios needs at least one scenario")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
           f"{os.getloadavg()[0]:.2f}; {args.seeds} seeds per scenario from {args.seed}", flush=True)
     start = time.time()
@@ -154,11 +182,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.output:
         from rift_env.io import atomic_write_json
 
-        atomic_write_json(Path(args.output), {"command": " ".join(["benchmarks/core_equivalence.py", *sys.argv[1:]]),
+        atomic_write_json(Path(args.output), {"command": command_line(args),
                                               "seeds": args.seeds, "first_seed": args.seed, "wall_s": wall,
                                               "table": table, "episodes": episodes}, indent=1)
     return 0 if all(r["within_spread"] for rows in table.values() for r in rows.values()) else 1
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(parse_args()))

@@ -20,14 +20,15 @@ differ and the largest absolute difference of any float; exit status 1 when anyt
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
 import sys
-from typing import Any
+from dataclasses import dataclass
+from typing import Annotated, Any
 
 import numpy as np
+import tyro
 
 import rift_env
 from rift_env.metrics import MetricsRecorder
@@ -35,6 +36,43 @@ from rift_env.scenario import SCENARIOS
 
 BACKENDS = ("python", "compiled")
 POLICIES = ("follower", "continuous")
+
+
+@dataclass(frozen=True)
+class Record:
+    """Run the episodes of every scenario, backend, seed and policy and write their fingerprint."""
+
+    path: tyro.conf.Positional[str]
+    """the JSON file to write"""
+    seeds: tuple[int, ...] = (0, 1)
+    """the episodes' seeds"""
+    cycles: int = 60
+    """env steps of each episode (max_cycles)"""
+
+
+@dataclass(frozen=True)
+class Compare:
+    """Compare two fingerprints episode by episode; exit status 1 when anything differs."""
+
+    a: tyro.conf.Positional[str]
+    """the first fingerprint (e.g. before the change)"""
+    b: tyro.conf.Positional[str]
+    """the second fingerprint (e.g. after it)"""
+
+
+@dataclass(frozen=True)
+class Args:
+    """Fingerprint of closed-loop episodes, to show that a refactoring leaves them unchanged."""
+
+    command: Annotated[Record, tyro.conf.subcommand("record")] | Annotated[Compare, tyro.conf.subcommand("compare")]
+    """record a fingerprint, or compare two"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` and its subcommands (their docstrings are the
+    help): ``record PATH [--seeds ...] [--cycles N]`` or ``compare A B``."""
+    return tyro.cli(Args, args=argv, config=(tyro.conf.OmitSubcommandPrefixes,
+                                             tyro.conf.PositionalMetavarFromFieldName))
 
 
 def _plain(x: Any) -> Any:
@@ -86,7 +124,7 @@ def episode(scenario: str, backend: str, seed: int, policy_kind: str, cycles: in
                    "end": [world.step_count, world.scenario_over, world.end_reason], "cbvs": sorted(world.ever_cbv)})
 
 
-def record(path: str, seeds: list[int], cycles: int) -> None:
+def record(path: str, seeds: tuple[int, ...] | list[int], cycles: int) -> None:
     out = {}
     for scenario in sorted(SCENARIOS):
         for backend in BACKENDS:
@@ -140,22 +178,16 @@ def compare(path_a: str, path_b: str) -> int:
     return 1 if changed else 0
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    rec = sub.add_parser("record")
-    rec.add_argument("path")
-    rec.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    rec.add_argument("--cycles", type=int, default=60)
-    cmp_ = sub.add_parser("compare")
-    cmp_.add_argument("a")
-    cmp_.add_argument("b")
-    args = parser.parse_args()
-    if args.command == "record":
-        record(args.path, args.seeds, args.cycles)
-    else:
-        sys.exit(compare(args.a, args.b))
+def main(args: Args) -> int:
+    """Run the subcommand; the exit status (``compare``: 1 when anything differs)."""
+    command = args.command
+    if isinstance(command, Record):
+        if not command.seeds:
+            raise ValueError("--seeds needs at least one seed")
+        record(command.path, command.seeds, command.cycles)
+        return 0
+    return compare(command.a, command.b)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main(parse_args()))

@@ -15,16 +15,34 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
+import tyro
 
 import rift_env
 from rift_env.io import atomic_write_json
 from rift_env.scenario import SCENARIOS, build_scenario, default_config
+
+
+@dataclass(frozen=True)
+class Args:
+    """Measure every registered scenario for docs/scenarios.md."""
+
+    episodes: int = 10
+    """episodes (seeds 0 .. episodes - 1) per scenario, with CBVs and of the traffic alone"""
+    scenarios: tuple[str, ...] = tuple(sorted(SCENARIOS))
+    """the scenarios to measure (default: every registered one)"""
+    out: str = "docs/data/scenarios.json"
+    """JSON file for the rows (written atomically)"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
 
 
 def measure(name: str, episodes: int) -> dict:
@@ -103,12 +121,7 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--scenarios", nargs="*", default=sorted(SCENARIOS))
-    parser.add_argument("--out", default="docs/data/scenarios.json")
-    args = parser.parse_args()
+def main(args: Args) -> None:
     rows = []
     for name in args.scenarios:
         row = {**measure(name, args.episodes), **traffic_collisions(name, args.episodes)}
@@ -119,4 +132,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(parse_args())

@@ -33,7 +33,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import os
@@ -48,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tyro
 
 import rift_env
 
@@ -359,22 +359,37 @@ def soak(episodes: int, seed: int, memory_every: int, warmup: int, scenarios: li
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=1000, help="episodes to run (default 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the settings, seeds and actions")
-    parser.add_argument("--out", type=Path, default=Path("soak_results.json"), help="JSON report (written atomically)")
-    parser.add_argument("--memory-every", type=int, default=10, help="sample RSS every this many episodes")
-    parser.add_argument("--warmup", type=int, default=None,
-                        help="episodes before the memory slope is fitted (default: a fifth of --episodes)")
-    parser.add_argument("--scenarios", nargs="*", default=None, help="subset of scenario names (default: all)")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    args = parser.parse_args(argv)
+@dataclass(frozen=True)
+class Args:
+    """Soak test of both APIs: many short episodes with random valid actions, looking for what breaks."""
+
+    episodes: int = 1000
+    """episodes to run"""
+    seed: int = 0
+    """seed of the settings, seeds and actions"""
+    out: Path = Path("soak_results.json")
+    """JSON report (written atomically)"""
+    memory_every: int = 10
+    """sample RSS every this many episodes"""
+    warmup: int | None = None
+    """episodes before the memory slope is fitted (None: a fifth of --episodes)"""
+    scenarios: tuple[str, ...] | None = None
+    """subset of scenario names (None: all)"""
+    quiet: bool = False
+    """no progress lines on stderr"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
+
+
+def main(args: Args) -> int:
     if args.episodes < 1 or args.memory_every < 1:
-        parser.error("--episodes and --memory-every must be >= 1")
+        raise ValueError("--episodes and --memory-every must be >= 1")
     warmup = args.warmup if args.warmup is not None else args.episodes // 5
-    report = soak(args.episodes, args.seed, args.memory_every, warmup, args.scenarios, progress=not args.quiet)
+    scenarios = list(args.scenarios) if args.scenarios is not None else None
+    report = soak(args.episodes, args.seed, args.memory_every, warmup, scenarios, progress=not args.quiet)
     write_json(args.out, report)
     steps, mem = report["episode_steps"], report["memory"]
     print(f"episodes {args.episodes} over {report['settings']['scenarios']} x {list(ACTION_TYPES)} x {list(APIS)}")
@@ -387,4 +402,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(parse_args()))

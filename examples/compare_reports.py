@@ -17,13 +17,45 @@ on the episodes that both reports hold.
 
 from __future__ import annotations
 
-import argparse
-import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import tyro
+
 KEYS = ("ORR", "CPK", "HA", "A-Lim", "2D-TTC", "ACT", "S-WD", "S-SW", "A-SW", "RP", "UCR", "Collisions", "BR", "DS")
 """The metrics compared, where both reports have them."""
+
+
+@dataclass(frozen=True)
+class Args:
+    """Paired comparison of two CBV policies evaluated on the same seeds."""
+
+    a: tyro.conf.Positional[str]
+    """report of the first policy (evaluate.py --report)"""
+    b: tyro.conf.Positional[str]
+    """report of the second policy, on the same seeds"""
+    labels: tuple[str, str] = ("a", "b")
+    """the two policies' names in the tables and the JSON"""
+    output: str | None = None
+    """JSON file for the comparison"""
+    common: bool = False
+    """compare on the episodes both reports hold (e.g. the first 40 seeds of a 50-seed run)"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv, config=(tyro.conf.PositionalMetavarFromFieldName,))
+
+
+def command_line(args: Args) -> str:
+    """The command that reproduces ``args``: the script, both reports and every flag."""
+    words = ["examples/compare_reports.py", args.a, args.b, "--labels", *args.labels]
+    if args.output:
+        words += ["--output", args.output]
+    if args.common:
+        words.append("--common")
+    return " ".join(words)
 
 
 def compare(path_a: str | Path, path_b: str | Path, labels: tuple[str, str] = ("a", "b"),
@@ -57,23 +89,14 @@ def compare(path_a: str | Path, path_b: str | Path, labels: tuple[str, str] = ("
             "significant": diff.significant(), "verdicts": diff.verdicts()}
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("a", help="report of the first policy (evaluate.py --report)")
-    parser.add_argument("b", help="report of the second policy, on the same seeds")
-    parser.add_argument("--labels", nargs=2, default=("a", "b"))
-    parser.add_argument("--output", default=None, help="JSON file for the comparison")
-    parser.add_argument("--common", action="store_true",
-                        help="compare on the episodes both reports hold (e.g. the first 40 seeds of a 50-seed run)")
-    args = parser.parse_args(argv)
+def main(args: Args) -> dict[str, Any]:
     out = compare(args.a, args.b, tuple(args.labels), common=args.common)
     if args.output:
         from rift_env.io import atomic_write_json
 
-        atomic_write_json(args.output, {"command": " ".join(["examples/compare_reports.py", *(argv or sys.argv[1:])]),
-                                        **out}, indent=1)
+        atomic_write_json(args.output, {"command": command_line(args), **out}, indent=1)
     return out
 
 
 if __name__ == "__main__":
-    main()
+    main(parse_args())

@@ -13,12 +13,13 @@ the table as JSON (docs/data/dual_clip_probe.json is its output for the command 
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+import tyro
 
 from rift_agents import PlutoPolicy
 from rift_agents.finetune import training_seeds
@@ -31,6 +32,24 @@ SETTINGS = ((16, 1e-4), (16, 1e-3), (16, 1e-2), (64, 1e-2))
 """(epochs, learning rate): the default, then larger steps."""
 
 
+@dataclass(frozen=True)
+class Args:
+    """Does RIFT's dual clip bind? One round of the bundled planner, updated with RIFT (dual clip c = 3) and
+    with RIFT without it (``rift-ppo-clip``) from the same start."""
+
+    steps: int = 512
+    """CBV steps collected (one round)"""
+    out: str | None = None
+    """write the table as JSON here"""
+    pretrained: str = DEFAULT_PRETRAINED
+    """the bundled planner to probe ('scenarios' or 'intersection')"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command-line arguments from the fields of :class:`Args` (their docstrings are the help)."""
+    return tyro.cli(Args, args=argv)
+
+
 def _run(start: dict, data, method_name: str, epochs: int, lr: float, pretrained: str) -> tuple[dict, dict]:
     policy = PlutoPolicy.from_pretrained(pretrained)
     policy.load_state_dict(start)
@@ -40,13 +59,7 @@ def _run(start: dict, data, method_name: str, epochs: int, lr: float, pretrained
     return log, {k: v.clone() for k, v in policy.scorer.state_dict().items()}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=512, help="CBV steps collected (one round)")
-    parser.add_argument("--out", type=str, default=None, help="write the table as JSON here")
-    parser.add_argument("--pretrained", type=str, default=DEFAULT_PRETRAINED,
-                        help="the bundled planner to probe ('scenarios' or 'intersection')")
-    args = parser.parse_args()
+def main(args: Args) -> None:
     torch.manual_seed(0)
     policy = PlutoPolicy.from_pretrained(args.pretrained)
     start = {k: v.clone() for k, v in policy.state_dict().items()}
@@ -76,4 +89,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(parse_args())

@@ -15,7 +15,7 @@ BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_env.py"
 def bench():
     spec = importlib.util.spec_from_file_location("rift_bench_env", BENCH)
     module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve the module of BenchArgs through sys.modules
+    sys.modules[spec.name] = module  # dataclasses and tyro resolve the module of Args through sys.modules
     spec.loader.exec_module(module)
     return module
 
@@ -23,7 +23,8 @@ def bench():
 def test_every_registered_scenario_has_a_row(bench, capsys):
     from rift_env.scenario import SCENARIOS
 
-    assert bench.main(["--steps", "2", "--warmup", "1", "--repeats", "1", "--counts", "4"]) in (0, 1)
+    args = bench.parse_args(["--steps", "2", "--warmup", "1", "--repeats", "1", "--counts", "4"])
+    assert bench.main(args) in (0, 1)
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith("| ") and not line.startswith("| scenario")]
     assert [row.split("|")[1].strip() for row in rows] == list(SCENARIOS)

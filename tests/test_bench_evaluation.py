@@ -7,8 +7,8 @@ from example_loader import load_example
 
 def test_the_evaluation_benchmark_prints_its_rows(capsys):
     bench = load_example("bench_evaluation", folder="benchmarks")
-    bench.main(["--episodes", "1", "--scenarios", "merge", "--workers", "1", "--threads", "1", "--resamples", "0",
-                "--concurrency", "2", "--traffic-backend", "python"])
+    bench.main(bench.parse_args(["--episodes", "1", "--scenarios", "merge", "--workers", "1", "--threads", "1",
+                                 "--resamples", "0", "--concurrency", "2", "--traffic-backend", "python"]))
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     assert rows[0].startswith("| scenarios at once |")
     assert [r.split("|")[1].strip() for r in rows[1:]] == ["per scenario (previous)", "2 at once"]

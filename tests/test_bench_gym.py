@@ -8,7 +8,8 @@ from example_loader import ROOT, load_example
 
 def test_the_gym_benchmark_prints_every_column(capsys):
     bench = load_example("bench_gym", folder="benchmarks")
-    assert bench.main(["--steps", "3", "--resets", "1", "--repeats", "1", "--baseline-tree", str(ROOT)]) == 0
+    args = bench.parse_args(["--steps", "3", "--resets", "1", "--repeats", "1", "--baseline-tree", str(ROOT)])
+    assert bench.main(args) == 0
     out = capsys.readouterr().out
     names = [line.split("|")[1].strip() for line in out.splitlines() if line.startswith("| ")]
     for name in ("highway-env", "RIFT python", "RIFT compiled", "baseline python", "baseline compiled"):

@@ -16,8 +16,10 @@ def test_the_equivalence_report_compares_both_backends(tmp_path, capsys):
     sys.modules[spec.name] = bench
     spec.loader.exec_module(bench)
     out = tmp_path / "eq.json"
-    assert bench.main(["--seeds", "2", "--scenarios", "intersection", "--output", str(out)]) == 0
+    assert bench.main(bench.parse_args(["--seeds", "2", "--scenarios", "intersection", "--output", str(out)])) == 0
     report = json.loads(out.read_text())
+    assert report["command"] == ("benchmarks/core_equivalence.py --seeds 2 --seed 3000000 --scenarios intersection "
+                                 f"--output {out}")
     rows = report["table"]["intersection"]
     assert set(rows) == set(bench.STATISTICS)
     assert rows["duration_s"]["python_mean"] > 0 and rows["mean_speed"]["python_mean"] > 0

@@ -65,16 +65,19 @@ def test_evaluate_several_scenarios_with_a_summary(tmp_path):
     kept = EvaluationReport.load(report)
     assert len(kept.records) == 2 and {e.scenario for e in kept.episodes} == {"roundabout", "merge"}
     assert paired_difference(kept, kept, ["CPK", "ORR"]).metrics["ORR"].mean == 0.0
-    compared = load_example("compare_reports").main([str(report), str(report), "--labels", "x", "y", "--output",
-                                                     str(tmp_path / "cmp.json")])
+    compare_reports = load_example("compare_reports")
+    compared = compare_reports.main(compare_reports.parse_args([str(report), str(report), "--labels", "x", "y",
+                                                                "--output", str(tmp_path / "cmp.json")]))
     assert compared["episodes"] == 2 and compared["metrics"]["ORR"]["difference"]["mean"] == 0.0
     assert set(compared["per_scenario"]) == {"roundabout", "merge"}
-    assert json.loads((tmp_path / "cmp.json").read_text())["labels"] == ["x", "y"]
+    written = json.loads((tmp_path / "cmp.json").read_text())
+    assert written["labels"] == ["x", "y"]
+    assert written["command"] == f"examples/compare_reports.py {report} {report} --labels x y --output {tmp_path / 'cmp.json'}"
     assert compared["verdicts"]["ORR"] == "no significant difference"
     # --common: on the episodes both hold (here the merge episode of one and both of the other)
     merge_only = kept.restricted_to([e for e in kept.episodes if e.scenario == "merge"])
     merge_only.save(tmp_path / "merge.json")
-    on_merge = load_example("compare_reports").main([str(report), str(tmp_path / "merge.json"), "--common"])
+    on_merge = compare_reports.main(compare_reports.parse_args([str(report), str(tmp_path / "merge.json"), "--common"]))
     assert on_merge["episodes"] == 1 and on_merge["scenarios"] == ["merge"]
     # the built-in follower drives at each scenario's cruise speed
     assert evaluate.load_policy("follow", 18.0).target_speed == 18.0

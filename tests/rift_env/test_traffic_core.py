@@ -301,8 +301,10 @@ def test_bench_traffic_smoke(capsys):
     bench = importlib.util.module_from_spec(spec)
     sys.modules.setdefault("bench_traffic", bench)
     spec.loader.exec_module(bench)
-    assert bench.main(["--steps", "3", "--repeats", "1", "--cases", "intersection:6", "--no-sumo",
-                       "--env-cases", "intersection:6"]) == 0
+    args = bench.parse_args(["--steps", "3", "--repeats", "1", "--cases", "intersection:6", "--no-sumo",
+                             "--env-cases", "intersection:6"])
+    assert not args.sumo
+    assert bench.main(args) == 0
     out = capsys.readouterr().out
     assert out.count("| intersection | 6 |") == 2 and "compiled / python" in out
 
