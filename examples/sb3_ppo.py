@@ -27,10 +27,10 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.monitor import Monitor
 
 import rift_env  # noqa: F401  (registers RIFT-Intersection-v0)
+from rift_agents.evaluation import EVAL_SEED_OFFSET  # the held-out seeds of every evaluation: 1000000, ...
 from rift_env.io import atomic_path
 
 ENV_ID = "RIFT-Intersection-v0"
-EVAL_SEED_OFFSET = 10_000
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ class Args:
     batch_size: int = 64
     """minibatch size of the PPO updates"""
     eval_episodes: int = 5
-    """deterministic evaluation episodes after training (seeds 10000, 10001, ...)"""
+    """deterministic evaluation episodes after training (the held-out seeds 1000000, 1000001, ...)"""
     output_dir: str = "runs/sb3_ppo"
     """folder of the saved model and of the TensorBoard logs"""
     device: str = "cpu"
@@ -64,7 +64,7 @@ def make_env() -> gym.Env:
 
 
 def evaluate(model: PPO, episodes: int) -> tuple[list[float], list[int]]:
-    """Deterministic returns and lengths of ``episodes`` episodes seeded 10000, 10001, ..."""
+    """Deterministic returns and lengths of ``episodes`` episodes on the held-out seeds 1000000, 1000001, ..."""
     env = make_env()
     returns, lengths = [], []
     for i in range(episodes):

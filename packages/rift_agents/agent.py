@@ -36,6 +36,7 @@ class PlannerAgent:
         return to_actions(PlutoPolicy.gather(out, index), self.channels)
 
     def __call__(self, observation: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The action ``(T, channels)`` for one nested observation."""
         return self.act_batch([observation])[0]
 
 

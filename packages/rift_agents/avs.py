@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -102,7 +102,7 @@ def save_ppo_av(path: str | Path, bundle: PPOAVBundle) -> None:
     """Write ``bundle`` to ``path`` atomically (readable with ``torch.load(weights_only=True)``)."""
     stats = None if bundle.obs_mean is None else {
         "mean": {k: torch.as_tensor(np.asarray(v, np.float64)) for k, v in bundle.obs_mean.items()},
-        "var": {k: torch.as_tensor(np.asarray(v, np.float64)) for k, v in bundle.obs_var.items()}}
+        "var": {k: torch.as_tensor(np.asarray(v, np.float64)) for k, v in cast(dict, bundle.obs_var).items()}}
     payload = {"format": PPO_AV_FORMAT, "state_dict": {k: v.detach().cpu() for k, v in bundle.state_dict.items()},
                "net_arch": list(bundle.net_arch), "observation_keys": list(bundle.observation_keys),
                "env_fields": dict(bundle.env_fields), "speed_limit": float(bundle.speed_limit),
@@ -136,7 +136,7 @@ def bundle_observation_space(bundle: PPOAVBundle):
     from gymnasium import spaces
 
     cfg = make_config(**{**bundle.env_fields, "observation_layout": "flat", "action_type": "candidates"})
-    full = observation_space(cfg)
+    full = cast(spaces.Dict, observation_space(cfg))
     return spaces.Dict({k: full[k] for k in bundle.observation_keys})
 
 
@@ -179,7 +179,7 @@ class PPOAV:
         out = {}
         for k in self.bundle.observation_keys:
             x = np.asarray(obs[k], np.float32)
-            shape = self.nested[k].shape
+            shape = cast("tuple[int, ...]", self.nested[k].shape)
             if x.shape != shape and k in TRUNCATIONS and x.ndim == len(shape) \
                     and all(a >= b for a, b in zip(x.shape, shape, strict=True)):
                 x = TRUNCATIONS[k](x, shape)
@@ -190,7 +190,7 @@ class PPOAV:
                                  "sizes")
             x = x.reshape(-1)
             if self.bundle.obs_mean is not None:
-                mean, var = self.bundle.obs_mean[k], self.bundle.obs_var[k]
+                mean, var = self.bundle.obs_mean[k], cast(dict, self.bundle.obs_var)[k]  # set with obs_mean
                 x = np.clip((x - mean) / np.sqrt(var + self.bundle.epsilon),
                             -self.bundle.clip_obs, self.bundle.clip_obs).astype(np.float32)
             out[k] = x
@@ -203,6 +203,8 @@ class PPOAV:
         return int(np.asarray(action).reshape(-1)[0])
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The trajectory ``(horizon, 2)`` in the AV's frame: the lattice candidate of reference line 0 at
+        the policy's target speed."""
         return self.lattice.candidate(obs, 0, self.target_speed_index(obs))  # line 0, k-th target speed
 
 

@@ -1,11 +1,11 @@
-"""Where the env side of collection and evaluation runs: the local process pool or a Ray cluster.
+r"""Where the env side of collection and evaluation runs: the local process pool or a Ray cluster.
 
 A :class:`BackendConfig` names the backend (``kind``), the number of env workers and, for Ray, the
 cluster to join; :func:`make_executor` turns it into an :class:`Executor`, the one object that
 :func:`rift_agents.rollout.collect` (through the runner pool it makes), :func:`rift_agents.evaluation.evaluate`
 and :func:`rift_agents.finetune.finetune` use, so none of them knows which backend runs it:
 
-* :meth:`Executor.runner_pool`: stateful :class:`~rift_agents.workers.ScenarioRunner`\\ s, as many as
+* :meth:`Executor.runner_pool`: stateful :class:`~rift_agents.workers.ScenarioRunner`\ s, as many as
   the collection runs scenarios at once, hosted by ``workers`` workers and stepped in lock step
   (collection and the planner path of evaluation). Local: a :class:`~rift_agents.workers.RunnerPool`
   (in this process for one worker, else one ``spawn`` process per worker); Ray: one
@@ -35,9 +35,9 @@ import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any, Literal, Protocol, cast
 
-from rift_agents.workers import RunnerConfig, RunnerHost, RunnerPool, hosted_by
+from rift_agents.workers import EpisodeJob, RunnerConfig, RunnerHost, RunnerPool, hosted_by
 
 BackendKind = Literal["local", "ray"]
 BACKENDS: tuple[str, ...] = ("local", "ray")
@@ -96,7 +96,7 @@ def backend_config(backend: str | BackendConfig | None = None, workers: int = 1,
     ``address``, or the given config as it is (None: the local pool of ``workers``)."""
     if isinstance(backend, BackendConfig):
         return backend
-    return BackendConfig(kind=backend or "local", workers=workers, address=address)
+    return BackendConfig(kind=cast(BackendKind, backend or "local"), workers=workers, address=address)
 
 
 def ray_available() -> bool:
@@ -124,7 +124,10 @@ def require_ray():
 
 
 class Future(Protocol):
-    def result(self) -> Any: ...
+    """What :meth:`Executor.submit` returns (a :class:`concurrent.futures.Future` or a Ray task's)."""
+
+    def result(self) -> Any:
+        """The task's value, waiting for it; raises the task's error."""
 
 
 class Pool(Protocol):
@@ -135,11 +138,14 @@ class Pool(Protocol):
     size: int
     """The runners (the seed lists of the last :meth:`configure`)."""
 
-    def configure(self, config: RunnerConfig, seeds: list[list[int]]) -> None: ...
+    def configure(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]]) -> None:
+        """Give the pool ``len(seeds)`` runners with new settings and seeds."""
 
-    def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]: ...
+    def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
+        """Run ``command(*payload)`` on the runners named in ``payloads``; the results by runner index."""
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Stop the workers (idempotent)."""
 
 
 class _Done:
@@ -160,10 +166,11 @@ class Executor(abc.ABC):
 
     @property
     def workers(self) -> int:
+        """The env workers (``config.workers``)."""
         return self.config.workers
 
     @abc.abstractmethod
-    def runner_pool(self, config: RunnerConfig, seeds: list[list[int]] | None = None) -> Pool:
+    def runner_pool(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None) -> Pool:
         """Scenario runners on ``workers`` workers (``seeds``: one list per runner; None: none yet, see
         :meth:`RunnerPool.configure`)."""
 
@@ -193,10 +200,13 @@ class LocalExecutor(Executor):
         self.config = config
         self._tasks: concurrent.futures.ProcessPoolExecutor | None = None
 
-    def runner_pool(self, config: RunnerConfig, seeds: list[list[int]] | None = None) -> RunnerPool:
+    def runner_pool(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None) -> RunnerPool:
+        """A :class:`~rift_agents.workers.RunnerPool` of ``workers`` workers (see :meth:`Executor.runner_pool`)."""
         return RunnerPool(config, seeds, self.workers)
 
     def submit(self, fn: Callable, *args) -> Future:
+        """Run ``fn(*args)`` now in this process (one worker), else in the ``spawn`` process pool
+        (see :meth:`Executor.submit`)."""
         if self.workers == 1:
             return _Done(fn, args)
         if self._tasks is None:
@@ -204,6 +214,7 @@ class LocalExecutor(Executor):
         return self._tasks.submit(fn, *args)
 
     def close(self) -> None:
+        """Shut the process pool down, when one was started."""
         if self._tasks is not None:
             self._tasks.shutdown()
             self._tasks = None
@@ -232,7 +243,7 @@ class RayRunnerPool:
     each, runner ``r`` on actor ``r % workers``), stepped in lock step like a
     :class:`~rift_agents.workers.RunnerPool` (same interface, same results)."""
 
-    def __init__(self, config: RunnerConfig, seeds: list[list[int]] | None = None, workers: int = 1) -> None:
+    def __init__(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None, workers: int = 1) -> None:
         self._ray = require_ray()
         actor = _ray_host_class(self._ray)
         seeds = [] if seeds is None else seeds
@@ -241,7 +252,7 @@ class RayRunnerPool:
         self._actors = [actor.remote(config, {r: list(seeds[r]) for r in members})
                         for members in hosted_by(len(seeds), workers)]
 
-    def configure(self, config: RunnerConfig, seeds: list[list[int]]) -> None:
+    def configure(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]]) -> None:
         """Give the pool ``len(seeds)`` runners with new settings and seeds (the actors stay)."""
         self.size = len(seeds)
         self._ray.get([a.configure.remote(config, {r: list(seeds[r]) for r in members})
@@ -258,6 +269,7 @@ class RayRunnerPool:
         return {r: results[r] for r in sorted(results)}
 
     def close(self) -> None:
+        """Kill the actors (idempotent; actors already gone are skipped)."""
         for actor in self._actors:
             try:
                 self._ray.kill(actor)
@@ -289,10 +301,12 @@ class RayExecutor(Executor):
                 ray.init(address=config.address)
             self._owns = True
 
-    def runner_pool(self, config: RunnerConfig, seeds: list[list[int]] | None = None) -> RayRunnerPool:
+    def runner_pool(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None) -> RayRunnerPool:
+        """A :class:`RayRunnerPool` of ``workers`` actors (see :meth:`Executor.runner_pool`)."""
         return RayRunnerPool(config, seeds, self.workers)
 
     def submit(self, fn: Callable, *args) -> Future:
+        """Run ``fn(*args)`` as a Ray remote task of one CPU (see :meth:`Executor.submit`)."""
         remote = self._remote.get(fn)
         if remote is None:
             remote = self._remote[fn] = self._ray.remote(num_cpus=1)(fn)

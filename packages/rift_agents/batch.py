@@ -41,6 +41,7 @@ class PlannerBatch:
     reference_line_points_mask: torch.Tensor
 
     def to(self, device: torch.device | str) -> PlannerBatch:
+        """The batch with every tensor on ``device``."""
         return PlannerBatch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
 
     def __len__(self) -> int:
@@ -101,6 +102,7 @@ def collate(observations: Sequence[Mapping[str, np.ndarray]] | Mapping[str, np.n
 
 
 def concat_batches(batches: Sequence[PlannerBatch]) -> PlannerBatch:
+    """The batches' rows, in order, as one batch (all of the same sizes)."""
     return PlannerBatch(**{f.name: torch.cat([getattr(b, f.name) for b in batches]) for f in fields(PlannerBatch)})
 
 

@@ -81,9 +81,11 @@ class PlannerConfig:
 
     @property
     def num_candidates(self) -> int:
+        """Candidates per sample: ``max_reference_lines * n_lon``."""
         return self.max_reference_lines * self.n_lon
 
     def to_dict(self) -> dict[str, Any]:
+        """The config as a plain dict (what :meth:`from_dict` reads)."""
         return dataclasses.asdict(self)
 
     @classmethod

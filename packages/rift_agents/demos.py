@@ -22,6 +22,7 @@ from __future__ import annotations
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 from tqdm import tqdm
@@ -137,7 +138,7 @@ def _collect_scenario(config: DemoConfig, name: str, first_episode: int, samples
 
     bar = tqdm(total=planned if target is None else target, desc=name, disable=not progress)
     i = 0
-    while (i < planned) if target is None else (recorded() < target):
+    while (i < cast(int, planned)) if target is None else (recorded() < target):
         if i >= MAX_EPISODES:
             raise RuntimeError(f"scenario {name!r} gave only {recorded()} of {target} samples in {MAX_EPISODES} "
                                "episodes")
@@ -186,7 +187,7 @@ def _collect_scenario(config: DemoConfig, name: str, first_episode: int, samples
 def save(samples: dict[str, np.ndarray], path: str | Path) -> None:
     """Compressed ``.npz``, written atomically; positions and features as float16, masks as bool,
     scenario names as fixed-width strings (no pickled objects)."""
-    out = {}
+    out: dict[str, Any] = {}
     for key, value in samples.items():
         if key in FLOAT16_KEYS:
             out[key] = value.astype(np.float16)

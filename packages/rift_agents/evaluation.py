@@ -55,7 +55,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
@@ -132,6 +132,7 @@ class BootstrapConfig:
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
 
     def to_dict(self) -> dict[str, Any]:
+        """The settings as a JSON-ready dict."""
         return {"resamples": self.resamples, "confidence": self.confidence, "seed": self.seed,
                 "stratified": self.stratified}
 
@@ -177,12 +178,14 @@ class Estimate:
         return bool(self.ci_low > 0.0 or self.ci_high < 0.0)
 
     def to_dict(self) -> dict[str, Any]:
+        """The estimate as a JSON-ready dict (non-finite floats as strings; :meth:`from_dict` reads it)."""
         return {"mean": _json_float(self.mean), "ci_low": _json_float(self.ci_low),
                 "ci_high": _json_float(self.ci_high), "episodes": self.episodes, "samples": self.samples,
                 "undefined": self.undefined}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Estimate:
+        """The estimate that :meth:`to_dict` wrote."""
         return cls(mean=float(data["mean"]), ci_low=float(data["ci_low"]), ci_high=float(data["ci_high"]),
                    episodes=int(data["episodes"]), samples=int(data.get("samples", 0)),
                    undefined=int(data.get("undefined", 0)))
@@ -234,11 +237,11 @@ class EvaluationReport:
 
     @property
     def means(self) -> dict[str, float]:
-        """key -> mean over all episodes."""
+        """Key -> mean over all episodes."""
         return {k: e.mean for k, e in self.metrics.items()}
 
     def scenario_means(self) -> dict[str, dict[str, float]]:
-        """scenario -> key -> mean."""
+        """Scenario -> key -> mean."""
         return {name: {k: e.mean for k, e in m.items()} for name, m in self.per_scenario.items()}
 
     def records_of(self, scenario: str) -> list[EpisodeRecord]:
@@ -332,7 +335,7 @@ class EvaluationReport:
 
 # --- the statistics -------------------------------------------------------------------------------
 def _stratum_draws(episodes: Sequence[Episode], config: BootstrapConfig) -> dict[str, np.ndarray]:
-    """scenario -> ``(B, n_s)`` indices into ``episodes`` of its resamples (its own seeded stream)."""
+    """Scenario -> ``(B, n_s)`` indices into ``episodes`` of its resamples (its own seeded stream)."""
     draws = {}
     for name in dict.fromkeys(e.scenario for e in episodes):
         members = np.array([i for i, e in enumerate(episodes) if e.scenario == name], dtype=np.int64)
@@ -364,6 +367,7 @@ def metric_values(key: str, records: Sequence[EpisodeRecord], draws: np.ndarray,
     """
     spec = METRICS[key]
     if spec.additive:
+        assert spec.totals is not None  # additive: a ratio metric
         return additive_values(key, np.stack([np.asarray(spec.totals(r, options), dtype=np.float64)
                                               for r in records]), draws)
     stat = spec.function(records, options)
@@ -377,6 +381,7 @@ def additive_values(key: str, totals: np.ndarray, draws: np.ndarray) -> tuple[fl
     """:func:`metric_values` of a ratio metric from its per-episode totals ``(m, k)``
     (:attr:`rift_env.metrics.MetricSpec.totals`), with the same floats as from the records."""
     spec = METRICS[key]
+    assert spec.ratio is not None and spec.count is not None  # a ratio metric
     summed = totals.sum(axis=0)
     value, samples = float(spec.ratio(summed)), int(round(summed[spec.count]))
     if draws.shape[0] == 0:
@@ -457,11 +462,11 @@ class PairedDifference:
     episodes: tuple[Episode, ...]
 
     def significant(self) -> dict[str, bool]:
-        """key -> whether the interval of the difference excludes 0."""
+        """Key -> whether the interval of the difference excludes 0."""
         return {k: e.excludes_zero for k, e in self.metrics.items()}
 
     def verdicts(self, scenario: str | None = None) -> dict[str, str]:
-        """key -> what the difference ``a - b`` says of ``a`` (over all episodes, or those of
+        """Key -> what the difference ``a - b`` says of ``a`` (over all episodes, or those of
         ``scenario``), by the metric's direction (:attr:`rift_env.metrics.MetricSpec.better`): "better"
         or "worse" where the interval excludes 0, "higher" or "lower" for a metric without a direction,
         "no significant difference" otherwise (an undefined interval included)."""
@@ -477,6 +482,8 @@ class PairedDifference:
         return out
 
     def to_dict(self) -> dict[str, Any]:
+        """The difference as a JSON-ready dict: episodes, and the estimates over all episodes and per
+        scenario."""
         return {"episodes": [[e.scenario, e.seed] for e in self.episodes],
                 "metrics": {k: e.to_dict() for k, e in self.metrics.items()},
                 "per_scenario": {n: {k: e.to_dict() for k, e in m.items()} for n, m in self.per_scenario.items()}}
@@ -570,8 +577,9 @@ class EpisodeTotals:
         """The totals of ``report``'s records (every ratio metric of :data:`rift_env.metrics.METRICS`)."""
         if not report.records:
             raise ValueError("EpisodeTotals.of needs a report with its per-episode records")
-        totals = {k: np.stack([np.asarray(spec.totals(r, report.options), dtype=np.float64) for r in report.records])
-                  for k, spec in METRICS.items() if spec.additive}
+        totals = {k: np.stack([np.asarray(cast(Callable, spec.totals)(r, report.options), dtype=np.float64)
+                               for r in report.records])
+                  for k, spec in METRICS.items() if spec.additive}  # additive: totals is set
         return cls(tuple(report.episodes), MappingProxyType(totals), report.options)
 
     def estimates(self, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
@@ -590,6 +598,7 @@ class EpisodeTotals:
         return metrics, per_scenario
 
     def to_dict(self) -> dict[str, Any]:
+        """The totals as a JSON-ready dict with their format tag (what :meth:`from_dict` reads)."""
         return {"format": TOTALS_FORMAT, "episodes": [[e.scenario, e.seed] for e in self.episodes],
                 "options": self.options.to_dict(),
                 "totals": {k: [[_json_float(x) for x in row] for row in v.tolist()] for k, v in self.totals.items()}}
@@ -764,6 +773,7 @@ def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[st
     own = pool is None and backend.remote
     executor = make_executor(backend) if own else None
     if own:
+        assert executor is not None  # made just above
         pool = executor.runner_pool(CollectConfig(max_cbvs=max_cbvs, reward_style=style, env_overrides=env,
                                                   horizon=horizon).runner_config(True))
     by_episode: dict[Episode, EpisodeRecord] = {}
@@ -778,6 +788,7 @@ def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[st
                 by_episode[Episode(scenario, seed)] = record
     finally:
         if own:
+            assert pool is not None and executor is not None  # made above
             pool.close()
             executor.close()
     steps = len(data)
@@ -806,7 +817,7 @@ def _callable_episode(policy: Callable, env_kwargs: dict[str, Any], episode: Epi
     env, recorder, _ = entry
     recorder.clear()
     if callable(getattr(policy, "for_scenario", None)):
-        policy = policy.for_scenario(episode.scenario)
+        policy = cast(Any, policy).for_scenario(episode.scenario)
     releases: dict[str, int] = {}
     obs, _ = env.reset(seed=episode.seed)
     ran = bool(env.agents)
@@ -849,6 +860,7 @@ def _run_callable(policy: Callable, episodes: Sequence[Episode], env: dict[str, 
                 raise
             raise ValueError(f"workers > 1 and the Ray backend run the policy in worker processes, so it and the "
                              f"env settings must be picklable ({type(err).__name__}: {err}); use workers=1") from None
+    releases: dict[str, int]
     by_episode, releases = {}, {}
     for chunk, out in zip(chunks, results, strict=True):
         for episode, (record, rel) in zip(chunk, out, strict=True):

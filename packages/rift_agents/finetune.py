@@ -48,7 +48,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import torch
 from tqdm import tqdm
@@ -60,6 +60,7 @@ from rift_agents.evaluation import (
     BootstrapConfig,
     EpisodeTotals,
     EvaluationReport,
+    evaluation_seeds,
     paired_comparison,
 )
 from rift_agents.evaluation import evaluate as evaluate_policy
@@ -72,7 +73,6 @@ from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS
 from rift_env.io import atomic_path, atomic_write_json
 from rift_env.metrics import PAPER, EpisodeRecord, MetricOptions
 
-EVAL_SEED_OFFSET = 1_000_000
 FEASIBILITY_SEED_OFFSET = 2_000_000
 SEEDS_PER_ROUND = 1000
 STATE_FILE = "state.pt"
@@ -98,10 +98,6 @@ def training_seeds(seed: int, round_index: int) -> list[int]:
     return list(range(start, start + SEEDS_PER_ROUND))
 
 
-def evaluation_seeds(episodes: int) -> list[int]:
-    return [EVAL_SEED_OFFSET + i for i in range(episodes)]
-
-
 def feasibility_seeds(seed: int) -> list[int]:
     """Scenario seeds of the AV feasibility value's offline dataset: ``2_000_000 + seed * 100000 + i``
     (disjoint from the training and the evaluation seeds)."""
@@ -123,15 +119,18 @@ class Evaluation:
 
     @property
     def mean_executed_return(self) -> float:
+        """Mean forward-simulation return of the executed candidates over the CBV steps (NaN without
+        returns)."""
         return self.report.executed_return
 
     @property
     def cbv_steps(self) -> int:
+        """CBV steps planned in the evaluation."""
         return self.report.cbv_steps
 
     @property
     def metrics(self) -> dict[str, float]:
-        """key -> mean over all episodes."""
+        """Key -> mean over all episodes."""
         return self.report.means
 
     @property
@@ -141,6 +140,7 @@ class Evaluation:
 
     @property
     def records(self) -> list[EpisodeRecord]:
+        """The per-episode records of the report."""
         return list(self.report.records)
 
     def to_dict(self) -> dict:
@@ -175,6 +175,7 @@ def save_evaluation(path: str | Path, evaluation: Evaluation, with_data: bool = 
     path.parent.mkdir(parents=True, exist_ok=True)
     stored = with_data and evaluation.data is not None
     if stored:
+        assert evaluation.data is not None  # stored
         save_transitions(data_path(path), evaluation.data)
     atomic_write_json(path, {"format": EVALUATION_FORMAT, "report": evaluation.report.to_dict(records=True),
                              "data": data_path(path).name if stored else None, "meta": meta or {}},
@@ -233,15 +234,19 @@ def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers:
     :func:`rift_agents.evaluation.evaluate` (inference mode, fixed parameter state, bootstrap intervals).
 
     Args:
+        policy: the planner (greedy).
         episodes: evaluation seeds ``1_000_000 + i``, ``i < episodes``.
         style: driving style of the reward model behind the forward-simulation returns.
+        workers: env worker processes (1: all in this process); the results do not depend on it.
+        max_cbvs: CBVs at a time.
         env_overrides: further env settings (e.g. ``av_policy`` to evaluate another AV).
         horizon: forward-simulation steps (0: metrics only, no returns).
         pool: env workers to reuse (see :func:`~rift_agents.rollout.collect`).
         scenarios: the scenarios of the seeds (cycled: seed ``1_000_000 + i`` runs
             ``scenarios[i % len(scenarios)]``); with more than one, the metrics are also given per
             scenario (:attr:`Evaluation.metrics_by_scenario`).
-        bootstrap, options: interval settings and metric conventions.
+        bootstrap: interval settings.
+        options: metric conventions.
         backend: where the env workers run (None: the local pool of ``workers``); the same results.
         concurrent_scenarios: scenarios run at once (:func:`rift_agents.evaluation.evaluate`; None: the
             evaluations recorded before it existed, bit for bit).
@@ -332,6 +337,8 @@ class FinetuneConfig:
         return BackendConfig(kind=self.backend, workers=self.workers, address=self.ray_address)
 
     def method_config(self) -> MethodConfig:
+        """The :class:`~rift_agents.methods.MethodConfig` of ``method``, with ``style`` as its reward style
+        when given."""
         method = get_method(self.method)
         return method if self.style is None else replace(method, reward_style=self.style)
 
@@ -353,6 +360,7 @@ def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
     """Run (or continue) a fine-tuning run; returns the results (also written to ``results.json``).
 
     Args:
+        cfg: the run's settings.
         before: a precomputed evaluation of the starting planner (same episodes and style), to skip it;
             its transitions stay with the caller (only its JSON part is written to ``output_dir``).
 
@@ -413,7 +421,7 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
     if state is not None:
         policy.load_state_dict(state.policy)
         if value_head is not None:
-            value_head.load_state_dict(state.value_head)
+            value_head.load_state_dict(cast("dict[str, torch.Tensor]", state.value_head))
         optimizer.load_state_dict(state.optimizer)
         generator.set_state(state.generator)
         torch.set_rng_state(state.torch_rng)
@@ -481,7 +489,7 @@ def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None)
     if "before" in evaluations and evaluations["before"].data is not None and not method.train_generator:
         paired = paired_return(policy, evaluations["before"].data)
     policy.save(out / f"{cfg.method}.pt", extra={"config": config})
-    results = {"config": config, "method_config": method.to_dict(), "rounds": history,
+    results: dict[str, Any] = {"config": config, "method_config": method.to_dict(), "rounds": history,
                **{k: v.to_dict() for k, v in evaluations.items()}, "minutes": elapsed_s() / 60}
     if paired is not None and "after" in results:
         results["after"]["paired_return"] = paired
@@ -612,13 +620,14 @@ def _fit_feasibility(policy: PlutoPolicy, data: Transitions, method: MethodConfi
                      cfg: FinetuneConfig, pool: Pool | None) -> tuple[FeasibilityValue, dict[str, float]]:
     """The AV feasibility value fitted on the first round's buffer and ``FeasibilityConfig.steps`` more CBV
     steps the (still pre-trained) planner drives on :func:`feasibility_seeds`."""
+    assert method.adversarial is not None  # a method with a feasibility value
     config = method.adversarial.feasibility
     parts = [data]
     if config.steps > 0:
         with tqdm(total=config.steps, desc=f"{cfg.method} feasibility data", disable=not cfg.progress) as bar:
             parts.append(collect(policy, config.steps, feasibility_seeds(cfg.seed), collect_cfg, progress=bar,
                                  workers=cfg.workers, pool=pool)[0])
-    model, stats = fit_feasibility(*(torch.cat([getattr(p, name) for p in parts])
+    model, stats = fit_feasibility(*(torch.cat([getattr(p, name) for p in parts])  # type: ignore[call-arg, arg-type]
                                      for name in ("av_features", "av_next_features", "av_gap", "done")),
                                    config, torch.Generator().manual_seed(cfg.seed))
     return model, {**stats, "feasibility_rows": float(sum(len(p) for p in parts))}

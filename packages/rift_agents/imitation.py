@@ -63,6 +63,8 @@ def make_targets(batch: PlannerBatch, future: torch.Tensor, n_lon: int, top_spee
     """Target candidates from realised futures ``(B, T, 6)``.
 
     Args:
+        batch: the planner inputs of the ``B`` samples (their reference lines).
+        future: ``(B, T, 6)`` realised futures in the vehicle frame; the last point decides.
         n_lon: longitudinal modes per line.
         top_speed: the top speed the modes span [m/s], one for all samples or ``(B,)`` per sample
             (the candidate lattice's top speed on each sample's scenario).

@@ -102,6 +102,7 @@ class MethodConfig:
 
     @property
     def uses_value_head(self) -> bool:
+        """Whether the method trains a value head (PPO, RTR)."""
         return self.objective in ("ppo", "rtr")
 
     @property
@@ -122,9 +123,11 @@ class MethodConfig:
 
     @property
     def uses_reference(self) -> bool:
+        """Whether the method reads the pre-trained scoring head (GRPO, or a KL term with ``kl_beta > 0``)."""
         return self.objective == "grpo" or self.kl_beta > 0
 
     def to_dict(self) -> dict:
+        """The config as a plain dict."""
         return asdict(self)
 
 

@@ -43,10 +43,12 @@ def gae(rewards: np.ndarray, values: np.ndarray, successor: np.ndarray, terminat
     up), the value of the state *after* that row, ``next_values[t]``; ``A_t = delta_t + gamma lam A_{t+1}``.
 
     Args:
-        rewards, values: ``(N,)`` rewards and value estimates ``V(s_t)``.
+        rewards: ``(N,)`` rewards.
+        values: ``(N,)`` value estimates ``V(s_t)``.
         successor: :func:`successor_index` of the rows' lives.
         terminated: ``(N,)`` bool, the life ended by a terminal event with this row.
-        gamma, lam: discount and GAE lambda.
+        gamma: discount.
+        lam: GAE lambda.
         next_values: ``(N,)`` ``V(s_{t+1})`` of the state that followed each row, read only at the last
             row of a truncated life; NaN (or None for all rows) where that state is unknown, which falls
             back to ``V(s_t)`` (transitions stored before the collection kept it).
@@ -94,7 +96,8 @@ def teacher_labels(logits: np.ndarray, candidate_speed: np.ndarray, teacher_spee
     Args:
         logits: ``(N, G)`` candidate scores (``-inf`` for invalid candidates); ``G = R * modes``.
         candidate_speed: ``(N, G)`` mean speeds of the candidates.
-        teacher_speed: ``(N,)``.
+        teacher_speed: ``(N,)`` the teacher's speeds.
+        modes: longitudinal modes per reference line (``M``).
 
     Returns:
         ``(N,)`` candidate indices.

@@ -20,6 +20,7 @@ filled up), the mean decoder state of the state after it (the value bootstrap ``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -113,9 +114,11 @@ class Transitions:
     @property
     def has_av_context(self) -> bool:
         """Whether the ``av_*`` fields were recorded (transitions collected before them have none)."""
+        assert self.av_features is not None  # filled in by __post_init__
         return self.av_features.shape[1] > 0
 
     def index(self, idx) -> Transitions:
+        """Rows ``idx`` of the transitions (a slice, an index tensor or a list)."""
         values = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "observations"}
         return Transitions(**values, observations=None if self.observations is None else self.observations.index(idx))
 
@@ -236,6 +239,8 @@ class CollectConfig:
         check_concurrency(self.concurrent_scenarios)
 
     def runner_config(self, record_metrics: bool) -> RunnerConfig:
+        """The settings of the scenario runners of this collection (``record_metrics``: record the
+        metrics suite of every episode)."""
         env = {"max_cbvs": self.max_cbvs, "reward_style": self.reward_style, **self.env_overrides}
         return RunnerConfig(env=env, horizon=self.horizon, gamma=self.gamma, teacher_speed=self.teacher_speed,
                             record_metrics=record_metrics, scenarios=tuple(self.scenarios),
@@ -291,7 +296,8 @@ def _bootstrap_states(pooled: torch.Tensor, track: torch.Tensor, done: torch.Ten
 
     Args:
         pooled: ``(n, D)`` mean decoder state of every collected row (``n >= keep``).
-        track, done: ``(n,)`` of every collected row.
+        track: ``(n,)`` id of the CBV life of every collected row.
+        done: ``(n,)`` whether the CBV's life ended with the row (terminated or truncated).
         after: row -> the mean decoder state after it, for rows whose next state is no collected row
             (truncated by the scenario's end, or the last step of a life that goes on).
         keep: rows kept in the buffer.
@@ -313,7 +319,7 @@ def _bootstrap_states(pooled: torch.Tensor, track: torch.Tensor, done: torch.Ten
     return state, has
 
 
-def collect(policy: PlutoPolicy, steps: int, seeds: list[int | EpisodeJob] | np.ndarray,
+def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] | np.ndarray,
             config: CollectConfig | None = None,
             progress=None, whole_episodes: bool = False, workers: int = 1, record_metrics: bool = False,
             store_observations: bool = False, in_process: bool = False,
@@ -331,9 +337,14 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int | EpisodeJob] | np.
     Ray actors, :mod:`rift_agents.backends`) with the same results.
 
     Args:
+        policy: the planner that drives the CBVs (greedy or sampled, ``config.exploration``).
+        steps: CBV steps to store (with ``whole_episodes``, 0 or less: run every seed).
+        seeds: scenario seeds (or :class:`~rift_agents.workers.EpisodeJob` instances), in order.
+        config: the collection settings (default :class:`CollectConfig`).
         progress: an optional tqdm bar, advanced by the stored steps.
         whole_episodes: finish the running scenarios after ``steps`` are reached (for evaluation), and
             run every seed when ``steps`` is 0 or less.
+        workers: env worker processes (1: all in this process); the results do not depend on it.
         record_metrics: record the metrics suite of every scenario (``stats["episode_records"]``, in
             order of seed and scenario, their seeds ``stats["episode_seeds"]`` and scenarios
             ``stats["episode_scenarios"]``).
@@ -381,6 +392,7 @@ def collect(policy: PlutoPolicy, steps: int, seeds: list[int | EpisodeJob] | np.
     elif own_pool:
         pool = RunnerPool(config.runner_config(record_metrics), seed_lists, 1 if in_process else workers)
     else:
+        assert pool is not None  # not own_pool
         pool.configure(config.runner_config(record_metrics), seed_lists)
     store: dict[str, list] = {f.name: [] for f in fields(Transitions)}
     tracks: dict[tuple[int, int, str], int] = {}

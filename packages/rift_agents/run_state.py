@@ -145,6 +145,7 @@ class RunState:
 
 def _split_optimizer(state_dict: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """An optimizer state dict as JSON (parameter groups and non-tensor state) and named tensors."""
+    values: dict[str, dict[str, Any]]
     tensors, values = {}, {}
     for index, param_state in state_dict["state"].items():
         for key, value in param_state.items():

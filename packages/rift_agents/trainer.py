@@ -18,6 +18,7 @@ import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import cast
 
 import numpy as np
 import torch
@@ -69,6 +70,8 @@ class TrainConfig:
 
 
 def round_lr(config: TrainConfig, round_index: int) -> float:
+    """Starting learning rate of round ``round_index`` (0-based): ``lr * lr_decay ** round_index``, at
+    least ``min_lr``."""
     return max(config.lr * config.lr_decay ** round_index, config.min_lr)
 
 
@@ -134,6 +137,7 @@ class RoundTargets:
     """Statistics of the round's targets (the adversarial methods' rewards), logged with the update."""
 
     def index(self, idx) -> RoundTargets:
+        """Rows ``idx`` of every per-sample target (the statistics stay as they are)."""
         return RoundTargets(**{k: v if k == "stats" or v is None else v[idx] for k, v in vars(self).items()})
 
 
@@ -166,10 +170,11 @@ def prepare_targets(data: Transitions, method: MethodConfig, value_head: ValueHe
                            method.offroad_penalty)
     if method.uses_value_head:
         rewards = data.env_reward.numpy() if method.objective == "ppo" else sparse
-        values = value_head(data.hidden, data.candidate_mask).numpy()
+        values = cast(ValueHead, value_head)(data.hidden, data.candidate_mask).numpy()  # given for PPO and RTR
         next_values = np.full(len(data), np.nan)
         if bool(data.bootstrap.any()):
-            next_values[data.bootstrap.numpy()] = value_head.of_state(data.bootstrap_state[data.bootstrap]).numpy()
+            next_values[data.bootstrap.numpy()] = cast(ValueHead, value_head).of_state(
+                data.bootstrap_state[data.bootstrap]).numpy()
         if method.adversarial is not None:
             adv, value_targets, targets.stats = adversarial_targets(data, method.adversarial, values, next_values,
                                                                     method.gamma, method.gae_lambda, feasibility)
@@ -226,19 +231,22 @@ def _rift(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     loss = rift_loss(x.logp, x.targets.logp_old, b.advantages, b.candidate_mask, clip_eps=m.clip_eps,
                      dual_clip=m.dual_clip, weighting=m.weighting)
     if m.kl_beta > 0:
-        loss = loss + m.kl_beta * kl
+        loss = loss + m.kl_beta * cast(torch.Tensor, kl)  # kl_beta > 0: prepare_targets set logp_ref
     return loss, ({} if kl is None else {"kl_to_pretrained": kl})
 
 
 def _grpo(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     m, b, kl = x.method, x.batch, _group_kl(x)
-    loss = grpo_loss(x.logp, x.targets.logp_old, b.advantages, x.targets.logp_ref, b.candidate_mask,
+    loss = grpo_loss(x.logp, x.targets.logp_old, b.advantages, cast(torch.Tensor, x.targets.logp_ref),
+                     b.candidate_mask,
                      clip_eps=m.clip_eps, beta=m.kl_beta, weighting=m.weighting)
     return loss, ({} if kl is None else {"kl_to_pretrained": kl})
 
 
 def _ppo_terms(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     m, b, t = x.method, x.batch, x.targets
+    # prepare_targets set the advantages and value targets, and update() the values, of PPO and RTR
+    assert t.action_advantages is not None and t.value_targets is not None and x.values is not None
     loss = ppo_loss(x.logp, b.behaviour_logp, b.executed, t.action_advantages, x.values, t.value_targets,
                     clip_eps=m.clip_eps, value_coef=m.value_coef, entropy_coef=m.entropy_coef,
                     normalize_advantages=m.normalizes_advantages)
@@ -247,16 +255,16 @@ def _ppo_terms(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
 
 def _rtr(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     ppo, stats = _ppo_terms(x)
-    return rtr_loss(ppo, sft_loss(x.logits, x.targets.labels), x.method.rtr_ppo_weight), stats
+    return rtr_loss(ppo, sft_loss(x.logits, cast(torch.Tensor, x.targets.labels)), x.method.rtr_ppo_weight), stats
 
 
 def _reinforce(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     b = x.batch  # importance-weighted by the behaviour log-probability of the executed candidate
-    return reinforce_loss(x.logp, b.executed, x.targets.action_returns, b.behaviour_logp), {}
+    return reinforce_loss(x.logp, b.executed, cast(torch.Tensor, x.targets.action_returns), b.behaviour_logp), {}
 
 
 def _sft(x: LossInputs) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    return sft_loss(x.logits, x.targets.labels), {}
+    return sft_loss(x.logits, cast(torch.Tensor, x.targets.labels)), {}
 
 
 @dataclass(frozen=True)
@@ -339,9 +347,15 @@ def update(policy: PlutoPolicy, data: Transitions, optimizer: torch.optim.Optimi
     """``config.epochs`` passes of ``method``'s objective over one round's transitions.
 
     Args:
+        policy: the planner being fine-tuned.
+        data: the round's transitions.
         optimizer: over :func:`trainable_parameters` (its learning rate is set here each step).
+        config: the update constants.
+        method: the fine-tuning method (its objective and options).
+        round_index: the round (0-based; sets the round's starting learning rate, :func:`round_lr`).
         generator: the torch generator of the minibatch order.
-        value_head: for PPO and RTR. reference: the pre-trained scoring head (GRPO, KL).
+        value_head: for PPO and RTR.
+        reference: the pre-trained scoring head (GRPO, KL).
         progress: an optional tqdm bar, advanced per minibatch.
         feasibility: the AV feasibility value of FPPO-RS and FREA; None fits one on ``data``
             (:func:`rift_agents.adversarial.fit_feasibility`, its statistics join the log).
@@ -359,6 +373,8 @@ def update(policy: PlutoPolicy, data: Transitions, optimizer: torch.optim.Optimi
     if method.adversarial is not None:
         check_av_context(data)
     if method.uses_feasibility and feasibility is None:
+        assert method.adversarial is not None  # uses_feasibility implies it
+        assert data.av_features is not None and data.av_next_features is not None and data.av_gap is not None
         feasibility, fit_stats = fit_feasibility(data.av_features, data.av_next_features, data.av_gap, data.done,
                                                  method.adversarial.feasibility)
     targets = prepare_targets(data, method, value_head, reference, feasibility)
@@ -382,7 +398,7 @@ def update(policy: PlutoPolicy, data: Transitions, optimizer: torch.optim.Optimi
             logits = policy.score(hidden, batch.candidate_mask)
         else:
             logits, hidden = policy.score(batch.hidden, batch.candidate_mask), batch.hidden
-        values = value_head(hidden.detach(), batch.candidate_mask) if method.uses_value_head else None
+        values = cast(ValueHead, value_head)(hidden.detach(), batch.candidate_mask) if method.uses_value_head else None
         loss, stats = objective(method, logits, values, batch, batch_targets)
         optimizer.zero_grad()
         loss.backward()

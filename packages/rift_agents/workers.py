@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -147,13 +147,13 @@ class AgentStep:
 class ScenarioRunner:
     """One env and its seeds (see the module docstring)."""
 
-    def __init__(self, config: RunnerConfig, seeds: list[int]) -> None:
+    def __init__(self, config: RunnerConfig, seeds: list[int | EpisodeJob]) -> None:
         self.config: RunnerConfig | None = None
         self.envs: dict[tuple, Any] = {}
         self.recorders: dict[tuple, MetricsRecorder] = {}
         self.configure(config, seeds)
 
-    def configure(self, config: RunnerConfig, seeds: list[int]) -> None:
+    def configure(self, config: RunnerConfig, seeds: list[int | EpisodeJob]) -> None:
         """New settings and seeds; the envs are rebuilt only when their settings change (a seeded reset
         fully determines a scenario, so reusing an env changes nothing)."""
         if self.config is None or config.env != self.config.env or config.record_metrics != self.config.record_metrics:
@@ -169,6 +169,7 @@ class ScenarioRunner:
     def _use(self, scenario: str, extra: tuple[tuple[str, Any], ...] = ()) -> None:
         """Make the env of ``scenario`` with the settings ``extra`` (built on first use), its recorder
         and teacher the current ones."""
+        assert self.config is not None  # set by configure()
         key = (scenario, extra)
         if key not in self.envs:
             env = rift_env.parallel_env(scenario=scenario, **{**self.config.env, **dict(extra)})
@@ -186,6 +187,7 @@ class ScenarioRunner:
     def next_scenario(self) -> dict[str, dict] | None:
         """Reset with the next seed that selects a CBV; the acting CBVs' observations, or None when
         the seeds are used up."""
+        assert self.config is not None  # set by configure()
         while self.next_seed < len(self.seeds):
             job = self.seeds[self.next_seed]
             self.next_seed += 1
@@ -210,6 +212,7 @@ class ScenarioRunner:
             (None when the scenario is over).
         """
         cfg = self.config
+        assert cfg is not None  # set by configure()
         returns, teacher, actions, executed = {}, {}, {}, {}
         for agent in sorted(plans):
             plan = plans[agent]
@@ -237,7 +240,7 @@ class ScenarioRunner:
                                         collision=bool(infos[agent].get("collision", False)) and touching(after, vid),
                                         gap=smallest_gap(before), next_gap=smallest_gap(after))
                        for agent, vid in vehicles.items()}
-        steps = [AgentStep(agent=a, scenario=self.scenario, returns=returns[a], teacher_speed=teacher[a], reward=float(rewards[a]),
+        steps = [AgentStep(agent=a, scenario=cast(str, self.scenario), returns=returns[a], teacher_speed=teacher[a], reward=float(rewards[a]),
                            collision=bool(infos[a].get("collision", False)), offroad=bool(infos[a].get("offroad", False)),
                            terminated=bool(terms[a]), truncated=bool(truncs[a]), executed=int(executed[a]),
                            final_observation=obs.get(a) if truncs[a] and not terms[a] else None, av=context[a])
@@ -245,7 +248,8 @@ class ScenarioRunner:
         self.obs = obs
         if not self.env.agents:
             if self.recorder is not None and self.recorder.episodes:
-                self.records.append((self.current_seed, self.scenario, self.recorder.episodes[-1]))
+                self.records.append((cast(int, self.current_seed), cast(str, self.scenario),
+                                     self.recorder.episodes[-1]))
                 self.recorder.clear()
             return steps, None
         return steps, {a: obs[a] for a in self.env.agents}
@@ -258,11 +262,11 @@ class ScenarioRunner:
 class RunnerHost:
     """The runners that one worker (a process, a Ray actor, or this process) hosts, by runner index."""
 
-    def __init__(self, config: RunnerConfig, seeds: dict[int, list[int]]) -> None:
+    def __init__(self, config: RunnerConfig, seeds: dict[int, list[int | EpisodeJob]]) -> None:
         self.runners: dict[int, ScenarioRunner] = {}
         self.configure(config, seeds)
 
-    def configure(self, config: RunnerConfig, seeds: dict[int, list[int]]) -> None:
+    def configure(self, config: RunnerConfig, seeds: dict[int, list[int | EpisodeJob]]) -> None:
         """Host the runners named in ``seeds`` (runner index -> its seeds); runners kept from earlier
         calls keep their envs (see :meth:`ScenarioRunner.configure`), the others are dropped."""
         self.runners = {r: self.runners[r] if r in self.runners else ScenarioRunner(config, s)
@@ -280,7 +284,7 @@ def hosted_by(runners: int, workers: int) -> list[list[int]]:
     return [list(range(w, runners, workers)) for w in range(workers)]
 
 
-def _serve(conn, config: RunnerConfig, seeds: dict[int, list[int]]) -> None:
+def _serve(conn, config: RunnerConfig, seeds: dict[int, list[int | EpisodeJob]]) -> None:
     host = RunnerHost(config, seeds)
     try:
         while True:
@@ -311,7 +315,7 @@ class RunnerPool:
         workers: worker processes (1: none, everything in this process).
     """
 
-    def __init__(self, config: RunnerConfig, seeds: list[list[int]] | None = None, workers: int = 1) -> None:
+    def __init__(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None, workers: int = 1) -> None:
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be an int >= 1, got {workers!r}")
         seeds = [] if seeds is None else seeds
@@ -331,7 +335,7 @@ class RunnerPool:
         else:
             self._host = RunnerHost(config, {r: list(s) for r, s in enumerate(seeds)})
 
-    def configure(self, config: RunnerConfig, seeds: list[list[int]]) -> None:
+    def configure(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]]) -> None:
         """Give the pool ``len(seeds)`` runners with new settings and seeds (the worker processes stay,
         and so do the envs of the runners they already hosted)."""
         self.size = len(seeds)
@@ -362,6 +366,7 @@ class RunnerPool:
         return {r: results[r] for r in sorted(results)}
 
     def close(self) -> None:
+        """Stop the worker processes, if any (one that has not exited within 10 s is terminated)."""
         if self.workers > 1:
             for pipe in self._pipes:
                 try:

@@ -78,6 +78,7 @@ class AVScene:
     slots: np.ndarray
 
     def index_of(self, vehicle_id: int | None) -> int | None:
+        """The row of ``vehicle_id`` in :attr:`ids` (None for None or a vehicle not in the scene)."""
         if vehicle_id is None:
             return None
         hits = np.flatnonzero(self.ids == vehicle_id)

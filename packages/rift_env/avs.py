@@ -38,6 +38,11 @@ class RuleBasedAV:
     """Marks the world's own planner for :class:`~rift_env.config.EnvConfig`."""
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Not callable: the world drives this AV itself (give the instance as ``av_policy``).
+
+        Raises:
+            RuntimeError: always.
+        """
         raise RuntimeError("RuleBasedAV is the world's own AV planner (privileged state and right of way), not a "
                            "function of the observation: give it as av_policy=, which EnvConfig turns into None")
 
@@ -87,6 +92,9 @@ class IDMOnlyAV:
             raise ValueError(f"action_type must be 'trajectory' or 'continuous', got {self.action_type!r}")
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The AV's action for one observation: a :class:`~rift_env.policies.ReferenceLineFollower` on line
+        0 at ``speed_factor`` times the speed limit ahead (``default_speed`` without one), with the other
+        agents masked out for the constant-velocity variant."""
         limit = speed_limit_ahead(obs)
         target = self.default_speed if limit is None else self.speed_factor * limit
         follower = ReferenceLineFollower(target_speed=float(target), line=0, horizon=self.horizon, dt=self.dt,

@@ -64,10 +64,12 @@ class LatticeGenerator:
 
     @property
     def num_candidates(self) -> int:
+        """Candidates per observation: ``max_lines * n_lon``."""
         return self.max_lines * self.n_lon
 
     @property
     def target_speeds(self) -> np.ndarray:
+        """``(n_lon,)`` target speeds of the longitudinal profiles [m/s]."""
         return np.linspace(0.0, self.max_speed_factor * self.speed_limit, self.n_lon)
 
     def __call__(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:

@@ -190,6 +190,7 @@ class EnvConfig:
         _check_scenario_name(self.scenario)
         if self.scenario_config is None:
             set_("scenario_config", scenario_spec(self.scenario).default_config())
+        assert self.scenario_config is not None  # set just above
         check_scenario_config(self.scenario, self.scenario_config)
         set_("dt", check_range("dt", self.dt, 0.01, 0.5))
         set_("blocked_speed", check_range("blocked_speed", self.blocked_speed, 0.0))
@@ -260,6 +261,7 @@ class EnvConfig:
     @property
     def episode_duration_s(self) -> float:
         """A scenario ends after this much simulated time [s] (a field of ``scenario_config``)."""
+        assert self.scenario_config is not None  # __post_init__ sets the default
         return self.scenario_config.episode_duration_s
 
     @property

@@ -16,6 +16,7 @@ route over a horizon: the teacher of the SFT, RTR and RS fine-tuning methods. It
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -72,6 +73,8 @@ class ReferenceLineFollower:
     lateral_tolerance: float = 2.5
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The action for one observation: the trajectory along the line, or the first step's normalised
+        ``(acceleration, steering)`` for ``action_type="continuous"``."""
         lines, line_mask = obs["reference_lines"], obs["reference_lines_mask"]
         r = self.line if line_mask[self.line] > 0 else 0
         pts = lines[r][obs["reference_line_points_mask"][r] > 0, :2].astype(np.float64)
@@ -107,7 +110,7 @@ class ReferenceLineFollower:
         a0 = max(a_first, -speed / self.dt)
         aim = interpolate_polyline(pts, np.array([np.clip(0.5 * speed + 2.5, 5.0, 8.0)]))[0]
         bearing = np.arctan2(aim[1], aim[0])
-        k = 5.0 / max(np.linalg.norm(aim), 1e-6)
+        k = 5.0 / cast(float, max(np.linalg.norm(aim), 1e-6))
         beta = np.arctan2(k * np.sin(bearing), 1.0 + k * np.cos(bearing))
         steer = np.arctan(2.0 * np.tan(beta))
         return np.clip(np.array([a0 / self.max_acceleration, steer / self.max_steering]), -1.0, 1.0).astype(np.float32)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -116,11 +117,12 @@ class RewardModel:
                              "or a RewardWeights object")
 
     def terms(self, features: StepFeatures) -> dict[str, np.ndarray]:
+        """The reward terms of ``features``, by name (each of the features' shape)."""
         return reward_terms(features, self.weights)
 
     def __call__(self, features: StepFeatures) -> np.ndarray:
         """Total reward, an array of the features' shape."""
-        return sum(self.terms(features).values())
+        return cast(np.ndarray, sum(self.terms(features).values()))
 
     def __repr__(self) -> str:
         return f"RewardModel({self.style!r})"

@@ -72,6 +72,7 @@ def check_choice(name: str, value: Any, choices: tuple) -> Any:
 
 
 def check_callable(name: str, value: Any) -> None:
+    """Raise :class:`ValueError` unless ``value`` is callable or None (``name`` in the message)."""
     if value is not None and not callable(value):
         raise ValueError(f"{name} must be a callable or None, got {value!r}")
 

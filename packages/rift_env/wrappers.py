@@ -37,6 +37,8 @@ class ActionRepeat(gym.Wrapper):
         self.repeat = repeat
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the wrapped env with ``action`` up to ``repeat`` times; the summed reward and reward terms,
+        the last step's observation, flags and info, and ``info["repeated_steps"]``."""
         total = 0.0
         terms: dict[str, float] | None = None
         done_steps = 0
@@ -86,6 +88,11 @@ class TargetSpeedActions(gym.ActionWrapper):
         self.action_space = gym.spaces.Discrete(self.n_lon)
 
     def action(self, action: Any) -> int:
+        """The candidate index of target-speed action ``action`` (line 0's row ``k``).
+
+        Raises:
+            ValueError: ``action`` is not an integer in ``[0, n_lon)``.
+        """
         k = int(action)
         if not 0 <= k < self.n_lon:
             raise ValueError(f"a target-speed action must be an integer in [0, {self.n_lon}), got {action!r}")

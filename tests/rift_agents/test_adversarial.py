@@ -22,8 +22,8 @@ from rift_agents.adversarial import (
     save_feasibility,
     standardize,
 )
+from rift_agents.evaluation import EVAL_SEED_OFFSET
 from rift_agents.finetune import (
-    EVAL_SEED_OFFSET,
     FEASIBILITY_FILE,
     FinetuneConfig,
     feasibility_seeds,

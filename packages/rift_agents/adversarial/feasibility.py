@@ -49,6 +49,7 @@ class FeasibilityValue(nn.Module):
         self.mlp = nn.Sequential(*layers, last)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """``V_h`` ``(B,)`` of feature vectors ``(B, F)``."""
         return self.mlp(features).squeeze(-1)
 
     @torch.no_grad()

@@ -32,6 +32,8 @@ def step_rewards(data: Transitions, config: AdversarialConfig,
     """The reward PPO's GAE runs on: the adversarial reward (``pure``, ``frea``), plus FPPO-RS's
     feasibility shaping of the state after the step (``shaped``); and statistics of the round."""
     check_av_context(data)
+    assert data.av_distance is not None and data.av_next_distance is not None and data.av_collision is not None
+    assert data.av_next_features is not None  # the av_* fields: filled in by Transitions.__post_init__
     reward = adversarial_reward(data.av_distance.numpy(), data.av_next_distance.numpy(), data.av_collision.numpy(),
                                 data.collision.numpy(), data.offroad.numpy(), config)
     stats = {"adversarial_reward": float(reward.mean()), "av_collision_rate": float(data.av_collision.float().mean())}
@@ -65,6 +67,7 @@ def adversarial_targets(data: Transitions, config: AdversarialConfig, values: np
     if config.mode == "frea":
         if feasibility is None:
             raise ValueError("FREA needs the AV feasibility value")
+        assert data.av_features is not None and data.av_next_features is not None and data.av_gap is not None
         v_h, v_h_next = feasibility.values(data.av_features), feasibility.values(data.av_next_features)
         h = constraint(data.av_gap.numpy(), config.feasibility)
         feas = feasibility_advantages(v_h, v_h_next, h, successor, gamma, lam)

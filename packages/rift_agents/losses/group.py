@@ -67,7 +67,7 @@ def _weighted_mean(psi: torch.Tensor, logp_old: torch.Tensor, mask: torch.Tensor
 
 
 def rift_loss(logp: torch.Tensor, logp_old: torch.Tensor, advantages: torch.Tensor,
-              mask: torch.Tensor | None = None, clip_eps: float = 0.2, dual_clip: float = 3.0,
+              mask: torch.Tensor | None = None, clip_eps: float = 0.2, dual_clip: float | None = 3.0,
               weighting: str = "equal") -> torch.Tensor:
     """The RIFT loss ``-J`` (paper eq. 6, SPEC section 9).
 

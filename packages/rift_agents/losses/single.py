@@ -25,9 +25,16 @@ def ppo_loss(logp_all: torch.Tensor, logp_old: torch.Tensor, action: torch.Tenso
     """PPO-clip on the executed candidate + value loss - entropy bonus.
 
     Args:
-        logp_all: ``(B, G)`` current log-probabilities; logp_old: ``(B,)`` the executed candidate's
-            under the collecting policy; action: ``(B,)`` its index; advantages: ``(B,)`` (GAE);
-            values: ``(B,)`` current value estimates; returns: ``(B,)`` value targets.
+        logp_all: ``(B, G)`` current log-probabilities.
+        logp_old: ``(B,)`` the executed candidate's under the collecting policy.
+        action: ``(B,)`` the executed candidate's index.
+        advantages: ``(B,)`` advantages (GAE).
+        values: ``(B,)`` current value estimates.
+        returns: ``(B,)`` value targets.
+        clip_eps: PPO clip range of the probability ratio.
+        value_coef: weight of the value loss.
+        entropy_coef: weight of the entropy bonus.
+        normalize_advantages: standardise the advantages over the batch (with more than one sample).
     """
     logp = logp_all.gather(1, action[:, None]).squeeze(1)
     adv = advantages.detach()

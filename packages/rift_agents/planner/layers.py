@@ -21,15 +21,24 @@ class GroupedMLP(nn.Module):
     (the same random draws, in the same order).
     """
 
+    # the stacked parameters, registered by name in __init__
+    w1: torch.Tensor
+    b1: torch.Tensor
+    ln_weight: torch.Tensor
+    ln_bias: torch.Tensor
+    w2: torch.Tensor
+    b2: torch.Tensor
+
     _SLOTS = (("w1", "0.weight"), ("b1", "0.bias"), ("ln_weight", "1.weight"), ("ln_bias", "1.bias"),
               ("w2", "3.weight"), ("b2", "3.bias"))
 
     def __init__(self, groups: int, inputs: int, dim: int) -> None:
         super().__init__()
         layers = [(nn.Linear(inputs, dim), nn.LayerNorm(dim), nn.Linear(dim, dim)) for _ in range(groups)]
-        tensors = {"w1": [a.weight for a, _, _ in layers], "b1": [a.bias for a, _, _ in layers],
-                   "ln_weight": [n.weight for _, n, _ in layers], "ln_bias": [n.bias for _, n, _ in layers],
-                   "w2": [b.weight for _, _, b in layers], "b2": [b.bias for _, _, b in layers]}
+        tensors: dict[str, list[torch.Tensor]] = {
+            "w1": [a.weight for a, _, _ in layers], "b1": [a.bias for a, _, _ in layers],
+            "ln_weight": [n.weight for _, n, _ in layers], "ln_bias": [n.bias for _, n, _ in layers],
+            "w2": [b.weight for _, _, b in layers], "b2": [b.bias for _, _, b in layers]}
         for name, parts in tensors.items():
             self.register_parameter(name, nn.Parameter(torch.stack([p.detach() for p in parts])))
         self.groups, self.dim = groups, dim
@@ -94,6 +103,7 @@ class FourierEmbedding(nn.Module):
         self.out = nn.Sequential(nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: [..., C]
+        """``[..., C]`` scalars -> ``[..., D]`` embeddings."""
         return self.out(self.mlps.summed(fourier_features(x, self.freqs)))
 
 
@@ -116,6 +126,8 @@ class StateEncoder(nn.Module):
         self.out = nn.Sequential(nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
 
     def forward(self, x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:  # x, keep: [..., C]
+        """``[..., C]`` state components and ``keep [..., C]`` (False: hidden by state dropout) ->
+        ``[..., D]`` embeddings."""
         parts = self.mlps(fourier_features(x, self.freqs))  # [..., C, D]
         parts = torch.where(keep.unsqueeze(-1), parts, self.hidden)
         return self.out(parts.sum(dim=-2))
@@ -137,6 +149,7 @@ class PointNet(nn.Module):
         self.second = nn.Sequential(nn.Linear(2 * dim, dim), nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:  # [..., K, C], [..., K]
+        """``[..., K, C]`` points with ``mask [..., K]`` -> ``[..., D]`` (0 where no point is valid)."""
         h = self.first(points)  # [..., K, D]
         pooled = masked_max(h, mask, dim=-2)  # [..., D]
         h = self.second(torch.cat([h, pooled.unsqueeze(-2).expand_as(h)], dim=-1))
@@ -172,6 +185,8 @@ class AgentEncoder(nn.Module):
         return torch.cat([feats * both, both], dim=-1)
 
     def forward(self, history: torch.Tensor, mask: torch.Tensor, category: torch.Tensor) -> torch.Tensor:
+        """Histories ``(B, A, T, 8)`` with their step masks ``(B, A, T)`` and agent categories ``(B, A)``
+        -> ``(B, A, D)`` features."""
         b, a, t, _ = history.shape
         x = self.differences(history, mask).reshape(b * a, t - 1, self.CHANNELS).transpose(1, 2)
         h = self.conv(x)[..., -1].reshape(b, a, -1)  # feature of the last step
@@ -194,6 +209,8 @@ class DecoderLayer(nn.Module):
 
     def forward(self, q: torch.Tensor, line_mask: torch.Tensor, memory: torch.Tensor,
                 memory_mask: torch.Tensor) -> torch.Tensor:
+        """Queries ``(B, R, M, D)`` (reference lines x modes) with the line mask ``(B, R)`` and the scene
+        ``memory (B, S, D)`` with its mask ``(B, S)`` -> ``(B, R, M, D)``."""
         b, r, m, d = q.shape
         # across reference lines, for each mode: keys of padded lines are masked per (sample, mode) row
         x = q.permute(0, 2, 1, 3).reshape(b * m, r, d)

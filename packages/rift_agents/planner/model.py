@@ -56,10 +56,12 @@ class PlannerOutput:
 
     @property
     def probabilities(self) -> torch.Tensor:
+        """``(B, R * M)`` softmax of the logits (0 for masked candidates)."""
         return torch.softmax(self.logits, dim=-1)
 
 
 def heading_of(cos_sin: torch.Tensor) -> torch.Tensor:
+    """Heading [rad] of a ``(..., 2)`` cos/sin pair."""
     return torch.atan2(cos_sin[..., 1], cos_sin[..., 0])
 
 
@@ -79,7 +81,7 @@ class Generator(nn.Module):
         self.agents = AgentEncoder(d)
         self.map = PointNet(MAP_POINT_FEATURES, d)
         if cfg.state_encoder == "fourier":
-            self.state = StateEncoder(3, d, cfg.fourier_frequencies)
+            self.state: nn.Module = StateEncoder(3, d, cfg.fourier_frequencies)
         else:
             self.state = nn.Sequential(nn.Linear(3, d), nn.ReLU(), nn.Linear(d, d))
         layer = nn.TransformerEncoderLayer(d, cfg.heads, 4 * d, cfg.dropout, batch_first=True, norm_first=True)
@@ -199,6 +201,9 @@ class PlutoPolicy(nn.Module):
         config: sizes (:class:`~rift_agents.config.PlannerConfig`).
     """
 
+    checkpoint_extra: dict
+    """The ``extra`` data of the checkpoint the planner was loaded from (set by :meth:`load`)."""
+
     def __init__(self, config: PlannerConfig | None = None) -> None:
         super().__init__()
         self.config = config or PlannerConfig()
@@ -206,6 +211,7 @@ class PlutoPolicy(nn.Module):
         self.scorer = ScoringHead(self.config)
 
     def forward(self, batch: PlannerBatch) -> PlannerOutput:
+        """The planner's outputs for a batch: candidates, their scores, mask and decoder states."""
         hidden, traj, mask = self.generator(batch)
         return PlannerOutput(trajectories=traj, logits=self.scorer(hidden, mask), candidate_mask=mask, hidden=hidden)
 

@@ -38,5 +38,10 @@ class RuleBasedCBVs:
         return ReferenceLineFollower(target_speed=float(cruise), horizon=self.horizon, dt=self.dt)
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Not callable without a scenario: use :meth:`for_scenario`.
+
+        Raises:
+            RuntimeError: always.
+        """
         raise RuntimeError("RuleBasedCBVs drives at the cruise speed of a scenario: call for_scenario(name) for the "
                            "policy of a scenario (rift_agents.evaluation.evaluate does)")

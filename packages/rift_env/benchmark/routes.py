@@ -92,6 +92,7 @@ class BenchmarkRoute:
                              f"{list(drawn.lanes)} from s = {drawn.s}, not {list(self.lanes)} from s = {self.start_s}")
 
     def to_dict(self) -> dict[str, Any]:
+        """The route as a JSON-ready dict (what :meth:`from_dict` reads)."""
         return {"route_id": self.route_id, "scenario": self.scenario, "seed": self.seed,
                 "lanes": [list(lane) for lane in self.lanes], "start_s": self.start_s,
                 "num_vehicles": self.num_vehicles, "time_limit_s": self.time_limit_s}
@@ -164,6 +165,7 @@ class RouteSet:
                         self.description)
 
     def to_dict(self) -> dict[str, Any]:
+        """The set as a JSON-ready dict with its format tag (what :meth:`from_dict` reads)."""
         return {"format": ROUTE_SET_FORMAT, "name": self.name, "description": self.description,
                 "routes": [r.to_dict() for r in self.routes]}
 
@@ -178,6 +180,11 @@ class RouteSet:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RouteSet:
+        """The set that :meth:`to_dict` (or :meth:`save`) wrote.
+
+        Raises:
+            ValueError: not a route set of :data:`ROUTE_SET_FORMAT`, or an invalid route.
+        """
         if not isinstance(data, Mapping) or data.get("format") != ROUTE_SET_FORMAT:
             raise ValueError(f"not a route set of format {ROUTE_SET_FORMAT!r}")
         return cls(name=str(data["name"]), routes=tuple(BenchmarkRoute.from_dict(r) for r in data["routes"]),

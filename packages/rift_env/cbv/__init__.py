@@ -1,0 +1,1 @@
+"""CBV selection: which background vehicles become CBVs, and why (:mod:`rift_env.cbv.selection`)."""

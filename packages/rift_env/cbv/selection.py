@@ -147,6 +147,14 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
     ``delta`` are returned, ranked by that difference and then by distance to the AV.
 
     Args:
+        graph: the lane graph.
+        av_position: ``(2,)`` the AV's world position [m] (ranks ties by distance to the AV).
+        points: the interaction points of the AV's remaining route.
+        candidates: the BVs that may be selected.
+        delta: the largest ``|D_bv - D_av|`` of a selected candidate [m].
+        max_distance: interaction points farther from a candidate are not considered [m].
+        cone_deg: half-angle of the cone around a candidate's heading that holds its points [deg].
+        route_length: a selected CBV's route is extended to about this length from its position [m].
         rng: seeds the random choice at forks when a selected CBV's route is extended.
         limit: return at most this many selections.
 

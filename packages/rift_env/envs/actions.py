@@ -31,16 +31,25 @@ TRAJECTORY_SPEED_BOUND = 50.0  # [m/s] bound of trajectory velocity channels
 
 
 def trajectory_space(length: int, channels: int) -> spaces.Box:
+    """The trajectory action space: ``(length, channels)`` points in the vehicle frame, positions within
+    :data:`TRAJECTORY_POSITION_BOUND` [m], headings as cos/sin in [-1, 1] and velocities within
+    :data:`TRAJECTORY_SPEED_BOUND` [m/s] (the first ``channels`` of x, y, cos, sin, vx, vy)."""
     low = np.array([-TRAJECTORY_POSITION_BOUND] * 2 + [-1.0] * 2 + [-TRAJECTORY_SPEED_BOUND] * 2, np.float32)
     return spaces.Box(np.broadcast_to(low[:channels], (length, channels)).copy(),
                       np.broadcast_to(-low[:channels], (length, channels)).copy(), dtype=np.float32)
 
 
 def continuous_space() -> spaces.Box:
+    """The continuous action space: ``(2,)`` acceleration and steering in [-1, 1]."""
     return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
 
 def action_space(cfg: EnvConfig, action_type: str | None = None) -> spaces.Space:
+    """The action space of ``action_type`` (None: the config's ``action_type``).
+
+    Raises:
+        ValueError: for an unknown action type.
+    """
     action_type = action_type or cfg.action_type
     if action_type == "trajectory":
         return trajectory_space(cfg.trajectory_length, cfg.trajectory_channels)

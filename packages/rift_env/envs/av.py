@@ -42,7 +42,8 @@ INFRACTIONS = ("collision_vehicle", "right_of_way")
 DRIVING_SCORE_PENALTIES = {"collision_vehicle": "collision_vehicle", "right_of_way": "red_light"}
 """The Bench2Drive infraction whose penalty each infraction gets in ``info["driving_score"]``: a
 right-of-way violation is scored as running a red light (the simulator's junctions have no signals)."""
-_WORLD_ENDS = {"av_goal": "goal", "av_collision": "collision", "av_blocked": "blocked", "time_limit": "time_limit"}
+_WORLD_ENDS: dict[str | None, str] = {"av_goal": "goal", "av_collision": "collision", "av_blocked": "blocked",
+                                      "time_limit": "time_limit"}
 
 
 def resolve_policy(value: Any, name: str = "cbv_policy") -> Callable | None:
@@ -161,7 +162,7 @@ class RiftAVEnv(RenderingMixin, gym.Env):
         self._renderer = None
 
     # --- episode ---------------------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict | np.ndarray, dict]:
         """Start an episode; ``seed``: None or an integer in ``[0, 2**63)`` (ValueError otherwise)."""
         seed = check_seed(seed) if seed is not None else None
         self._done, self._failure = True, None
@@ -182,6 +183,7 @@ class RiftAVEnv(RenderingMixin, gym.Env):
 
     def _status(self) -> dict:
         world, route = self.sim.world, self.route
+        assert route is not None  # set by reset()
         av = world.av
         penalties = {DRIVING_SCORE_PENALTIES[k]: n for k, n in self._infractions.items()}
         return {
@@ -211,7 +213,7 @@ class RiftAVEnv(RenderingMixin, gym.Env):
             raise ValueError(f"{self.cbv_source}.act_batch returned {len(actions)} actions for {len(ids)} CBVs")
         return dict(zip(ids, actions, strict=True))
 
-    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+    def step(self, action: Any) -> tuple[dict | np.ndarray, float, bool, bool, dict]:
         """Advance one step (see "Errors" above)."""
         if self._failure is not None:
             raise RuntimeError(f"the episode ended when a step failed after the simulation had advanced "
@@ -231,8 +233,9 @@ class RiftAVEnv(RenderingMixin, gym.Env):
             self._failure, self._done = f"{type(exc).__name__}: {exc}", True
             raise
 
-    def _advance(self, plans: list[PlannedControl], av_plan) -> tuple[dict, float, bool, bool, dict]:
+    def _advance(self, plans: list[PlannedControl], av_plan) -> tuple[dict | np.ndarray, float, bool, bool, dict]:
         sim, world, cfg, route = self.sim, self.sim.world, self.config, self.route
+        assert route is not None  # step() checked it
         events = sim.apply(plans, av_plan)
         self._cycles += 1
         av = world.av

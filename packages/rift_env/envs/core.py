@@ -10,6 +10,7 @@ import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import cast
 
 import numpy as np
 
@@ -43,10 +44,16 @@ AGENT_PREFIX = "cbv_"
 
 
 def agent_name(vehicle_id: int) -> str:
+    """The agent name of a vehicle id, e.g. ``cbv_3``."""
     return f"{AGENT_PREFIX}{vehicle_id}"
 
 
 def vehicle_of(agent: str) -> int:
+    """The vehicle id in an agent name (the inverse of :func:`agent_name`).
+
+    Raises:
+        ValueError: ``agent`` is not of the form ``cbv_<vehicle id>``.
+    """
     if not (isinstance(agent, str) and agent.startswith(AGENT_PREFIX) and agent[len(AGENT_PREFIX):].isdigit()):
         raise ValueError(f"{agent!r} is not an agent name (expected '{AGENT_PREFIX}<vehicle id>')")
     return int(agent[len(AGENT_PREFIX):])
@@ -141,6 +148,7 @@ class RiftSimulation:
         self.observers.append(observer)
 
     def remove_observer(self, observer) -> None:
+        """Detach an observer that :meth:`add_observer` attached."""
         self.observers.remove(observer)
 
     def end_scenario(self, reason: str) -> None:
@@ -191,7 +199,7 @@ class RiftSimulation:
         raise NoCBVSelectedError(f"no CBV was selected in {MAX_RESET_ATTEMPTS} scenarios from seed {seed}; "
                                  "check delta, cbv_distance_range and num_vehicles")
 
-    def fast_forward(self, before_step: Callable[[], None] | None = None) -> list[int]:
+    def fast_forward(self, before_step: Callable[[], object] | None = None) -> list[int]:
         """Advance the rule-based traffic until a CBV is selected or the scenario ends; returns the new
         CBVs. ``before_step`` (e.g. a renderer) runs before every step.
 
@@ -252,7 +260,7 @@ class RiftSimulation:
         """The nested observation of a vehicle (policies given to the env receive this layout)."""
         return observe(self.world, vehicle_id, self.reference_lines(vehicle_id), self.polylines)
 
-    def agent_observation(self, vehicle_id: int) -> dict[str, np.ndarray]:
+    def agent_observation(self, vehicle_id: int) -> dict[str, np.ndarray] | np.ndarray:
         """The observation in the configured ``observation_layout``, as the envs return it (with the
         candidates for the ``"candidates"`` action type)."""
         obs = self.observe(vehicle_id)
@@ -268,7 +276,8 @@ class RiftSimulation:
         configured ``observation_layout``."""
         nested = agent_nested_space(self.config)
         return apply_layout(self.config.observation_layout,
-                            {k: np.zeros(space.shape, np.float32) for k, space in nested.items()})
+                            {k: np.zeros(cast("tuple[int, ...]", space.shape), np.float32)
+                             for k, space in nested.items()})
 
     def candidates(self, vehicle_id: int, obs: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Candidate trajectories ``(G, T, 2 | 6)`` (vehicle frame) and mask ``(G,)`` of a vehicle at the
@@ -455,6 +464,8 @@ class RiftSimulation:
             lateral_offset=np.array(offsets[best] if best is not None else 0.0))
 
     def step_info(self, vehicle_id: int, features: StepFeatures) -> dict:
+        """The info dict of a CBV's step: its speed, acceleration and steering, the step's features and
+        reward terms, and its selection (while it is a CBV)."""
         v = self.world.vehicle(vehicle_id)
         state = self.world.cbvs.get(vehicle_id)
         info = {

@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -37,6 +37,7 @@ def max_cbv_vehicle_id(cfg: EnvConfig) -> int:
 
 
 def slot_name(slot: int) -> str:
+    """The agent name of a slot (``agent_ids="slots"``), e.g. ``cbv_0``."""
     return f"{AGENT_PREFIX}{slot}"
 
 
@@ -45,7 +46,7 @@ def _space_copy(space: spaces.Space) -> spaces.Space:
     if isinstance(space, spaces.Dict):
         return spaces.Dict({k: _space_copy(s) for k, s in space.spaces.items()})
     out = copy.copy(space)
-    out._np_random = None
+    out._np_random = None  # type: ignore[assignment]  # gymnasium seeds a generator of None on first use
     return out
 
 
@@ -195,6 +196,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
 
     def _seed_spaces(self, agent: str, key: int) -> None:
         """Seed the agent's spaces from the episode's seed and ``key`` (vehicle id or slot)."""
+        assert self.episode_seed is not None  # set by reset()
         self.action_space(agent).seed(_derived_seed(self.episode_seed, key))
         self.observation_space(agent).seed(_derived_seed(self.episode_seed, key, 1))
 
@@ -303,13 +305,13 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         if not continuing and not new and not world.scenario_over and not cycles_over:
             world.flush_removals()
             if self.render_mode == "rgb_array":
-                new.extend(sim.fast_forward(lambda: self.fast_forward_frames.append(self.render())))
+                new.extend(sim.fast_forward(lambda: self.fast_forward_frames.append(cast(np.ndarray, self.render()))))
             else:
                 new.extend(sim.fast_forward(self.render if self.render_mode == "human" else None))
         over = world.scenario_over or cycles_over
         end_reason = world.end_reason if world.scenario_over else (MAX_CYCLES_REASON if over else None)
         if over:
-            sim.end_scenario(end_reason)
+            sim.end_scenario(cast(str, end_reason))
         firsts = {vid: (sim.agent_observation(vid), self._new_agent_info(vid)) for vid in new}
         out = self._slot_outputs(acted, firsts, over) if self.slots else self._vehicle_outputs(acted, firsts, over)
         if over:
@@ -334,7 +336,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
     def _slot_outputs(self, acted: list[_Acted], firsts: dict, over: bool) -> tuple[dict, dict, dict, dict, dict]:
-        by_vehicle = {a.vehicle_id: a for a in acted}
+        by_vehicle: dict[int | None, _Acted] = {a.vehicle_id: a for a in acted}
         obs, rewards, infos = {}, {}, {}
         for k, agent in enumerate(self.possible_agents):
             a = by_vehicle.get(self._slot_vehicle[k])
@@ -404,6 +406,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
 
     @property
     def unwrapped(self) -> RiftParallelEnv:
+        """This env (it wraps nothing)."""
         return self
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from rift_env.config import EnvConfig, make_config
 from rift_env.envs.actions import action_space
@@ -94,7 +95,7 @@ class RiftGymEnv(RenderingMixin, gym.Env):
         return self.sim.forward_simulate(self.ego, trajectories, horizon=horizon, gamma=gamma, inflation=inflation,
                                          line_of=line_of, agent="the agent's CBV")
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict | np.ndarray, dict]:
         """Start an episode; ``seed``: None or an integer in ``[0, 2**63)`` (ValueError otherwise)."""
         seed = check_seed(seed) if seed is not None else None
         self._done, self._failure = True, None
@@ -109,7 +110,7 @@ class RiftGymEnv(RenderingMixin, gym.Env):
             self.render()
         return self.sim.agent_observation(self.ego), info
 
-    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+    def step(self, action: Any) -> tuple[dict | np.ndarray, float, bool, bool, dict]:
         """Advance one step (see "Errors" above)."""
         if self._failure is not None:
             raise RuntimeError(f"the episode ended when a step failed after the simulation had advanced "
@@ -132,8 +133,9 @@ class RiftGymEnv(RenderingMixin, gym.Env):
             self._failure, self._done = f"{type(exc).__name__}: {exc}", True
             raise
 
-    def _advance(self, plans: list, av_plan) -> tuple[dict, float, bool, bool, dict]:
+    def _advance(self, plans: list, av_plan) -> tuple[dict | np.ndarray, float, bool, bool, dict]:
         sim, world = self.sim, self.sim.world
+        assert self.ego is not None  # step() checked it
         events = sim.apply(plans, av_plan)
         crashed = {i for pair in events.collisions for i in pair}
         features = sim.step_features(self.ego, self.ego in crashed)

@@ -36,6 +36,7 @@ an empty slot, whose other entries are then all zero).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from gymnasium import spaces
@@ -74,7 +75,7 @@ def box_fields_of(nested: spaces.Dict) -> tuple[BoxField, ...]:
     """The slices of the ``"box"`` layout of a nested observation space."""
     out, start = [], 0
     for name in _ordered(nested.spaces):
-        shape = tuple(nested[name].shape)
+        shape = tuple(cast(spaces.Box, nested[name]).shape)
         size = int(np.prod(shape, dtype=np.int64))
         out.append(BoxField(name, shape, start, start + size))
         start += size
@@ -86,12 +87,14 @@ def layout_space(layout: str, nested: spaces.Dict) -> spaces.Space:
     if layout == "nested":
         return nested
     if layout == "flat":
+        boxes = cast("dict[str, spaces.Box]", nested.spaces)
         return spaces.Dict({k: spaces.Box(s.low.reshape(-1), s.high.reshape(-1), dtype=np.float32)
-                            for k, s in nested.items()})
+                            for k, s in boxes.items()})
     if layout == "box":
         names = _ordered(nested.spaces)
-        low = np.concatenate([nested[k].low.reshape(-1) for k in names]).astype(np.float32)
-        high = np.concatenate([nested[k].high.reshape(-1) for k in names]).astype(np.float32)
+        boxes = cast("dict[str, spaces.Box]", nested.spaces)
+        low = np.concatenate([boxes[k].low.reshape(-1) for k in names]).astype(np.float32)
+        high = np.concatenate([boxes[k].high.reshape(-1) for k in names]).astype(np.float32)
         return spaces.Box(low, high, dtype=np.float32)
     raise ValueError(f"observation_layout must be 'nested', 'flat' or 'box', got {layout!r}")
 

@@ -30,7 +30,8 @@ key                        shape                  content
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from gymnasium import spaces
@@ -124,9 +125,14 @@ class MapPolylines:
     widths: np.ndarray
     speed_limits: np.ndarray
     lanes: tuple[LaneIndex, ...]
+    if TYPE_CHECKING:  # set by __post_init__ (not dataclass fields at run time)
+        _centres: np.ndarray = field(init=False)
+        _radii: np.ndarray = field(init=False)
 
     @classmethod
     def build(cls, graph: LaneGraph, segment_length: float, n_points: int) -> MapPolylines:
+        """The segments of every lane of ``graph``, at most ``segment_length`` m long with ``n_points``
+        points each."""
         points, headings, widths, limits, lanes = [], [], [], [], []
         for idx in graph.lane_indices:
             lane = graph.lanes[idx]

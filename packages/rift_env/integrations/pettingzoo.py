@@ -64,11 +64,13 @@ class NumericInfoWrapper(BaseParallelWrapper):
         return {agent: numeric_info(info, self._agent_ids) for agent, info in infos.items()}
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Reset the env; the infos as :data:`INFO_FIELDS` floats (the env's own in :attr:`raw_infos`)."""
         obs, infos = self.env.reset(seed=seed, options=options)
         self.agents = self.env.agents
         return obs, self._convert(infos)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Step the env; the infos as :data:`INFO_FIELDS` floats (the env's own in :attr:`raw_infos`)."""
         obs, rewards, terms, truncs, infos = self.env.step(actions)
         self.agents = self.env.agents
         return obs, rewards, terms, truncs, self._convert(infos)

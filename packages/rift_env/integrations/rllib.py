@@ -84,6 +84,9 @@ class RiftMultiAgentEnv(MultiAgentEnv):
         self.action_spaces = dict.fromkeys(self.possible_agents, act_space)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """The first observations and infos of the agents; without a seed or options, after an RLlib episode
+        that the env's scenario outlived, those of the CBVs selected in its last step (see the module
+        docstring)."""
         pending, self._pending = self._pending, None
         if pending is not None and seed is None and options is None:
             obs, infos = pending
@@ -92,7 +95,10 @@ class RiftMultiAgentEnv(MultiAgentEnv):
         self.agents = list(self.env.agents)
         return obs, infos
 
-    def step(self, action_dict: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+    # RLlib's multi-agent step (dicts by agent) is not the step of gymnasium.Env, which MultiAgentEnv subclasses.
+    def step(self, action_dict: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:  # type: ignore[override]
+        """Step the acting agents: observations, rewards, terminateds, truncateds and infos by RLlib's rules,
+        ``__all__`` included (see the module docstring)."""
         obs, rewards, terms, truncs, infos = self.env.step(action_dict)
         over = not self.env.agents
         new = [a for a in obs if a not in action_dict]
@@ -117,7 +123,9 @@ class RiftMultiAgentEnv(MultiAgentEnv):
         return obs, rewards, terms, truncs, infos
 
     def render(self):
+        """The wrapped env's ``render()``: its frame, or None."""
         return self.env.render()
 
     def close(self) -> None:
+        """Close the wrapped env."""
         self.env.close()

@@ -106,11 +106,12 @@ class AVInfractions:
         return cls(**{name: sum(1 for e in events if e == name) for name in AV_INFRACTIONS})
 
     def counts(self) -> dict[str, int]:
-        """infraction -> count, in :data:`AV_INFRACTIONS` order."""
+        """Infraction -> count, in :data:`AV_INFRACTIONS` order."""
         return {name: getattr(self, name) for name in AV_INFRACTIONS}
 
     @property
     def total(self) -> int:
+        """Infractions of all kinds."""
         return sum(self.counts().values())
 
 
@@ -128,7 +129,7 @@ def leaderboard_driving_score(route_completion: float, infractions: AVInfraction
     return float(np.clip(route_completion, 0.0, 100.0) * infraction_penalty(infractions))
 
 
-def uncomfortable(a_long: np.ndarray, a_lat: np.ndarray, jerk: np.ndarray,
+def uncomfortable(a_long: np.ndarray | float, a_lat: np.ndarray | float, jerk: np.ndarray | float,
                   bounds: ComfortBounds = COMFORT_BOUNDS) -> np.ndarray:
     """Whether samples lie outside the comfort bounds.
 

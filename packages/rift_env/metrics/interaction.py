@@ -86,7 +86,8 @@ def box_separation(box_a: np.ndarray, box_b: np.ndarray) -> tuple[np.ndarray, np
     pairs (vertex of ``b``, edge of ``a``).
 
     Args:
-        box_a, box_b: boxes ``(..., 5)``, broadcastable.
+        box_a: boxes ``(..., 5)``.
+        box_b: boxes ``(..., 5)``, broadcastable with ``box_a``.
 
     Returns:
         ``(distance (...), separation (..., 2))``: distance [m] between the outlines and the vector

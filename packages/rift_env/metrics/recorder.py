@@ -55,7 +55,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -522,14 +522,15 @@ def _array_to_json(array: np.ndarray) -> dict[str, object]:
     return {"dtype": array.dtype.name, "shape": list(array.shape), "values": values}
 
 
-def _array_from_json(data: dict[str, object]) -> np.ndarray:
+def _array_from_json(data: dict[str, Any]) -> np.ndarray:
     dtype = np.dtype(str(data["dtype"]))
     values = [float(v) for v in data["values"]] if dtype.kind == "f" else data["values"]
     return np.array(values, dtype=dtype).reshape([int(n) for n in data["shape"]])
 
 
-_SCALAR_CODECS = {"int": (int, int), "float": (_json_float, float), "bool": (bool, bool), "str": (str, str),
-                  "str | None": (lambda v: v, lambda v: None if v is None else str(v))}
+_SCALAR_CODECS: dict[object, tuple[Callable[[Any], Any], Callable[[Any], Any]]] = {
+    "int": (int, int), "float": (_json_float, float), "bool": (bool, bool), "str": (str, str),
+    "str | None": (lambda v: v, lambda v: None if v is None else str(v))}
 """Annotation of an :class:`EpisodeRecord` scalar field -> (encoder, decoder)."""
 
 
@@ -544,7 +545,7 @@ def episode_record_to_dict(record: EpisodeRecord) -> dict[str, object]:
     return out
 
 
-def episode_record_from_dict(data: dict[str, object]) -> EpisodeRecord:
+def episode_record_from_dict(data: dict[str, Any]) -> EpisodeRecord:
     """The record that :func:`episode_record_to_dict` encoded.
 
     Fields with a default that a record of an earlier format lacks (the AV's off-road and right-of-way
@@ -561,7 +562,7 @@ def episode_record_from_dict(data: dict[str, object]) -> EpisodeRecord:
         raise ValueError(f"not an episode record: missing fields {missing}, unknown fields {unknown} "
                          "(a record of an earlier format cannot be converted: evaluate again)")
     try:
-        values = {f.name: _array_from_json(data[f.name]) if f.type == "np.ndarray"
+        values: dict[str, Any] = {f.name: _array_from_json(data[f.name]) if f.type == "np.ndarray"
                   else _SCALAR_CODECS[f.type][1](data[f.name]) for f in fields(EpisodeRecord) if f.name in data}
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"not an episode record: {type(err).__name__}: {err}") from None

@@ -1,4 +1,4 @@
-"""The metric registry: every evaluation metric as a pure function of episode records.
+r"""The metric registry: every evaluation metric as a pure function of episode records.
 
 :data:`METRICS` maps each key (in the order of the paper's tables, then the comfort and AV metrics)
 to a :class:`MetricSpec`: the function that computes it from a sequence of
@@ -8,7 +8,7 @@ descriptions (``METRIC_KEYS``, ``METRIC_UNITS`` and ``METRIC_DESCRIPTIONS`` are 
 
 Two kinds of metric:
 
-* **ratio metrics** (CPK, RP, 2D-TTC, ACT, ORR, UCR, Jerk, \\|Jerk\\|, HA, HA-BV and the AV metrics): the value is a
+* **ratio metrics** (CPK, RP, 2D-TTC, ACT, ORR, UCR, Jerk, \|Jerk\|, HA, HA-BV and the AV metrics): the value is a
   function of per-episode totals that add up over episodes (e.g. collisions and metres for CPK,
   the sum and the number of per-frame TTC values for 2D-TTC). :attr:`MetricSpec.totals` gives an
   episode's totals and :attr:`MetricSpec.ratio` turns their sum into the value, vectorised, so a
@@ -25,7 +25,7 @@ paper's:
   mean over the remaining frames (``interaction="frame-min"``). The variant
   ``interaction="cbv-pairs"`` keeps one value per (step, driven CBV), capped at 5 s and kept.
 * A-SW on ``|a_long|`` (``acceleration_normality="abs"``); the variant ``"signed"``.
-* Jerk: the signed mean; \\|Jerk\\|: the mean of ``|jerk|`` (both reported).
+* Jerk: the signed mean; \|Jerk\|: the mean of ``|jerk|`` (both reported).
 * HA: the share (%) of CBV samples with ``|a_long| > harsh_acceleration`` (3 m/s2); HA-BV the same
   share for the rule-based background vehicles, the reference.
 
@@ -42,7 +42,7 @@ import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -112,7 +112,7 @@ class MetricOptions:
                 "max_samples": self.max_samples, "subsample_seed": self.subsample_seed}
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, object]) -> MetricOptions:
+    def from_dict(cls, data: Mapping[str, Any]) -> MetricOptions:
         """The options that :meth:`to_dict` wrote.
 
         Raises:
@@ -126,10 +126,10 @@ class MetricOptions:
         if unknown:
             raise ValueError(f"unknown metric options {unknown}")
         try:
-            bounds = COMFORT_BOUNDS if comfort is None else ComfortBounds(**dict(comfort))  # type: ignore[arg-type]
+            bounds = COMFORT_BOUNDS if comfort is None else ComfortBounds(**dict(comfort))
         except TypeError as err:
             raise ValueError(f"invalid comfort bounds {comfort!r}: {err}") from None
-        return cls(**data, comfort=bounds)  # type: ignore[arg-type]
+        return cls(**data, comfort=bounds)
 
 
 PAPER = MetricOptions()

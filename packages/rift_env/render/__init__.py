@@ -1,0 +1,1 @@
+"""Top-down rendering of the simulation (:mod:`rift_env.render.renderer`)."""

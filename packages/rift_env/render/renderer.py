@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ TRAJECTORY_COLOR = (255, 220, 0)
 TRAIL_COLOR = (150, 50, 200)
 SCREEN_SIZE = (720, 720)  # [px]
 MIN_SCALING, MAX_SCALING = 1.0, 8.0  # [px/m] bounds of the scaling that fits a scenario's view
+
+if TYPE_CHECKING:
+    from rift_env.envs.core import RiftSimulation
 
 
 class Renderer:
@@ -56,6 +60,8 @@ class Renderer:
         self.clock = pygame.time.Clock()
 
     def render(self) -> np.ndarray | None:
+        """Draw the current state: the frame ``(H, W, 3)`` uint8 (``rgb_array``), or None after updating the
+        window (``human``)."""
         world, surface = self.sim.world, self.surface
         follow = self.sim.scenario.follow_av and 0 in world.vehicles
         surface.move_display_window_to(world.av.position if follow else self.view_centre)
@@ -85,6 +91,7 @@ class Renderer:
         return np.ascontiguousarray(np.moveaxis(frame, 0, 1), dtype=np.uint8)
 
     def close(self) -> None:
+        """Close the window (``human``)."""
         if self.screen is not None:
             pygame.display.quit()
             self.screen = None
@@ -93,7 +100,7 @@ class Renderer:
 class RenderingMixin:
     """``render()`` and ``close()`` for an env holding ``sim`` and ``render_mode``."""
 
-    sim: object
+    sim: RiftSimulation
     render_mode: str | None
     _renderer: Renderer | None = None
 
@@ -108,6 +115,7 @@ class RenderingMixin:
         return self._renderer.render()
 
     def close(self) -> None:
+        """Close the renderer (and its window)."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

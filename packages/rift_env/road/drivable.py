@@ -157,6 +157,11 @@ class DrivableArea:
 
     @classmethod
     def build(cls, graph: LaneGraph, cell: float = DEFAULT_CELL, margin: float = 5.0) -> DrivableArea:
+        """The raster of ``graph``'s lanes, cells of ``cell`` m, covering the lanes plus ``margin`` m.
+
+        Raises:
+            ValueError: ``cell`` outside ``(0, DEFAULT_CELL]``.
+        """
         if not 0.0 < cell <= DEFAULT_CELL:
             raise ValueError(f"cell must be in (0, {DEFAULT_CELL}] m, got {cell!r}")
         lanes = tuple(graph.lanes[i] for i in graph.lane_indices)

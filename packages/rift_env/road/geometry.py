@@ -277,6 +277,7 @@ class Connector:
 
     @classmethod
     def between(cls, p0: np.ndarray, h0: float, p1: np.ndarray, h1: float) -> Connector:
+        """The connector from ``p0`` along heading ``h0`` [rad] to ``p1`` along ``h1``."""
         chord = float(np.linalg.norm(p1 - p0))
         m0 = chord * np.array([np.cos(h0), np.sin(h0)])
         m1 = chord * np.array([np.cos(h1), np.sin(h1)])
@@ -293,6 +294,7 @@ class Connector:
 
     @property
     def length(self) -> float:
+        """Arc length [m]."""
         return float(self.u_table[-1])
 
     def _t(self, u: np.ndarray) -> np.ndarray:
@@ -303,6 +305,7 @@ class Connector:
         return self._curve(self.p0, self.p1, self.m0, self.m1, self._t(np.asarray(u, dtype=np.float64)))
 
     def headings(self, u: np.ndarray) -> np.ndarray:
+        """``(N,)`` headings [rad] at arc lengths ``u`` ``(N,)`` [m]."""
         t = self._t(np.asarray(u, dtype=np.float64))[:, None]
         t2 = t * t
         d = ((6 * t2 - 6 * t) * self.p0 + (3 * t2 - 4 * t + 1) * self.m0 + (-6 * t2 + 6 * t) * self.p1
@@ -326,11 +329,13 @@ class _Segment:
     def positions(self, u: np.ndarray) -> np.ndarray:
         if self.lane is not None:
             return lane_positions(self.lane, u)
+        assert self.connector is not None  # a segment is a lane or a connector
         return self.connector.positions(u)
 
     def headings(self, u: np.ndarray) -> np.ndarray:
         if self.lane is not None:
             return lane_headings(self.lane, u)
+        assert self.connector is not None  # a segment is a lane or a connector
         return self.connector.headings(u)
 
 
@@ -453,6 +458,7 @@ class LanePath:
         return self._by_segment(d, "positions", np.empty((d.size, 2)))
 
     def headings(self, d: np.ndarray) -> np.ndarray:
+        """``(N,)`` headings [rad] at distances ``d`` ``(N,)``."""
         d = np.asarray(d, dtype=np.float64).reshape(-1)
         return self._by_segment(d, "headings", np.empty(d.size))
 

@@ -217,6 +217,7 @@ class LaneGraph:
         return self._successors[lane]
 
     def predecessors(self, lane: LaneIndex) -> list[LaneIndex]:
+        """Lanes that ``lane`` physically continues."""
         return self._predecessors[lane]
 
     def side_lanes(self, lane: LaneIndex) -> list[LaneIndex]:
@@ -295,9 +296,11 @@ class LaneGraph:
         return self._cyclic
 
     def start_point(self, lane: LaneIndex) -> np.ndarray:
+        """``(2,)`` first centre-line point of ``lane`` [m]."""
         return self._start[lane]
 
     def end_point(self, lane: LaneIndex) -> np.ndarray:
+        """``(2,)`` last centre-line point of ``lane`` [m]."""
         return self._end[lane]
 
     def path(self, lanes: tuple[LaneIndex, ...] | list[LaneIndex]) -> LanePath:

@@ -88,7 +88,7 @@ def sibling_branches(graph: LaneGraph, lane: LaneIndex, position: np.ndarray, le
     (within half its width of its centre, between its ends), which is the case right after the fork,
     where the branches have not yet diverged. Each is continued by first successors to ``length``.
     """
-    out = []
+    out: list[list[LaneIndex]] = []
     for pred in graph.predecessors(lane):
         for sib in graph.successors(pred):
             if sib == lane or any(branch[0] == sib for branch in out):

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import gymnasium as gym
 
@@ -40,12 +41,13 @@ class ScenarioSpec:
 
     name: str
     config_class: type[ScenarioConfig]
-    build: Callable[[ScenarioConfig], Scenario]
+    build: Callable[[Any], Scenario]
     env_id: str | None = None
     description: str = ""
     make_default: Callable[[], ScenarioConfig] | None = None
 
     def default_config(self) -> ScenarioConfig:
+        """The scenario's default config (``make_default()``, else ``config_class()``)."""
         return self.make_default() if self.make_default is not None else self.config_class()
 
 
@@ -53,7 +55,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {}
 """Registered scenarios by name."""
 
 
-def register(name: str, config_class: type[ScenarioConfig], build: Callable[[ScenarioConfig], Scenario], *,
+def register(name: str, config_class: type[ScenarioConfig], build: Callable[[Any], Scenario], *,
              env_id: str | None = None, description: str = "", replace: bool = False) -> ScenarioSpec:
     """Register a scenario (and its Gymnasium id ``env_id``, whose env is :class:`rift_env.RiftGymEnv`
     with ``scenario=name``, and the id of its AV-training view, ``env_id`` with ``-AV`` after the name).

@@ -141,6 +141,7 @@ class Scenario:
 
     @property
     def episode_duration_s(self) -> float:
+        """Episode length [s] (the config's)."""
         return self.config.episode_duration_s
 
     # --- routes ----------------------------------------------------------------------------------
@@ -197,7 +198,9 @@ class Scenario:
         direct = [goal for goal in self.reachable_exits(lane, lane_changes=False) if goal[:2] == road]
         if direct:
             goal = direct[int(rng.integers(len(direct)))]
-            return BVPlan(list(self.graph.shortest_route(lane, goal).lanes), goal)
+            route = self.graph.shortest_route(lane, goal)
+            assert route is not None  # a direct goal is reachable along successors
+            return BVPlan(list(route.lanes), goal)
         options = [goal for goal in exits if goal[:2] == road]
         goal = options[int(rng.integers(len(options)))]
         return BVPlan(self.graph.extend_route([lane], 0.0, 0.0, rng), goal)

@@ -102,6 +102,8 @@ class HighwayScenario(Scenario):
 
     @classmethod
     def build(cls, config: HighwayConfig) -> HighwayScenario:
+        """The Highway scenario of ``config``: entrances at the start of the first section, exits at the
+        end of the last one."""
         network = build_highway_network(config)
         graph = LaneGraph(network)
         entrances = tuple(("h0", "h1", i) for i in range(config.lanes))
@@ -114,6 +116,7 @@ class HighwayScenario(Scenario):
                    follow_av=True)
 
     def av_route(self, rng: np.random.Generator) -> AVRoute:
+        """The base route (:meth:`Scenario.av_route`), started at 80 % of the speed limit."""
         route = super().av_route(rng)
         return AVRoute(route.lanes, route.s, 0.8 * self.speed_limit)
 

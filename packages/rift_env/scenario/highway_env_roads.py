@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass, field
 from functools import cache
+from typing import Any
 
 import gymnasium as gym
 
@@ -65,7 +66,7 @@ def highway_env_ids() -> frozenset[str]:
 def _network(env_id: str, env_config: tuple[tuple[str, object], ...]):
     if env_id not in highway_env_ids():
         raise ValueError(f"{env_id!r} is not a highway-env environment; highway-env's are {sorted(highway_env_ids())}")
-    env = gym.make(env_id, config=dict(env_config)).unwrapped
+    env: Any = gym.make(env_id, config=dict(env_config)).unwrapped  # a highway-env env (untyped)
     make_road = getattr(env, "_make_road", None) or getattr(env, "_create_road", None)
     if make_road is None:
         raise ValueError(f"{env_id!r} is not a highway-env road environment (it has no _make_road/_create_road)")

@@ -104,6 +104,7 @@ class IntersectionScenario(Scenario):
 
     @classmethod
     def build(cls, config: IntersectionConfig) -> IntersectionScenario:
+        """The Intersection scenario of ``config``: traffic enters and leaves on both lanes of every arm."""
         network = build_intersection_network(config)
         graph = LaneGraph(network)
         entrances = tuple((f"o{k}", f"ir{k}", i) for k in range(N_ARMS) for i in (0, 1))

@@ -39,6 +39,7 @@ class JunctionGeometry:
 
 
 def rotation(angle: float) -> np.ndarray:
+    """``(2, 2)`` matrix of a rotation by ``angle`` [rad] (counter-clockwise)."""
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s], [s, c]])
 
@@ -59,6 +60,11 @@ def add_junction(net: RoadNetwork, prefix: str, centre, arms: tuple[int, ...], g
     """Add the movements of a junction with ``arms`` (a subset of 0..3) to ``net``.
 
     Args:
+        net: the road network the lanes are added to.
+        prefix: start of the junction's node names (``f"{prefix}in{k}"``, see the module docstring).
+        centre: ``(2,)`` world position of the junction's centre [m].
+        arms: the junction's arms (see the module docstring); movements lead only to these.
+        geometry: lane width and turn radii.
         priorities: lane priority of each arm's movements (left turns one less), as highway-env's.
         speed_limit: of the straight movements [m/s].
         sources: the arms whose movements to add (default: all ``arms``).

@@ -122,6 +122,8 @@ class MergeScenario(Scenario):
 
     @classmethod
     def build(cls, config: MergeConfig) -> MergeScenario:
+        """The Merge scenario of ``config``: entrances at the start of the motorway and of the on-ramp,
+        exits at the motorway's end and the ramp's exit."""
         network = build_merge_network(config)
         graph = LaneGraph(network)
         motorway = tuple(("m0", "m1", i) for i in range(MOTORWAY_LANES))

@@ -144,6 +144,7 @@ class RoundaboutScenario(Scenario):
 
     @classmethod
     def build(cls, config: RoundaboutConfig) -> RoundaboutScenario:
+        """The Roundabout scenario of ``config``: entrances on the approaches, exits on every arm."""
         network = build_roundabout_network(config)
         graph = LaneGraph(network)
         entrances: tuple[LaneIndex, ...] = tuple((f"{a}a", f"{a}i", j) for a in ARMS for j in (0, 1))

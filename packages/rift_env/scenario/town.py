@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import cast
 
 import numpy as np
 from highway_env.road.lane import LineType, StraightLane
@@ -80,6 +81,7 @@ class TownConfig(ScenarioConfig):
         check_range("av_spawn_range[1]", self.av_spawn_range[1], 0.0, self.edge_length - 10.0)
 
     def roundabout_config(self) -> RoundaboutConfig:
+        """The config of the central roundabout: this Town's lane width and speed limit."""
         return RoundaboutConfig(lane_width=self.lane_width, arm_offset=self.lane_width / 2,
                                 speed_limit=self.speed_limit)
 
@@ -172,6 +174,11 @@ class TownScenario(Scenario):
 
     @classmethod
     def build(cls, config: TownConfig) -> TownScenario:
+        """The Town scenario of ``config``: entrances and exits where the grid's arms leave the map.
+
+        Raises:
+            ValueError: no AV route meets ``av_route_length`` and ``min_av_junctions``.
+        """
         network = build_town_network(config)
         graph = LaneGraph(network)
         entrances, exits = [], []
@@ -201,7 +208,7 @@ class TownScenario(Scenario):
     @cached_property
     def av_routes(self) -> tuple[tuple[LaneIndex, ...], ...]:
         """Every shortest route between an entrance and an exit of another cell that meets the config."""
-        low, high = self.config.av_route_length
+        low, high = cast(TownConfig, self.config).av_route_length
         out = []
         for start in self.entrance_lanes:
             for goal in self.exit_lanes:
@@ -211,7 +218,8 @@ class TownScenario(Scenario):
                 if route is None:
                     continue
                 length = route.length + self.graph.lengths[goal]
-                if low <= length <= high and self.junctions_crossed(route.lanes) >= self.config.min_av_junctions:
+                if low <= length <= high and \
+                        self.junctions_crossed(route.lanes) >= cast(TownConfig, self.config).min_av_junctions:
                     out.append(route.lanes)
         return tuple(out)
 

@@ -133,8 +133,9 @@ def forward_simulate(snapshot: SceneSnapshot, trajectories: np.ndarray, lines: n
         snapshot: the scene.
         trajectories: ``(G, T, 2 | 6)`` world-frame candidates, point ``t`` at time ``(t + 1) dt``;
             ``T >= horizon``.
-        lines: ``(R, P, 4)`` the vehicle's reference lines (world frame); line_valid ``(R, P)``;
-            line_mask ``(R,)``.
+        lines: ``(R, P, 4)`` the vehicle's reference lines (world frame).
+        line_valid: ``(R, P)`` mask of the lines' valid points.
+        line_mask: ``(R,)`` mask of the valid lines.
         drivable: the road network's drivable area.
         reward_model: the state-wise reward model.
         config: horizon, discount, box inflation, neighbour radius.

@@ -125,7 +125,8 @@ def boxes_overlap(box_a: ArrayLike, box_b: ArrayLike) -> np.ndarray:
     """Whether oriented boxes overlap, touching included (module docstring), elementwise.
 
     Args:
-        box_a, box_b: boxes ``(..., 5)`` = (x, y, heading, length, width), broadcastable.
+        box_a: boxes ``(..., 5)`` = (x, y, heading, length, width).
+        box_b: boxes ``(..., 5)``, broadcastable with ``box_a``.
 
     Returns:
         Boolean array of the broadcast leading shape.

@@ -134,7 +134,7 @@ def conflict_geometry(graph: LaneGraph, spacing: float = 0.5) -> ConflictGeometr
         d, _ = trees[a].query(samples[b], k=1, distance_upper_bound=CONFLICT_DISTANCE)
         return float(d.min())
 
-    def diverging(a: LaneIndex, b: LaneIndex) -> bool:
+    def diverging(a: LaneIndex, b: LaneIndex) -> bool | np.bool_:
         return bool(pred[a] & pred[b]) or np.linalg.norm(samples[a][0] - samples[b][0]) < SAME_START
 
     def zone_start(a: LaneIndex, b: LaneIndex) -> float:
@@ -227,6 +227,8 @@ def yield_relations(graph: LaneGraph, conflicts: dict[LaneIndex, set[LaneIndex]]
 
 @dataclass
 class Request:
+    """A vehicle's pending request for a junction lane, made at step ``since_step`` (earlier requests
+    are served first)."""
     vehicle_id: int
     lane: LaneIndex
     since_step: int
@@ -270,6 +272,7 @@ class JunctionManager:
         self.requests: dict[int, Request] = {}
 
     def reset(self) -> None:
+        """Forget every reservation and request (a new episode)."""
         self.holders.clear()
         self.requests.clear()
 

@@ -17,6 +17,7 @@ forward simulation call it, and :func:`bicycle_step` (the world's CBVs) applies 
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numba
 import numpy as np
@@ -75,8 +76,12 @@ def bicycle_step(x: ArrayLike, y: ArrayLike, heading: ArrayLike, speed: ArrayLik
     """:func:`bicycle_scalar` elementwise over arrays.
 
     Args:
-        x, y: centre position [m]; heading [rad]; speed [m/s]: arrays of one shape.
-        acceleration: [m/s2] and steering: front-wheel angle [rad], broadcastable to that shape.
+        x: centre position x [m], an array of the shape of ``y``, ``heading`` and ``speed``.
+        y: centre position y [m].
+        heading: heading [rad].
+        speed: speed [m/s].
+        acceleration: acceleration [m/s2], broadcastable to that shape.
+        steering: front-wheel angle [rad], broadcastable to that shape.
         dt: time step [s].
         length: vehicle length [m], broadcastable too.
 
@@ -87,4 +92,5 @@ def bicycle_step(x: ArrayLike, y: ArrayLike, heading: ArrayLike, speed: ArrayLik
     shape = np.broadcast_shapes(*(a.shape for a in arrays))
     flat = [np.array(np.broadcast_to(a, shape), dtype=np.float64).reshape(-1) for a in arrays]  # writable copies
     out = _bicycle_rows(np.stack(flat[:4], axis=-1), flat[4], flat[5], flat[6], float(dt))
-    return tuple(out[:, k].reshape(shape) for k in range(4))
+    return cast("tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]",
+                tuple(out[:, k].reshape(shape) for k in range(4)))

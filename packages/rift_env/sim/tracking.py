@@ -77,9 +77,11 @@ class TrackingState:
 
     @classmethod
     def zeros(cls, n: int) -> TrackingState:
+        """The state of ``n`` vehicles before their first step."""
         return cls(np.zeros(n), np.full(n, np.nan))
 
     def copy(self) -> TrackingState:
+        """An independent copy."""
         return TrackingState(self.integral.copy(), self.previous_error.copy())
 
 
@@ -95,7 +97,10 @@ def track(x: np.ndarray, y: np.ndarray, heading: np.ndarray, speed: np.ndarray,
     """Acceleration and steering commands that follow world-frame trajectories.
 
     Args:
-        x, y, heading, speed: ``(N,)`` current states.
+        x: ``(N,)`` current x positions [m].
+        y: ``(N,)`` current y positions [m].
+        heading: ``(N,)`` current headings [rad].
+        speed: ``(N,)`` current speeds [m/s].
         trajectory: ``(N, T, C)`` planned points in the world frame, point ``t`` at time ``(t + 1) dt``;
             ``C`` is 2 (x, y) or 6 (x, y, cos, sin, vx, vy: the velocities give the speed reference).
         state: PID memory (not modified).

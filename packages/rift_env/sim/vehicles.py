@@ -264,7 +264,7 @@ class RouteVehicle(IDMVehicle):
         # highway-env's MOBIL treats a route whose first lane has an explicit id as a mandatory
         # lane choice; ours always has ids and the side lane was checked to continue the route, so
         # MOBIL is asked as for a free route.
-        route, self.route = self.route, None
+        route, self.route = self.route, None  # type: ignore[assignment]  # highway-env reads None as a free route
         try:
             return bool(self.mobil(side))
         finally:
@@ -310,6 +310,9 @@ class RouteVehicle(IDMVehicle):
         return max(acc, -max(self.speed, 0.0) / STOP_HORIZON)  # brake to a stop, never reverse
 
     def act(self, action: dict | str | None = None) -> None:
+        """Set the controls of a BV or the AV: lane keeping, lane changes (when enabled) and
+        :meth:`longitudinal_acceleration`; a crashed vehicle brakes, and CBVs are driven from outside
+        (``action`` is ignored)."""
         if self.role == "cbv":
             return  # driven from outside
         if self.crashed:

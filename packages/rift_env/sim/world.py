@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from highway_env.road.road import LaneIndex
@@ -40,6 +41,9 @@ from rift_env.sim.kinematics import bicycle_step
 from rift_env.sim.tracking import TrackingState
 from rift_env.sim.traffic import TrafficRoad
 from rift_env.sim.vehicles import ROLE_COLORS, DriverParams, RouteVehicle
+
+if TYPE_CHECKING:
+    from rift_env.sim.core.stepper import TrafficCore
 
 AV_ID = 0
 AV_GOAL_TOLERANCE = 3.0  # [m] the AV is at its goal this close to its route's end
@@ -120,7 +124,7 @@ class World:
         self.end_reason: str | None = None
         self._next_id = 0
         self._to_remove: list[int] = []
-        self._core = None
+        self._core: TrafficCore | None = None
         """The compiled traffic (``traffic_backend="compiled"``), None until the next step builds it."""
         self._route_keys: dict[int, bytes] = {}
         self._deferred: _DeferredMirror | None = None
@@ -129,13 +133,20 @@ class World:
     # --- properties ------------------------------------------------------------------------------
     @property
     def time_s(self) -> float:
+        """Simulated time [s]."""
         return self.step_count * self.config.dt
 
     @property
     def av(self) -> RouteVehicle:
+        """The AV (vehicle :data:`AV_ID`)."""
         return self.vehicles[AV_ID]
 
     def vehicle(self, vehicle_id: int) -> RouteVehicle:
+        """The vehicle with id ``vehicle_id``.
+
+        Raises:
+            KeyError: no vehicle of the world has that id.
+        """
         return self.vehicles[vehicle_id]
 
     def is_leaving(self, vehicle_id: int) -> bool:
@@ -396,6 +407,7 @@ class World:
         from rift_env.sim.core import state as cs
 
         core, pending = self._core, self._deferred
+        assert core is not None and pending is not None  # a step on the core was deferred
         st, n = core.state, core.n
         pending.frames.append((core.step_count, st.i[cs.I_ID, :n].tolist(),
                                st.f[[cs.F_X, cs.F_Y, cs.F_HEADING, cs.F_SPEED, cs.F_ACC, cs.F_STEER], :n].T.tolist()))
@@ -411,6 +423,7 @@ class World:
         pending = self._deferred
         if pending is None or not pending.frames:
             return
+        assert self._core is not None  # deferred frames come from the core
         present = set(self._core.columns())
         events = _MirrorEvents(left=pending.left, entered=[v for v in pending.entered if v in present])
         frames = list(pending.frames)
@@ -426,6 +439,7 @@ class World:
         from rift_env.sim.junction import Request
 
         core = self._core
+        assert core is not None  # called after a step on the core
         st, n = core.state, core.n
         indices, lanes = core.net.lanes.indices, self.graph.lanes
         for vid in events.left:
@@ -499,6 +513,7 @@ class World:
         """The CBV states (released, trails of the CBVs ``stepped``, new ones), the removals to come and the
         counters from the core after a step."""
         core = self._core
+        assert core is not None  # called after a step on the core
         for vid in events.released:
             self.cbvs.pop(vid, None)
         for vid in stepped:

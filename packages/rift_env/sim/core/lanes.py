@@ -87,13 +87,16 @@ class CompiledLanes:
 
     @property
     def count(self) -> int:
+        """Number of lanes ``L``."""
         return len(self.indices)
 
     @property
     def lengths(self) -> np.ndarray:
+        """``(L,)`` lane lengths [m]."""
         return self.params[:, P_LENGTH]
 
     def successors(self, lane: int) -> np.ndarray:
+        """Ids of the lanes that continue lane ``lane`` (the graph's order)."""
         return self.succ[self.succ_ptr[lane]:self.succ_ptr[lane + 1]]
 
     def polyline(self, lane: int) -> tuple[np.ndarray, np.ndarray]:
@@ -125,6 +128,7 @@ def _lane_row(lane: AbstractLane, poses: list, knots: list, widths: list) -> np.
         table = poly_table(lane)
         if table.knots_s is None:
             raise ValueError("a poly lane whose spline does not expose its points cannot be compiled")
+        assert table.knots_xy is not None  # set together with knots_s
         row[P_KIND] = KIND_POLY
         row[P_WIDTH] = float(getattr(lane, "width", 0.0) or 0.0)
         row[P_POSE0], row[P_POSES] = sum(len(p) for p in poses), len(table.poses)

@@ -62,6 +62,8 @@ class TrafficState:
 
     @classmethod
     def empty(cls, capacity: int, route_capacity: int) -> TrafficState:
+        """State arrays for ``capacity`` vehicles with ``route_capacity`` route lanes each, all unused
+        (ids and lanes -1, stop distances NaN)."""
         f = np.zeros((F_ROWS, capacity))
         f[F_STOP] = np.nan
         i = np.full((I_ROWS, capacity), -1, dtype=np.int64)
@@ -69,10 +71,12 @@ class TrafficState:
 
     @property
     def capacity(self) -> int:
+        """Vehicles the arrays have room for (columns)."""
         return self.f.shape[1]
 
     @property
     def route_capacity(self) -> int:
+        """Route lanes per vehicle the arrays have room for."""
         return self.route.shape[1]
 
     def grown(self, capacity: int, route_capacity: int) -> TrafficState:
@@ -96,6 +100,6 @@ class TrafficState:
         self.route[m:n] = -1
         return m
 
-    def lane_route(self, k: int) -> np.ndarray:
+    def lane_route(self, k: int | np.integer) -> np.ndarray:
         """The route lane ids of vehicle column ``k``."""
         return self.route[k, :self.i[I_ROUTE_LEN, k]]

@@ -245,13 +245,20 @@ class TrafficCore:
     # --- queries --------------------------------------------------------------------------------------
     @property
     def time_s(self) -> float:
+        """Simulated time [s]."""
         return self.step_count * self.config.dt
 
     @property
     def ids(self) -> np.ndarray:
+        """``(n,)`` vehicle ids of the occupied columns."""
         return self.state.i[I_ID, :self.n]
 
     def column(self, vehicle_id: int) -> int:
+        """The column of a vehicle.
+
+        Raises:
+            KeyError: the vehicle is not on the road.
+        """
         hits = np.flatnonzero(self.ids == vehicle_id)
         if not hits.size:
             raise KeyError(vehicle_id)
@@ -268,6 +275,7 @@ class TrafficCore:
                 for k in range(self.n)}
 
     def route_lanes(self, vehicle_id: int) -> list:
+        """The lane indices of a vehicle's remaining route, from its current lane on."""
         k = self.column(vehicle_id)
         return [self.net.lanes.indices[j] for j in self.state.lane_route(k)]
 
@@ -375,7 +383,7 @@ class TrafficCore:
             self.cbvs[vid] = replace(record, goal_road=route[-1][:2])
             events.rerouted.append(vid)
 
-    def _set_route(self, k: int, route: list) -> None:
+    def _set_route(self, k: int | np.integer, route: list) -> None:
         ids = self.net.lanes.ids
         self._ensure(self.state.capacity, len(route))
         st = self.state
