@@ -35,7 +35,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from scipy import stats
@@ -369,7 +369,7 @@ def results_markdown(records: Records, bootstrap: BootstrapConfig = DEFAULT_BOOT
     methods = list(dict.fromkeys(m for _, ms in SECTIONS for m in ms if m != PRETRAINED))
     recorded = {m: len(records.runs.get(m, ())) for m in methods}
     expected = 3 * len([m for m in methods if m != "sb3-ppo"]) + recorded["sb3-ppo"]
-    config = next((r.results["config"] for rs in records.runs.values() for r in rs if r.results.get("config")), {})
+    config: Mapping[str, Any] = next((r.results["config"] for rs in records.runs.values() for r in rs if r.results.get("config")), {})
     commits = sorted({str((r.results.get("recorded_with") or {}).get("commit", "not recorded"))[:7]
                       for rs in records.runs.values() for r in rs})
     results = judge(records, claims, bootstrap)
