@@ -67,7 +67,7 @@ def resolve_policy(value: Any, name: str = "cbv_policy") -> Callable | None:
     return value
 
 
-class RiftAVEnv(RenderingMixin, gym.Env):
+class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see RenderingMixin)
     """Drive the AV along its route among rule-based traffic and policy-driven CBVs.
 
     ## Description

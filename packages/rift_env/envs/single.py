@@ -18,7 +18,7 @@ from rift_env.sim.forward import RolloutResult
 RENDER_MODES = ("human", "rgb_array")
 
 
-class RiftGymEnv(RenderingMixin, gym.Env):
+class RiftGymEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see RenderingMixin)
     """A single critical background vehicle (CBV) in AV-centric closed-loop traffic.
 
     ## Description

@@ -105,7 +105,11 @@ class RenderingMixin:
     _renderer: Renderer | None = None
 
     def render(self) -> np.ndarray | None:
-        """The current frame (``rgb_array``), or draw the window (``human``); None without a render mode."""
+        """The current frame (``rgb_array``), or draw the window (``human``); None without a render mode.
+
+        (gymnasium before 1.3, which Ray's extra installs, types ``Env.render`` with a type variable that
+        no concrete return type matches; the envs that mix this in silence that one check.)
+        """
         if self.render_mode is None:
             warnings.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'",
                           stacklevel=2)
