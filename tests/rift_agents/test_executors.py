@@ -130,6 +130,7 @@ def test_ray_collects_the_transitions_of_the_local_pool(local_ray, one_torch_thr
     assert local_ray.is_initialized()  # the caller's Ray instance stays up
 
 
+@pytest.mark.slow  # the collection above runs the same runner pools through Ray
 def test_ray_evaluates_a_planner_as_the_local_pool_does(local_ray, one_torch_thread):
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
@@ -145,7 +146,7 @@ def test_ray_evaluates_a_planner_as_the_local_pool_does(local_ray, one_torch_thr
     assert_same_transitions(local.transitions, remote.transitions)
 
 
-@pytest.mark.slow  # the planner's evaluation above takes the same path through Ray
+@pytest.mark.slow  # the collection above runs the same runner pools through Ray
 def test_ray_evaluates_a_callable_as_the_local_pool_does(local_ray):
     follower = rift_env.ReferenceLineFollower()
     seeds = [1_000_000, 1_000_001]

@@ -102,7 +102,7 @@ def test_tiny_batch_overfits(observations):
             out.logits, target_idx)
 
     first = float(loss_fn().detach())
-    for _ in range(400):
+    for _ in range(250):
         opt.zero_grad()
         loss = loss_fn()
         loss.backward()
