@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
 from example_loader import load_example
 
 
+@pytest.mark.slow  # slow: a benchmark run (its command line: tests/test_benchmark_clis.py)
 def test_the_evaluation_benchmark_prints_its_rows(capsys):
     bench = load_example("bench_evaluation", folder="benchmarks")
     bench.main(bench.parse_args(["--episodes", "1", "--scenarios", "merge", "--workers", "1", "--threads", "1",

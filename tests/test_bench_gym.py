@@ -3,9 +3,11 @@ steps; no timing checked)."""
 
 from __future__ import annotations
 
+import pytest
 from example_loader import ROOT, load_example
 
 
+@pytest.mark.slow  # slow: a benchmark run (its command line: tests/test_benchmark_clis.py)
 def test_the_gym_benchmark_prints_every_column(capsys):
     bench = load_example("bench_gym", folder="benchmarks")
     args = bench.parse_args(["--steps", "3", "--resets", "1", "--repeats", "1", "--baseline-tree", str(ROOT)])

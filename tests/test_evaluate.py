@@ -44,6 +44,7 @@ def test_evaluate_rejects_a_bad_policy():
         evaluate.main(evaluate.Args(episodes=1, policy="rift_env.policies:Missing"))
 
 
+@pytest.mark.slow  # slow: the evaluator over several scenarios is tested in tests/rift_agents/test_evaluation.py
 def test_evaluate_several_scenarios_with_a_summary(tmp_path):
     evaluate = load_example("evaluate")
     summary = tmp_path / "summary.json"
