@@ -21,3 +21,20 @@ def scenario():
     from rift_env.scenario.intersection import IntersectionScenario
 
     return IntersectionScenario.build(IntersectionConfig())
+
+
+def pytest_sessionstart(session):
+    """Compile the traffic core's numba kernels once, in the process that starts the test workers: with
+    an empty cache (a fresh clone) every worker, and every env-worker process a test spawns, would
+    otherwise compile them again (about 45 s of CPU each) until one of them has written the cache."""
+    if hasattr(session.config, "workerinput") or session.config.option.collectonly:
+        return
+    import rift_env
+
+    env = rift_env.parallel_env(traffic_backend="compiled", num_vehicles=8)
+    env.reset(seed=0)
+    for _ in range(3):
+        if not env.agents:
+            break
+        env.step({agent: env.action_space(agent).sample() for agent in env.agents})
+    env.close()
