@@ -15,10 +15,11 @@ on each claim of the paper.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import tyro
 
-from rift_agents.comparison_report import Records, av_claim_result, judge, load_av_records, write_results
+from rift_agents.comparison_report import write_results
 from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig
 
 
@@ -36,13 +37,11 @@ class Args:
 
 def main(args: Args) -> str:
     bootstrap = BootstrapConfig(resamples=args.resamples)
-    text = write_results(args.record_dir, args.output, bootstrap, args.av_record_dir)
-    results = judge(Records.load(args.record_dir), bootstrap=bootstrap)
-    results.append(av_claim_result(load_av_records(args.av_record_dir), bootstrap))
+    results = write_results(args.record_dir, args.output, bootstrap, args.av_record_dir)
     for result in results:
         print(f"{result.verdict:>15}: {result.claim.statement}")
     print(f"wrote {args.output}")
-    return text
+    return Path(args.output).read_text()
 
 
 if __name__ == "__main__":

@@ -363,18 +363,19 @@ def claims_table(results: Sequence[ClaimResult]) -> list[str]:
 def results_markdown(records: Records, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
                      claims: Sequence[Claim] = CLAIMS, source: str = "docs/data/protocol",
                      av_records: Mapping[str, Mapping[str, Sequence[AVRun]]] | None = None,
-                     av_source: str = "docs/data/av_testing") -> str:
+                     av_source: str = "docs/data/av_testing",
+                     results: Sequence[ClaimResult] | None = None) -> str:
     """The whole report (docs/results.md) from the records (and Table 2 from ``av_records``,
-    :func:`load_av_records`)."""
+    :func:`load_av_records`); ``results``: the verdicts of :func:`judge_all` when already computed."""
     methods = list(dict.fromkeys(m for _, ms in SECTIONS for m in ms if m != PRETRAINED))
     recorded = {m: len(records.runs.get(m, ())) for m in methods}
     expected = 3 * len([m for m in methods if m != "sb3-ppo"]) + recorded["sb3-ppo"]
     config: Mapping[str, Any] = next((r.results["config"] for rs in records.runs.values() for r in rs if r.results.get("config")), {})
     commits = sorted({str((r.results.get("recorded_with") or {}).get("commit", "not recorded"))[:7]
                       for rs in records.runs.values() for r in rs})
-    results = judge(records, claims, bootstrap)
     av_records = {} if av_records is None else av_records
-    results.append(av_claim_result(av_records, bootstrap))
+    if results is None:
+        results = judge_all(records, av_records, claims, bootstrap)
     lines = [
         "# Results: the fine-tuning methods compared",
         "",
@@ -569,13 +570,21 @@ def av_claim_result(av_records: Mapping[str, Mapping[str, Sequence[AVRun]]],
     return ClaimResult(claim, diffs, outs, verdict(claim, outs))
 
 
+def judge_all(records: Records, av_records: Mapping[str, Mapping[str, Sequence[AVRun]]],
+              claims: Sequence[Claim] = CLAIMS, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP) -> list[ClaimResult]:
+    """The verdicts of every claim: :func:`judge` on the records, then the Table 2 claim."""
+    return [*judge(records, claims, bootstrap), av_claim_result(av_records, bootstrap)]
+
+
 def write_results(record_dir: str | Path, output: str | Path, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
-                  av_record_dir: str | Path | None = None) -> str:
+                  av_record_dir: str | Path | None = None) -> list[ClaimResult]:
     """Write :func:`results_markdown` of ``record_dir`` (and Table 2 of ``av_record_dir``) to
-    ``output`` (atomically); returns the text."""
-    av_records = None if av_record_dir is None else load_av_records(av_record_dir)
-    text = results_markdown(Records.load(record_dir), bootstrap, source=str(record_dir), av_records=av_records,
-                            av_source=str(av_record_dir or "docs/data/av_testing"))
+    ``output`` (atomically); returns the verdicts."""
+    records = Records.load(record_dir)
+    av_records = {} if av_record_dir is None else load_av_records(av_record_dir)
+    results = judge_all(records, av_records, bootstrap=bootstrap)
+    text = results_markdown(records, bootstrap, source=str(record_dir), av_records=av_records,
+                            av_source=str(av_record_dir or "docs/data/av_testing"), results=results)
     Path(output).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(output, text)
-    return text
+    return results
