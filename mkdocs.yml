@@ -87,4 +87,5 @@ nav:
       - Policies, observations, actions: api/policies.md
       - Rewards and metrics: api/metrics.md
       - Planner (rift_agents): api/planner.md
+      - Fine-tuning (rift_agents): api/finetuning.md
       - Adversarial baselines: api/adversarial.md

@@ -6,7 +6,7 @@ Measures, on this machine, in one run:
   (first call answered: process start and ``import rift_env``) next to starting ``W`` local
   ``spawn`` worker processes, and one lock-step round trip to every runner (a call that does no
   work), the per-step overhead of each backend;
-* with ``--episodes N`` (default 20): :func:`rift_agents.evaluation.evaluate` of ``N`` Intersection
+* with ``--episodes N`` (default 20): :func:`rift_agents.evaluation.evaluator.evaluate` of ``N`` Intersection
   scenarios with the bundled planner driving the CBVs (greedy, metrics recorded), ``W`` workers, on
   the local pool and on the local Ray instance, alternating, ``--repeats`` times; the reports must be
   identical.
@@ -64,9 +64,8 @@ def main(args: Args) -> list[tuple[str, str, float]]:
 
     from rift_agents import PlutoPolicy
     from rift_agents.agent import PlannerAgent
-    from rift_agents.backends import BackendConfig, make_executor
+    from rift_agents.collection import BackendConfig, RunnerConfig, make_executor
     from rift_agents.evaluation import BootstrapConfig, evaluate, evaluation_seeds
-    from rift_agents.workers import RunnerConfig
 
     torch.set_num_threads(args.threads)
     print(f"load average at start {os.getloadavg()}, {os.cpu_count()} CPUs")

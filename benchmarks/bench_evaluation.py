@@ -6,7 +6,7 @@ Usage::
     python benchmarks/bench_evaluation.py --episodes 200       # the protocol's 200 episodes (about 15 min)
     python benchmarks/bench_evaluation.py --concurrency 8 16 32
 
-Each row is one :func:`rift_agents.evaluation.evaluate` of the bundled planner over the same episodes
+Each row is one :func:`rift_agents.evaluation.evaluator.evaluate` of the bundled planner over the same episodes
 (seeds 1,000,000 + i cycling through the scenarios, the held-out protocol), with the same workers and
 torch threads; only how many scenarios run at once (``concurrent_scenarios``) differs. The baseline
 row, ``per scenario``, is the previous implementation: one runner per worker and one planner call per

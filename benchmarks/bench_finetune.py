@@ -28,12 +28,11 @@ import torch
 import tyro
 
 from rift_agents import PlutoPolicy
+from rift_agents.collection import DEFAULT_CONCURRENT_SCENARIOS, CollectConfig, RunnerPool, collect
 from rift_agents.finetune import training_seeds
 from rift_agents.methods import MethodConfig
 from rift_agents.planner.model import DEFAULT_PRETRAINED
-from rift_agents.rollout import CollectConfig, collect
-from rift_agents.trainer import TrainConfig, trainable_parameters, update
-from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS, RunnerPool
+from rift_agents.update import TrainConfig, trainable_parameters, update
 
 
 @dataclass(frozen=True)

@@ -6,13 +6,13 @@ round with the library's pieces and nothing else:
 
 1. **Closed-loop collection.** The old policy drives every CBV; at each CBV step all ``G`` candidate
    trajectories are forward-simulated for 4 s with the state-wise reward model
-   (:func:`rift_agents.rollout.collect`).
+   (:func:`rift_agents.collection.collector.collect`).
 2. **Group-relative advantages.** Per state, the candidates' returns standardised over the state's
-   valid candidates (:func:`rift_agents.losses.group_advantages`, stored by the collection as
+   valid candidates (:func:`rift_agents.targets.advantages.group_advantages`, stored by the collection as
    ``data.advantages``).
 3. **Dual-clipped surrogate updates** of the scoring head only (the generator is frozen, so its decoder
    states from the collection are reused: ``policy.score(data.hidden, ...)``), every candidate weighed
-   equally (:func:`rift_agents.losses.rift_loss`).
+   equally (:func:`rift_agents.objectives.group.rift_loss`).
 
 Usage::
 
@@ -28,10 +28,11 @@ import torch
 import tyro
 
 from rift_agents import PlutoPolicy
+from rift_agents.collection import CollectConfig, collect
 from rift_agents.evaluation import evaluate
 from rift_agents.finetune import evaluation_seeds, training_seeds
-from rift_agents.losses import group_advantages, rift_loss
-from rift_agents.rollout import CollectConfig, collect
+from rift_agents.objectives import rift_loss
+from rift_agents.targets import group_advantages
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from rift_agents.demos import BUILTIN_SCENARIOS, DemoConfig, collect, save
+from rift_agents.imitation import DemoConfig, collect_demos, save_demos
+from rift_agents.scenarios import BUILTIN_SCENARIOS
 
 
 @dataclass(frozen=True)
@@ -47,12 +48,12 @@ class Args:
 
 def main(args: Args) -> dict:
     start = time.time()
-    samples = collect(DemoConfig(episodes=args.episodes, seed=args.seed, record_every=args.record_every,
+    samples = collect_demos(DemoConfig(episodes=args.episodes, seed=args.seed, record_every=args.record_every,
                                  per_step=args.per_step, scenarios=tuple(args.scenarios),
                                  samples_per_scenario=args.samples_per_scenario, demonstrators=args.demonstrators))
     path = Path(args.output)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save(samples, path)
+    save_demos(samples, path)
     n = len(samples["episode"])
     per_scenario = {}
     for name in args.scenarios:

@@ -10,7 +10,7 @@ Every run is :func:`rift_agents.finetune.finetune` with its own output folder
 (``outputs/compare/<method>/seed<k>``); finished runs are skipped, so an interrupted comparison
 continues where it stopped. All methods are evaluated on the same held-out seeds (1000000, ...). Each
 finished run's small result file is recorded in ``--record-dir`` (to commit), and the report
-(:mod:`rift_agents.comparison_report`: the tables with 95 % intervals, the differences to the
+(:mod:`rift_agents.evaluation.comparison_report`: the tables with 95 % intervals, the differences to the
 pre-trained planner, a verdict per claim of the paper) is written from that folder alone, as
 ``python examples/write_results.py`` does. The AV-testing table (Table 2) comes from
 ``examples/evaluate_av.py`` over the route benchmark (docs/av_testing.md).
@@ -30,9 +30,10 @@ import torch
 import tyro
 
 from rift_agents import PlutoPolicy
-from rift_agents.comparison_report import write_results
+from rift_agents.collection import CollectConfig
 from rift_agents.evaluation import EpisodeTotals
 from rift_agents.evaluation import evaluate as evaluate_policy
+from rift_agents.evaluation.comparison_report import write_results
 from rift_agents.finetune import (
     Evaluation,
     FinetuneConfig,
@@ -43,9 +44,8 @@ from rift_agents.finetune import (
     save_evaluation,
 )
 from rift_agents.methods import ABLATIONS, ADVERSARIAL, BASELINES, VARIANTS
-from rift_agents.rollout import CollectConfig
 from rift_agents.scenarios import parse_scenarios
-from rift_agents.trainer import TrainConfig
+from rift_agents.update import TrainConfig
 from rift_env.io import atomic_write_json
 
 
@@ -208,7 +208,7 @@ def run_all(args: Args) -> None:
                 start = time.time()
                 cfg = FinetuneConfig(method=method, rounds=args.rounds, steps_per_round=args.steps_per_round,
                                      eval_episodes=args.eval_episodes, seed=seed, workers=args.workers,
-                                     train=TrainConfig(epochs=args.epochs, warmup_epochs=min(3, args.epochs - 1)),
+                                     train=TrainConfig(epochs=args.epochs),
                                      collect=CollectConfig(scenarios=protocol["scenarios"],
                                                            concurrent_scenarios=args.concurrent_scenarios),
                                      traffic_backend=args.traffic_backend,

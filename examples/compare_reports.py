@@ -2,7 +2,7 @@
 
 Reads two reports written by ``examples/evaluate.py --report PATH`` (the per-episode records of every
 episode), and prints, for each metric, both policies' means with their 95 % bootstrap intervals and the
-paired difference ``a - b`` (:func:`rift_agents.evaluation.paired_difference`: each resample draws the
+paired difference ``a - b`` (:func:`rift_agents.evaluation.paired.paired_difference`: each resample draws the
 same episodes for both, stratified by scenario), marked ``*`` where its interval excludes 0; then the
 same per scenario. ``--output`` writes everything as JSON (small: no records); ``--common`` compares
 on the episodes that both reports hold.

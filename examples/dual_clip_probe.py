@@ -22,11 +22,11 @@ import torch
 import tyro
 
 from rift_agents import PlutoPolicy
+from rift_agents.collection import CollectConfig, collect
 from rift_agents.finetune import training_seeds
 from rift_agents.methods import get_method
 from rift_agents.planner.model import DEFAULT_PRETRAINED
-from rift_agents.rollout import CollectConfig, collect
-from rift_agents.trainer import TrainConfig, trainable_parameters, update
+from rift_agents.update import TrainConfig, trainable_parameters, update
 
 SETTINGS = ((16, 1e-4), (16, 1e-3), (16, 1e-2), (64, 1e-2))
 """(epochs, learning rate): the default, then larger steps."""

@@ -7,7 +7,7 @@ chosen policy and the rule-based AV as the system under test. A :class:`rift_env
 attached to the env's simulation, so it records every simulation step, also those the env advances
 on its own.
 
-Every run goes through :func:`rift_agents.evaluation.evaluate`: the table gives each metric of
+Every run goes through :func:`rift_agents.evaluation.evaluator.evaluate`: the table gives each metric of
 :data:`rift_env.metrics.METRICS` (the paper's conventions by default, ``--conventions cbv-pairs`` for
 the variants) with its 95 % bootstrap interval over the episodes (the resampling unit is one
 scenario instance; see docs/metrics.md).
@@ -22,7 +22,7 @@ Policies (``--policy``):
 * ``module:attr``: any importable callable from a CBV's observation to its action (a class is
   instantiated without arguments), e.g. ``rift_env.policies:ReferenceLineFollower``.
 
-With ``--demos`` (demonstrations of :mod:`rift_agents.demos`, e.g. held-out episodes) and a planner
+With ``--demos`` (demonstrations of :mod:`rift_agents.imitation.demos`, e.g. held-out episodes) and a planner
 policy (an object with a ``policy`` attribute holding a :class:`rift_agents.PlutoPolicy`, such as
 :class:`rift_agents.agent.PlannerAgent`), the open-loop figures of the planner on those samples are
 added per scenario (top-1 ADE/FDE, best-of-G FDE, and the constant-velocity-along-reference-line-0
@@ -96,8 +96,8 @@ class Args:
     several scenarios: one such entry per scenario under "scenarios", and the report of all under "report")"""
     report: str | None = None
     """optional JSON path for the report of all episodes with its per-episode records
-    (:meth:`rift_agents.evaluation.EvaluationReport.save`), for paired comparisons
-    (:func:`rift_agents.evaluation.paired_difference`) of two policies on the same seeds"""
+    (:meth:`rift_agents.evaluation.reports.EvaluationReport.save`), for paired comparisons
+    (:func:`rift_agents.evaluation.paired.paired_difference`) of two policies on the same seeds"""
     demos: str | None = None
     """optional demonstrations (.npz) for the open-loop figures of a planner policy, per scenario"""
     summary: str | None = None
@@ -145,7 +145,7 @@ def format_table(estimates, options=None) -> str:
     """The metrics as a plain-text table: metric, mean, 95 % interval, samples, unit, description.
 
     Args:
-        estimates: key -> :class:`rift_agents.evaluation.Estimate` (``report.metrics`` or one scenario's).
+        estimates: key -> :class:`rift_agents.evaluation.reports.Estimate` (``report.metrics`` or one scenario's).
         options: the :class:`rift_env.metrics.MetricOptions` the descriptions name (default: the paper's).
     """
     options = options if options is not None else CONVENTIONS["paper"]
@@ -175,14 +175,14 @@ def _options(args: Args):
 
 
 def _backend(args: Args):
-    from rift_agents.backends import BackendConfig
+    from rift_agents.collection import BackendConfig
 
     return BackendConfig(kind=args.backend, workers=args.workers, address=args.ray_address)
 
 
 def run_scenario(args: Args, scenario: str, policy: Callable[[dict], Any] | None = None):
-    """Run ``args.episodes`` episodes of ``scenario`` through :func:`rift_agents.evaluation.evaluate`;
-    returns its :class:`~rift_agents.evaluation.EvaluationReport` and the wall time [s]. ``policy``
+    """Run ``args.episodes`` episodes of ``scenario`` through :func:`rift_agents.evaluation.evaluator.evaluate`;
+    returns its :class:`~rift_agents.evaluation.reports.EvaluationReport` and the wall time [s]. ``policy``
     None loads ``args.policy`` for this scenario (the built-in ones at its cruise speed)."""
     from rift_agents.evaluation import evaluate
     from rift_env.scenario import build_scenario, default_config
@@ -211,7 +211,7 @@ def _episode_rows(report) -> list[dict[str, Any]]:
 
 def open_loop(policy: Any, demos: str) -> dict[str, dict[str, float]]:
     """Open-loop figures of a planner policy on the demonstrations ``demos``, overall and per scenario
-    (:func:`rift_agents.imitation.summarize_quality`).
+    (:func:`rift_agents.imitation.pretrain.summarize_quality`).
 
     Raises:
         ValueError: the policy holds no planner.
@@ -219,14 +219,13 @@ def open_loop(policy: Any, demos: str) -> dict[str, dict[str, float]]:
     import torch
 
     from rift_agents import PlutoPolicy
-    from rift_agents.demos import load
-    from rift_agents.imitation import open_loop_quality, summarize_quality
+    from rift_agents.imitation import load_demos, open_loop_quality, summarize_quality
 
     planner = getattr(policy, "policy", None)
     if not isinstance(planner, PlutoPolicy):
         raise ValueError("--demos needs a planner policy (an object whose .policy is a rift_agents.PlutoPolicy, "
                          "e.g. rift_agents.agent:PlannerAgent)")
-    samples = load(demos)
+    samples = load_demos(demos)
     with torch.no_grad():
         return summarize_quality(open_loop_quality(planner, samples), samples["scenario"])
 
@@ -292,7 +291,7 @@ def main(args: Args) -> dict[str, float] | dict[str, dict[str, float]]:
     shared = None if builtin else load_policy(args.policy)
     start = time.time()
     reports, walls = {}, {}
-    from rift_agents.backends import make_executor
+    from rift_agents.collection import make_executor
 
     with make_executor(_backend(args)):  # Ray: started (or joined) once for every scenario
         for scenario in scenarios:

@@ -10,7 +10,7 @@ rule-based background vehicles and CBVs driven by ``--cbv-method``:
 * ``rule``: rule-based CBVs (:class:`rift_env.benchmark.RuleBasedCBVs`: the reference-line follower
   at the scenario's cruise speed).
 
-Every run goes through the one evaluator (:func:`rift_agents.evaluation.evaluate_routes`). By default
+Every run goes through the one evaluator (:func:`rift_agents.evaluation.evaluator.evaluate_routes`). By default
 the episodes go on after the AV's collisions (``end_on_av_collision=False``), as on the CARLA
 leaderboard, so the driving score counts every collision (``--end-on-av-collision`` restores the
 variant that ends at the first). The table gives DS, route completion (RC), the infraction penalty
@@ -69,7 +69,7 @@ class Args:
     record_dir: str | None = None
     """where to record the run's small result file for Table 2 (``<record_dir>/<cbv name>/<AV>.json``:
     the summary and the per-route totals of the AV and of the reference AV, no records;
-    :func:`rift_agents.comparison_report.av_table` reads the folder)"""
+    :func:`rift_agents.evaluation.comparison_report.av_table` reads the folder)"""
     scenarios: str | None = None
     """only the routes of these scenarios (comma-separated; default: all of ROUTES_V1)"""
     routes_per_scenario: int | None = None

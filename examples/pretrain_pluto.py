@@ -30,15 +30,15 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from rift_agents import PRESETS, PlutoPolicy
-from rift_agents.demos import load, split_by_episode
 from rift_agents.imitation import (
     imitation_loss,
+    load_demos,
     make_targets,
     open_loop_quality,
-    sample_batches,
-    sample_inputs,
     summarize_quality,
 )
+from rift_agents.imitation.demos import split_by_episode
+from rift_agents.imitation.pretrain import sample_batches, sample_inputs
 from rift_env.io import atomic_write_json
 
 
@@ -88,7 +88,7 @@ def main(args: Args) -> dict:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
-    parts = [load(path) for path in args.demos]
+    parts = [load_demos(path) for path in args.demos]
     for n, part in enumerate(parts):  # episodes of different files stay distinct
         part["episode"] = part["episode"] + n * 1_000_000
     data = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}

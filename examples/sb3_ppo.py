@@ -27,7 +27,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.monitor import Monitor
 
 import rift_env  # noqa: F401  (registers RIFT-Intersection-v0)
-from rift_agents.evaluation import EVAL_SEED_OFFSET  # the held-out seeds of every evaluation: 1000000, ...
+from rift_agents.evaluation import EVAL_SEED_OFFSET
 from rift_env.io import atomic_path
 
 ENV_ID = "RIFT-Intersection-v0"

@@ -7,7 +7,7 @@ Usage::
 
 The record folder holds the pre-trained planner's evaluation and one small result file per finished
 fine-tuning run (written by ``examples/compare_methods.py --record-dir``); the report
-(:mod:`rift_agents.comparison_report`) has the method tables with 95 % intervals, each method's
+(:mod:`rift_agents.evaluation.comparison_report`) has the method tables with 95 % intervals, each method's
 difference to the pre-trained planner on the same scenarios, the clip fractions per round, and a verdict
 on each claim of the paper.
 """
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import tyro
 
-from rift_agents.comparison_report import write_results
 from rift_agents.evaluation import DEFAULT_BOOTSTRAP, BootstrapConfig
+from rift_agents.evaluation.comparison_report import write_results
 
 
 @dataclass(frozen=True)

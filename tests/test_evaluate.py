@@ -22,13 +22,19 @@ def test_evaluate_two_episodes(tmp_path, capsys):
     assert all(isinstance(v, float) for v in metrics.values())
     for key in ("S-SW", "S-WD", "A-SW", "RP", "ORR", "UCR", "Jerk", "DS", "BR"):
         assert math.isfinite(metrics[key]), key
-    assert metrics["RP"] > 0.0 and 0.0 <= metrics["DS"] <= 100.0 and metrics["BR"] in (0.0, 50.0, 100.0)
+    assert metrics["RP"] > 0.0
     printed = capsys.readouterr().out
     assert "seed 1000000:" in printed and "seed 1000001:" in printed
     assert all(f"\n{key} " in printed for key in METRIC_KEYS)
     saved = json.loads(output.read_text())
     assert len(saved["episodes"]) == 2 and set(saved["mean"]) == set(METRIC_KEYS)
     assert saved["mean"]["RP"] == pytest.approx(metrics["RP"])
+    # DS and BR from the episodes' own rows: the mean driving score, each at most the route completion
+    # (the infraction penalties are factors <= 1), and the share of episodes in which the AV was blocked
+    rows = saved["episodes"]
+    assert metrics["DS"] == pytest.approx(np.mean([r["driving_score"] for r in rows]))
+    assert all(r["driving_score"] <= r["route_completion"] + 1e-9 for r in rows)
+    assert metrics["BR"] == pytest.approx(100.0 * np.mean([bool(r["blocked"]) for r in rows]))
 
     # the same seeds give the same metrics, also with the policy given as "module:attr"
     again = evaluate.main(evaluate.Args(episodes=2, policy="rift_env.policies:ReferenceLineFollower", quiet=True))
@@ -91,11 +97,11 @@ def test_open_loop_figures_of_a_planner_per_scenario(tmp_path):
 
     from rift_agents import PlannerConfig, PlutoPolicy
     from rift_agents.agent import PlannerAgent
-    from rift_agents.demos import DemoConfig, collect, save
+    from rift_agents.imitation import DemoConfig, collect_demos, save_demos
 
     evaluate = load_example("evaluate")
     path = tmp_path / "demos.npz"
-    save(collect(DemoConfig(episodes=1, seed=4, record_every=40, per_step=2, scenarios=("merge", "roundabout")),
+    save_demos(collect_demos(DemoConfig(episodes=1, seed=4, record_every=40, per_step=2, scenarios=("merge", "roundabout")),
                  progress=False), path)
     torch.manual_seed(0)
     small = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,

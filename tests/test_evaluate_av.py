@@ -35,7 +35,7 @@ def test_evaluate_av_on_two_routes(tmp_path, capsys):
                                                    * 0.65 ** r["av_offroad"] * 0.7 ** r["av_right_of_way"])
     assert summary["reference_wall_s"] is not None
     # the small record for Table 2: the per-route totals of both AVs give the summary's DS
-    from rift_agents.comparison_report import load_av_records
+    from rift_agents.evaluation.comparison_report import load_av_records
 
     (run,) = load_av_records(tmp_path / "record")["rule"]["rift_env.avs:IDMOnlyAV"]
     assert (tmp_path / "record" / "rule" / "rift_env.avs.IDMOnlyAV.json").exists()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -35,8 +36,12 @@ def test_collect_and_pretrain_tiny(tmp_path):
 
 def test_finetune_rift_quick(tmp_path, capsys):
     finetune = load_example("finetune_rift")
-    results = finetune.main(finetune.Args(quick=True, output_dir=str(tmp_path / "ft"), logdir=str(tmp_path / "tb"),
-                                          threads=1, workers=1))
+    args = finetune.parse_args(["--quick", "--output-dir", str(tmp_path / "ft"), "--logdir", str(tmp_path / "tb"),
+                                "--threads", "1", "--workers", "1"])
+    assert args.run == dataclasses.replace(finetune.QUICK, output_dir=str(tmp_path / "ft"), logdir=str(tmp_path / "tb"),
+                                           workers=1) and args.threads == 1
+    assert args.run.train.epochs == 2 and args.run.train.warmup == 1 and args.run.rounds == 1
+    results = finetune.main(args)
     assert results["config"]["collect"]["scenarios"] == ["intersection", "roundabout", "merge", "highway", "town"]
     assert results["config"]["pretrained"] == "scenarios" and results["config"]["checkpoint"] is None
     # the table with intervals, the paired difference and the verdicts in words, also in comparison.json

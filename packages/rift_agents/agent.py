@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import torch
 
-from rift_agents.batch import collate, to_actions
+from rift_agents.planner.batch import collate, to_actions
 from rift_agents.planner.model import PlutoPolicy
 
 

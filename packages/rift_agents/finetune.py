@@ -1,7 +1,7 @@
 """The fine-tuning loop (paper Algorithm 1, SPEC section 12) for every method, with resume.
 
 :func:`finetune` loads a pre-trained planner, evaluates it on held-out seeds, then runs ``rounds`` of
-collection (:func:`~rift_agents.rollout.collect`) and updates (:func:`~rift_agents.trainer.update`),
+collection (:func:`~rift_agents.collection.collector.collect`) and updates (:func:`~rift_agents.update.update`),
 and evaluates the result. Round ``r`` of training seed ``s`` runs the scenarios of
 :func:`training_seeds`; evaluation runs seeds ``1_000_000 + i`` (disjoint). With several scenarios
 (``collect.scenarios``), seed ``k`` runs ``scenarios[k % len(scenarios)]`` in training and evaluation
@@ -16,7 +16,7 @@ Files of ``output_dir`` (every one written atomically, :mod:`rift_env.io`; nothi
   configuration and its elapsed time), a checksummed tensor file (:mod:`rift_agents.run_state`);
   ``state.prev.pt``: the state of the round before (a copy of the previous ``state.pt``);
 * ``evaluation_before.json`` / ``evaluation_after.json``: the evaluations (an
-  :class:`~rift_agents.evaluation.EvaluationReport` with bootstrap intervals and the per-episode
+  :class:`~rift_agents.evaluation.reports.EvaluationReport` with bootstrap intervals and the per-episode
   records; :func:`save_evaluation`), and ``evaluation_before.data.pt``: the transitions of the
   evaluation before, which the paired return of the result is computed on;
 * ``results.json``: configuration, rounds, evaluations, paired return and minutes;
@@ -40,12 +40,14 @@ starts afresh: it first deletes the run state, evaluations and ``results.json`` 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import shutil
 import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, cast
@@ -54,24 +56,23 @@ import torch
 from tqdm import tqdm
 
 from rift_agents.adversarial import FeasibilityValue, fit_feasibility, load_feasibility, save_feasibility
-from rift_agents.backends import BackendConfig, Pool, make_executor
-from rift_agents.evaluation import (
-    DEFAULT_BOOTSTRAP,
-    BootstrapConfig,
-    EpisodeTotals,
-    EvaluationReport,
-    evaluation_seeds,
-    paired_comparison,
-)
-from rift_agents.evaluation import evaluate as evaluate_policy
+from rift_agents.collection.backends import BackendConfig, Pool, make_executor
+from rift_agents.collection.collector import CollectConfig, collect
+from rift_agents.collection.runners import DEFAULT_CONCURRENT_SCENARIOS
+from rift_agents.collection.transitions import Transitions, load_transitions, save_transitions
+from rift_agents.evaluation.evaluator import evaluate as evaluate_policy
+from rift_agents.evaluation.evaluator import evaluation_seeds
+from rift_agents.evaluation.paired import EpisodeTotals, paired_comparison
+from rift_agents.evaluation.reports import DEFAULT_BOOTSTRAP, BootstrapConfig, EvaluationReport
 from rift_agents.methods import MethodConfig, get_method
 from rift_agents.planner.model import DEFAULT_PRETRAINED, PlutoPolicy, bundled_checkpoint
-from rift_agents.rollout import CollectConfig, Transitions, collect, load_transitions, save_transitions
+from rift_agents.planner.value import ValueHead
 from rift_agents.run_state import CorruptFileError, RunState, canonical_json, load_run_state, save_run_state
-from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
-from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS
+from rift_agents.update import TrainConfig, trainable_parameters, update
+from rift_env.config import REWARD_STYLES
 from rift_env.io import atomic_path, atomic_write_json
 from rift_env.metrics import PAPER, EpisodeRecord, MetricOptions
+from rift_env.validation import check_choice, check_int
 
 FEASIBILITY_SEED_OFFSET = 2_000_000
 SEEDS_PER_ROUND = 1000
@@ -109,7 +110,7 @@ def feasibility_seeds(seed: int) -> list[int]:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """A planner evaluated on held-out seeds: the :class:`~rift_agents.evaluation.EvaluationReport`
+    """A planner evaluated on held-out seeds: the :class:`~rift_agents.evaluation.reports.EvaluationReport`
     (metrics with bootstrap intervals over the episodes, per scenario, the per-episode records and
     the mean forward-simulation return of the executed candidates) and, where kept, the transitions."""
 
@@ -146,7 +147,7 @@ class Evaluation:
     def to_dict(self) -> dict:
         """The results.json entry: ``metrics`` (means), ``metrics_ci`` (key -> [low, high]), the
         executed return, the whole report without its records under ``report``, and, where the
-        report has its records, their :class:`~rift_agents.evaluation.EpisodeTotals` under
+        report has its records, their :class:`~rift_agents.evaluation.paired.EpisodeTotals` under
         ``episode_totals`` (about 0.4 kB per episode: the ratio metrics and paired differences of
         two runs on the same episodes can then be recomputed from the two results files alone)."""
         out = {"mean_executed_return": self.mean_executed_return, "cbv_steps": self.cbv_steps,
@@ -231,7 +232,7 @@ def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers:
              options: MetricOptions = PAPER, backend: BackendConfig | None = None,
              concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS) -> Evaluation:
     """The planner drives the CBVs of the evaluation seeds (greedy, whole scenarios), through
-    :func:`rift_agents.evaluation.evaluate` (inference mode, fixed parameter state, bootstrap intervals).
+    :func:`rift_agents.evaluation.evaluator.evaluate` (inference mode, fixed parameter state, bootstrap intervals).
 
     Args:
         policy: the planner (greedy).
@@ -241,14 +242,14 @@ def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers:
         max_cbvs: CBVs at a time.
         env_overrides: further env settings (e.g. ``av_policy`` to evaluate another AV).
         horizon: forward-simulation steps (0: metrics only, no returns).
-        pool: env workers to reuse (see :func:`~rift_agents.rollout.collect`).
+        pool: env workers to reuse (see :func:`~rift_agents.collection.collector.collect`).
         scenarios: the scenarios of the seeds (cycled: seed ``1_000_000 + i`` runs
             ``scenarios[i % len(scenarios)]``); with more than one, the metrics are also given per
             scenario (:attr:`Evaluation.metrics_by_scenario`).
         bootstrap: interval settings.
         options: metric conventions.
         backend: where the env workers run (None: the local pool of ``workers``); the same results.
-        concurrent_scenarios: scenarios run at once (:func:`rift_agents.evaluation.evaluate`; None: the
+        concurrent_scenarios: scenarios run at once (:func:`rift_agents.evaluation.evaluator.evaluate`; None: the
             evaluations recorded before it existed, bit for bit).
     """
     report = evaluate_policy(policy, tuple(scenarios), evaluation_seeds(episodes), workers=workers,
@@ -291,7 +292,7 @@ class FinetuneConfig:
     Ray: actors)"""
     backend: Literal["local", "ray"] = "local"
     """where the env workers run: "local" (this machine's processes) or "ray" (a Ray cluster, the optional
-    extra; :mod:`rift_agents.backends`, docs/ray.md); the results are the same"""
+    extra; :mod:`rift_agents.collection.backends`, docs/ray.md); the results are the same"""
     ray_address: str | None = None
     """Ray backend: the cluster to join ("auto": the one ``ray start`` runs here); None: a Ray instance
     started on this machine for the run"""
@@ -316,6 +317,15 @@ class FinetuneConfig:
     """tqdm progress bars"""
 
     def __post_init__(self) -> None:
+        get_method(self.method)  # a ValueError that lists the methods
+        if self.style is not None:
+            check_choice("style", self.style, REWARD_STYLES)
+        check_int("rounds", self.rounds, 0, 99)  # training_seeds: round < 100
+        check_int("steps_per_round", self.steps_per_round, 1)
+        check_int("eval_episodes", self.eval_episodes, 0)
+        check_int("seed", self.seed, 0, 9)  # training_seeds: seed < 10
+        check_int("workers", self.workers, 1)
+        check_choice("backend", self.backend, ("local", "ray"))
         if self.traffic_backend not in ("python", "compiled"):
             raise ValueError(f"traffic_backend must be 'python' or 'compiled', got {self.traffic_backend!r}")
         if self.checkpoint is None:
@@ -333,7 +343,7 @@ class FinetuneConfig:
         return replace(self.collect, env_overrides={**self.collect.env_overrides, **self.env_overrides})
 
     def backend_config(self) -> BackendConfig:
-        """The :class:`~rift_agents.backends.BackendConfig` of ``backend``, ``workers`` and ``ray_address``."""
+        """The :class:`~rift_agents.collection.backends.BackendConfig` of ``backend``, ``workers`` and ``ray_address``."""
         return BackendConfig(kind=self.backend, workers=self.workers, address=self.ray_address)
 
     def method_config(self) -> MethodConfig:
@@ -359,6 +369,16 @@ def _log_round(writer, record: dict, round_number: int) -> None:
 def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
     """Run (or continue) a fine-tuning run; returns the results (also written to ``results.json``).
 
+    The loop of Algorithm 1 over the stages of :class:`FinetuneRun` (``examples/finetune_rift.py``
+    shows the same loop)::
+
+        run = FinetuneRun(cfg, before, pool)
+        for round_index in run.rounds_left:
+            data, stats = run.collect(round_index)  # closed loop, all candidates forward-simulated
+            log = run.update(round_index, data)  # targets, then the method's objective over the epochs
+            run.end_round(round_index, data, stats, log)  # history, checkpoint and run state
+        return run.finish()  # the evaluation after, results.json
+
     Args:
         cfg: the run's settings.
         before: a precomputed evaluation of the starting planner (same episodes and style), to skip it;
@@ -371,132 +391,194 @@ def finetune(cfg: FinetuneConfig, before: Evaluation | None = None) -> dict:
             :data:`RESUMABLE_FIELDS`, when it holds more rounds than ``cfg.rounds``, or when the run
             state or an evaluation file is damaged beyond the fallback to ``state.prev.pt``.
     """
+    with run_pool(cfg) as pool:
+        run = FinetuneRun(cfg, before, pool)
+        for round_index in run.rounds_left:
+            data, stats = run.collect(round_index)
+            log = run.update(round_index, data)
+            run.end_round(round_index, data, stats, log)
+        return run.finish()
+
+
+@contextlib.contextmanager
+def run_pool(cfg: FinetuneConfig) -> Iterator[Pool | None]:
+    """The env workers of a run: on a remote backend (Ray) they start once and serve every collection
+    and evaluation of the run (yields their pool, closed on exit); locally each collection and
+    evaluation starts its own (yields None)."""
     backend = cfg.backend_config()
-    pool = None
     with make_executor(backend) as executor:
-        if backend.remote:  # the workers start once and serve every collection and evaluation of the run
-            pool = executor.runner_pool(cfg.collect_config().runner_config(False))
+        pool = executor.runner_pool(cfg.collect_config().runner_config(False)) if backend.remote else None
         try:
-            return _finetune(cfg, before, pool)
+            yield pool
         finally:
             if pool is not None:
                 pool.close()
 
 
-def _finetune(cfg: FinetuneConfig, before: Evaluation | None, pool: Pool | None) -> dict:
-    method = cfg.method_config()
-    torch.manual_seed(cfg.seed)
-    out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    start_time = time.monotonic()
-    config = _config_dict(cfg)
-    state, rotate = None, True
-    if cfg.resume:
-        state, rotate = _resume_state(out)
+class FinetuneRun:
+    """One fine-tuning run, stage by stage: what :func:`finetune` loops over.
+
+    Building it loads the planner (or the run state to resume from), makes the value head, the
+    reference scores and the optimizer the method needs, and evaluates the starting planner on the
+    held-out seeds (unless ``before`` is given or a resumed run stored it). Then, for each round of
+    :attr:`rounds_left`: :meth:`collect`, :meth:`update`, :meth:`end_round`; at last :meth:`finish`.
+
+    Args:
+        cfg: the run's settings.
+        before: a precomputed evaluation of the starting planner, as for :func:`finetune`.
+        pool: the env workers of a remote backend (:func:`run_pool`); None: each stage starts its own.
+    """
+
+    def __init__(self, cfg: FinetuneConfig, before: Evaluation | None = None, pool: Pool | None = None) -> None:
+        self.cfg, self.pool = cfg, pool
+        self.method = method = cfg.method_config()
+        torch.manual_seed(cfg.seed)
+        self.out = out = Path(cfg.output_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        self._start_time = time.monotonic()
+        self.config = config = _config_dict(cfg)
+        state, self._rotate = None, True
+        if cfg.resume:
+            state, self._rotate = _resume_state(out)
+            if state is not None:
+                check_resumable(state.config, config, out / STATE_FILE)
+                if state.rounds > cfg.rounds:
+                    raise ValueError(f"cannot resume {out / STATE_FILE}: it holds {state.rounds} finished rounds, "
+                                     f"more than the {cfg.rounds} requested")
+        self._elapsed_before = 0.0 if state is None else state.elapsed_s
+        self.policy = policy = _load_planner(cfg)
+        if not cfg.resume:  # a fresh run: no file of an earlier run in this folder may be taken for its own
+            for name in (STATE_FILE, PREVIOUS_STATE_FILE, BEFORE_FILE, data_path(BEFORE_FILE).name, AFTER_FILE,
+                         "results.json", FEASIBILITY_FILE):
+                (out / name).unlink(missing_ok=True)
+        self.reference = _load_planner(cfg).scorer.eval().requires_grad_(False) if method.uses_reference else None
+        self.value_head = ValueHead(policy.config.dim, method.value_hidden) if method.uses_value_head else None
+        self.optimizer = torch.optim.AdamW(trainable_parameters(policy, method, self.value_head), lr=cfg.train.lr,
+                                           weight_decay=cfg.train.weight_decay)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.collect_cfg = replace(
+            cfg.collect_config(), reward_style=method.reward_style,
+            teacher_speed=cfg.collect.teacher_speed if method.teacher_speed is None else method.teacher_speed,
+            exploration=method.exploration, exploration_seed=cfg.seed,
+            record_av_context=method.adversarial is not None, record_teacher=method.uses_teacher)
+        self.history: list[dict] = []
         if state is not None:
-            check_resumable(state.config, config, out / STATE_FILE)
-            if state.rounds > cfg.rounds:
-                raise ValueError(f"cannot resume {out / STATE_FILE}: it holds {state.rounds} finished rounds, "
-                                 f"more than the {cfg.rounds} requested")
-    elapsed_before = 0.0 if state is None else state.elapsed_s
+            policy.load_state_dict(state.policy)
+            if self.value_head is not None:
+                self.value_head.load_state_dict(cast("dict[str, torch.Tensor]", state.value_head))
+            self.optimizer.load_state_dict(state.optimizer)
+            self.generator.set_state(state.generator)
+            torch.set_rng_state(state.torch_rng)
+            self.history = list(state.history)
+        self.feasibility = _stored_feasibility(out, len(self.history)) if method.uses_feasibility else None
+        self._meta = {"run_config": config}
+        self.evaluations: dict[str, Evaluation] = {}
+        if before is not None:  # given in memory, with its transitions (for the paired return)
+            self.evaluations["before"] = before
+            save_evaluation(out / BEFORE_FILE, before, with_data=False, meta=self._meta)
+        elif cfg.eval_episodes > 0:
+            stored = _stored_before(out, config) if cfg.resume else None
+            if stored is None:
+                stored = self._evaluate()
+                save_evaluation(out / BEFORE_FILE, stored, meta=self._meta)
+            self.evaluations["before"] = stored
+            print(f"pre-trained: mean executed forward-simulation return {stored.mean_executed_return:.3f}")
+        self._writer = None
+        if cfg.logdir is not None:
+            from torch.utils.tensorboard import SummaryWriter
 
-    def elapsed_s() -> float:
-        return elapsed_before + time.monotonic() - start_time
+            self._writer = SummaryWriter(cfg.logdir)
 
-    policy = _load_planner(cfg)
-    if not cfg.resume:  # a fresh run: no file of an earlier run in this folder may be taken for its own
-        for name in (STATE_FILE, PREVIOUS_STATE_FILE, BEFORE_FILE, data_path(BEFORE_FILE).name, AFTER_FILE,
-                     "results.json", FEASIBILITY_FILE):
-            (out / name).unlink(missing_ok=True)
-    reference = _load_planner(cfg).scorer.eval().requires_grad_(False) if method.uses_reference else None
-    value_head = ValueHead(policy.config.dim, method.value_hidden) if method.uses_value_head else None
-    optimizer = torch.optim.AdamW(trainable_parameters(policy, method, value_head), lr=cfg.train.lr,
-                                  weight_decay=cfg.train.weight_decay)
-    generator = torch.Generator().manual_seed(cfg.seed)
-    collect_cfg = replace(cfg.collect_config(), reward_style=method.reward_style,
-                          teacher_speed=cfg.collect.teacher_speed if method.teacher_speed is None else method.teacher_speed,
-                          exploration=method.exploration, exploration_seed=cfg.seed,
-                          record_av_context=method.adversarial is not None, record_teacher=method.uses_teacher)
-    history: list[dict] = []
-    if state is not None:
-        policy.load_state_dict(state.policy)
-        if value_head is not None:
-            value_head.load_state_dict(cast("dict[str, torch.Tensor]", state.value_head))
-        optimizer.load_state_dict(state.optimizer)
-        generator.set_state(state.generator)
-        torch.set_rng_state(state.torch_rng)
-        history = list(state.history)
-    feasibility = _stored_feasibility(out, len(history)) if method.uses_feasibility else None
-    meta = {"run_config": config}
-    evaluations: dict[str, Evaluation] = {}
-    if before is not None:  # given in memory, with its transitions (for the paired return)
-        evaluations["before"] = before
-        save_evaluation(out / BEFORE_FILE, before, with_data=False, meta=meta)
-    elif cfg.eval_episodes > 0:
-        stored = _stored_before(out, config) if cfg.resume else None
-        if stored is None:
-            stored = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool,
-                              scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides,
-                              concurrent_scenarios=cfg.collect.concurrent_scenarios)
-            save_evaluation(out / BEFORE_FILE, stored, meta=meta)
-        evaluations["before"] = stored
-        print(f"pre-trained: mean executed forward-simulation return {stored.mean_executed_return:.3f}")
+    @property
+    def rounds_left(self) -> range:
+        """The 0-based indices of the rounds still to run (all of them unless resumed)."""
+        return range(len(self.history), self.cfg.rounds)
 
-    writer = None
-    if cfg.logdir is not None:
-        from torch.utils.tensorboard import SummaryWriter
+    def elapsed_s(self) -> float:
+        """Wall time of the run so far [s], the parts before a resume included."""
+        return self._elapsed_before + time.monotonic() - self._start_time
 
-        writer = SummaryWriter(cfg.logdir)
-    steps_per_epoch = math.ceil(cfg.steps_per_round / cfg.train.batch_size)
-    for round_index in range(len(history), cfg.rounds):
-        tag = f"{cfg.method} round {round_index + 1}/{cfg.rounds}"
-        with tqdm(total=cfg.steps_per_round, desc=f"{tag} collect", disable=not cfg.progress) as bar:
-            data, stats = collect(policy, cfg.steps_per_round, training_seeds(cfg.seed, round_index), collect_cfg,
-                                  progress=bar, workers=cfg.workers, store_observations=method.train_generator,
-                                  pool=pool)
-        if method.uses_feasibility and feasibility is None:  # the first round: the pre-trained planner's data
-            feasibility, fit_stats = _fit_feasibility(policy, data, method, collect_cfg, cfg, pool)
-            save_feasibility(out / FEASIBILITY_FILE, feasibility, fit_stats)
+    def _tag(self, round_index: int) -> str:
+        return f"{self.cfg.method} round {round_index + 1}/{self.cfg.rounds}"
+
+    def _evaluate(self) -> Evaluation:
+        cfg = self.cfg
+        return evaluate(self.policy, cfg.eval_episodes, self.method.reward_style, cfg.workers, pool=self.pool,
+                        scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides,
+                        concurrent_scenarios=cfg.collect.concurrent_scenarios)
+
+    def collect(self, round_index: int) -> tuple[Transitions, dict[str, Any]]:
+        """Algorithm 1, lines 3 to 8: the current (old) policy drives the CBVs of the round's training
+        seeds (:func:`training_seeds`) until ``steps_per_round`` CBV steps are collected, every candidate
+        forward-simulated and its group advantage computed
+        (:func:`~rift_agents.collection.collector.collect`). FPPO-RS and FREA fit their AV feasibility
+        value on the first round's data. Returns the transitions and the collection's statistics."""
+        cfg, method = self.cfg, self.method
+        with tqdm(total=cfg.steps_per_round, desc=f"{self._tag(round_index)} collect", disable=not cfg.progress) as bar:
+            data, stats = collect(self.policy, cfg.steps_per_round, training_seeds(cfg.seed, round_index),
+                                  self.collect_cfg, progress=bar, workers=cfg.workers,
+                                  store_observations=method.train_generator, pool=self.pool)
+        if method.uses_feasibility and self.feasibility is None:  # the first round: the pre-trained planner's data
+            self.feasibility, fit_stats = _fit_feasibility(self.policy, data, method, self.collect_cfg, cfg, self.pool)
+            save_feasibility(self.out / FEASIBILITY_FILE, self.feasibility, fit_stats)
             stats = {**stats, **{f"fit_{k}": v for k, v in fit_stats.items()}}
-        with tqdm(total=cfg.train.epochs * steps_per_epoch, desc=f"{tag} update", disable=not cfg.progress) as bar:
-            log = update(policy, data, optimizer, cfg.train, method, round_index, generator, value_head, reference,
-                         progress=bar, feasibility=feasibility)
+        return data, stats
+
+    def update(self, round_index: int, data: Transitions) -> dict[str, float]:
+        """Algorithm 1, lines 9 to 12: the method's targets from the round's transitions, then
+        ``train.epochs`` passes of its objective over shuffled minibatches
+        (:func:`~rift_agents.update.update`). Returns the round's losses and statistics."""
+        cfg = self.cfg
+        steps_per_epoch = math.ceil(cfg.steps_per_round / cfg.train.batch_size)
+        with tqdm(total=cfg.train.epochs * steps_per_epoch, desc=f"{self._tag(round_index)} update",
+                  disable=not cfg.progress) as bar:
+            return update(self.policy, data, self.optimizer, cfg.train, self.method, round_index, self.generator,
+                          self.value_head, self.reference, progress=bar, feasibility=self.feasibility)
+
+    def end_round(self, round_index: int, data: Transitions, stats: dict[str, Any], log: dict[str, float]) -> dict:
+        """Record a finished round: its line of the history (also to TensorBoard and the console), the
+        planner's ``round_N.pt`` and the run state to resume from. Returns the history line."""
         valid = data.candidate_mask
         record = {"round": round_index + 1, **stats, **log,
                   "mean_return": float(data.returns[valid].mean()),
                   "mean_advantage_abs": float(data.advantages[valid].abs().mean()),
                   "collision_rate": float(data.collision.float().mean()),
                   "offroad_rate": float(data.offroad.float().mean())}
-        history.append(record)
-        _log_round(writer, record, round_index + 1)
+        self.history.append(record)
+        _log_round(self._writer, record, round_index + 1)
         print(f"round {round_index + 1}: " + ", ".join(f"{k} {v:.4g}" for k, v in record.items() if isinstance(v, float)))
-        policy.save(out / f"round_{round_index + 1}.pt", extra={"round": round_index + 1, "method": cfg.method})
-        state = RunState(policy=policy.state_dict(),
-                         value_head=None if value_head is None else value_head.state_dict(),
-                         optimizer=optimizer.state_dict(), generator=generator.get_state(),
-                         torch_rng=torch.get_rng_state(), history=history, config=config, elapsed_s=elapsed_s())
-        _write_state(out, state, rotate)
-        rotate = True
-    if writer is not None:
-        writer.close()
+        self.policy.save(self.out / f"round_{round_index + 1}.pt", extra={"round": round_index + 1,
+                                                                          "method": self.cfg.method})
+        state = RunState(policy=self.policy.state_dict(),
+                         value_head=None if self.value_head is None else self.value_head.state_dict(),
+                         optimizer=self.optimizer.state_dict(), generator=self.generator.get_state(),
+                         torch_rng=torch.get_rng_state(), history=self.history, config=self.config,
+                         elapsed_s=self.elapsed_s())
+        _write_state(self.out, state, self._rotate)
+        self._rotate = True
+        return record
 
-    if cfg.eval_episodes > 0:
-        evaluations["after"] = evaluate(policy, cfg.eval_episodes, method.reward_style, cfg.workers, pool=pool,
-                                        scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides,
-                                        concurrent_scenarios=cfg.collect.concurrent_scenarios)
-        save_evaluation(out / AFTER_FILE, evaluations["after"], with_data=False, meta=meta)
-    paired = None
-    if "before" in evaluations and evaluations["before"].data is not None and not method.train_generator:
-        paired = paired_return(policy, evaluations["before"].data)
-    policy.save(out / f"{cfg.method}.pt", extra={"config": config})
-    results: dict[str, Any] = {"config": config, "method_config": method.to_dict(), "rounds": history,
-               **{k: v.to_dict() for k, v in evaluations.items()}, "minutes": elapsed_s() / 60}
-    if paired is not None and "after" in results:
-        results["after"]["paired_return"] = paired
-    if _comparable(evaluations):  # after - before on the same held-out scenarios ("a": after, "b": before)
-        results["comparison"] = paired_comparison(evaluations["after"].report, evaluations["before"].report)
-    atomic_write_json(out / "results.json", results, indent=2, default=float)
-    return results
+    def finish(self) -> dict:
+        """The evaluation after, the paired return and comparison, the final checkpoint
+        ``<method>.pt`` and ``results.json``; returns the results."""
+        cfg, method, evaluations = self.cfg, self.method, self.evaluations
+        if self._writer is not None:
+            self._writer.close()
+        if cfg.eval_episodes > 0:
+            evaluations["after"] = self._evaluate()
+            save_evaluation(self.out / AFTER_FILE, evaluations["after"], with_data=False, meta=self._meta)
+        paired = None
+        if "before" in evaluations and evaluations["before"].data is not None and not method.train_generator:
+            paired = paired_return(self.policy, evaluations["before"].data)
+        self.policy.save(self.out / f"{cfg.method}.pt", extra={"config": self.config})
+        results: dict[str, Any] = {"config": self.config, "method_config": method.to_dict(), "rounds": self.history,
+                                   **{k: v.to_dict() for k, v in evaluations.items()}, "minutes": self.elapsed_s() / 60}
+        if paired is not None and "after" in results:
+            results["after"]["paired_return"] = paired
+        if _comparable(evaluations):  # after - before on the same held-out scenarios ("a": after, "b": before)
+            results["comparison"] = paired_comparison(evaluations["after"].report, evaluations["before"].report)
+        atomic_write_json(self.out / "results.json", results, indent=2, default=float)
+        return results
 
 
 def _comparable(evaluations: dict[str, Evaluation]) -> bool:

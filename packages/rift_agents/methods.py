@@ -1,7 +1,7 @@
 """The fine-tuning methods of the paper's tables and the RIFT ablations, as configs (SPEC section 12).
 
 Every method fine-tunes the same pre-trained planner from the same collected data
-(:class:`~rift_agents.rollout.Transitions`); a :class:`MethodConfig` says which objective it optimises,
+(:class:`~rift_agents.collection.transitions.Transitions`); a :class:`MethodConfig` says which objective it optimises,
 with which constants, and which parameters train. :data:`METHODS` names them; :func:`get_method`
 looks one up with a clear error.
 """
@@ -50,7 +50,7 @@ class MethodConfig:
         rtr_ppo_weight: RTR's weight of the PPO loss against the SFT loss.
         rs_shaping_weight: RS's weight of ``-|teacher speed - candidate speed|``.
         teacher_speed: target speed of the rule-based teacher (SFT, RTR, RS) [m/s]; None: the
-            collection's (:attr:`rift_agents.rollout.CollectConfig.teacher_speed`, by default the
+            collection's (:attr:`rift_agents.collection.collector.CollectConfig.teacher_speed`, by default the
             ``cruise_speed`` of each step's scenario: 10 m/s on the Intersection).
         adversarial: PPO on an adversarial reward instead of the env's (the adversarial CBV baselines
             ``ppo-adv``, ``fppo-rs`` and ``frea``, :mod:`rift_agents.adversarial`); None: not adversarial.

@@ -22,6 +22,7 @@ from rift_agents.adversarial import (
     save_feasibility,
     standardize,
 )
+from rift_agents.collection import CollectConfig, collect, load_transitions, save_transitions
 from rift_agents.evaluation import EVAL_SEED_OFFSET
 from rift_agents.finetune import (
     FEASIBILITY_FILE,
@@ -31,10 +32,10 @@ from rift_agents.finetune import (
     training_seeds,
 )
 from rift_agents.methods import ADVERSARIAL, METHODS, MethodConfig, get_method
-from rift_agents.returns import successor_index
-from rift_agents.rollout import CollectConfig, collect, load_transitions, save_transitions
+from rift_agents.planner import ValueHead
 from rift_agents.run_state import CorruptFileError, load_run_state
-from rift_agents.trainer import TrainConfig, ValueHead, trainable_parameters, update
+from rift_agents.targets import successor_index
+from rift_agents.update import TrainConfig, trainable_parameters, update
 from rift_env.av_context import FEATURE_SIZE, RADIUS
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,

@@ -20,7 +20,7 @@ from example_loader import load_example
 
 import rift_agents.finetune as finetune_module
 from rift_agents import PlannerConfig, PlutoPolicy
-from rift_agents.batch import PlannerBatch
+from rift_agents.collection import CollectConfig, Transitions, load_transitions, save_transitions
 from rift_agents.evaluation import BootstrapConfig, Episode, report_of
 from rift_agents.finetune import (
     Evaluation,
@@ -31,10 +31,10 @@ from rift_agents.finetune import (
     read_evaluation,
     save_evaluation,
 )
+from rift_agents.planner import PlannerBatch
 from rift_agents.planner.model import bundled_checkpoint
-from rift_agents.rollout import CollectConfig, Transitions, load_transitions, save_transitions
 from rift_agents.run_state import load_run_state
-from rift_agents.trainer import TrainConfig
+from rift_agents.update import TrainConfig
 from rift_env.io import atomic_path, atomic_write_bytes, atomic_write_json, atomic_write_text
 from rift_env.metrics import EpisodeRecord
 from rift_env.metrics.recorder import episode_record_from_dict, episode_record_to_dict

@@ -10,7 +10,15 @@ import pytest
 import scipy.stats
 from synthetic_records import synthetic, write_av_record, write_record_dir
 
-from rift_agents.comparison_report import (
+from rift_agents.evaluation import (
+    BootstrapConfig,
+    Episode,
+    Estimate,
+    paired_comparison,
+    paired_difference,
+    report_of,
+)
+from rift_agents.evaluation.comparison_report import (
     CLAIMS,
     Claim,
     Prediction,
@@ -26,14 +34,6 @@ from rift_agents.comparison_report import (
     outcome,
     results_markdown,
     verdict,
-)
-from rift_agents.evaluation import (
-    BootstrapConfig,
-    Episode,
-    Estimate,
-    paired_comparison,
-    paired_difference,
-    report_of,
 )
 
 BOOTSTRAP = BootstrapConfig(resamples=200)

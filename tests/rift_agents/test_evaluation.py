@@ -329,7 +329,7 @@ def test_episodes_with_settings_of_their_own_run_in_one_collection(planner_repor
 
 
 def test_methods_compare_from_their_result_files(tmp_path):
-    from rift_agents.method_comparison import (
+    from rift_agents.evaluation.method_comparison import (
         load_record_dir,
         method_difference,
         pooled_totals,

@@ -12,17 +12,21 @@ import torch
 
 import rift_env
 from rift_agents import PlannerConfig, PlutoPolicy
-from rift_agents.backends import (
+from rift_agents.collection import (
     BackendConfig,
+    CollectConfig,
+    RunnerConfig,
+    RunnerPool,
+    collect,
+    make_executor,
+)
+from rift_agents.collection.backends import (
     BackendUnavailableError,
     LocalExecutor,
     backend_config,
-    make_executor,
     ray_available,
 )
 from rift_agents.evaluation import BootstrapConfig, evaluate
-from rift_agents.rollout import CollectConfig, collect
-from rift_agents.workers import RunnerConfig, RunnerPool
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
@@ -78,7 +82,7 @@ def test_nothing_imports_ray_unless_asked():
     code = ("import sys, rift_env\n"
             "assert 'ray' not in sys.modules and 'torch' not in sys.modules\n"
             "sys.modules['ray'] = None  # import ray now raises ImportError\n"
-            "import rift_agents, rift_agents.backends, rift_agents.rollout, rift_agents.evaluation, "
+            "import rift_agents, rift_agents.collection.backends, rift_agents.collection.collector, rift_agents.evaluation, "
             "rift_agents.finetune\n"
             "from rift_agents.finetune import FinetuneConfig\n"
             "assert FinetuneConfig(backend='ray').backend_config().kind == 'ray'\n")

@@ -10,24 +10,14 @@ import pytest
 import torch
 
 from rift_agents import PlannerConfig, PlutoPolicy
+from rift_agents.collection import CollectConfig, collect, load_transitions, save_transitions
+from rift_agents.collection.runners import sample_index
 from rift_agents.methods import ADVERSARIAL, METHODS, SAMPLED_OBJECTIVES, MethodConfig, get_method
-from rift_agents.returns import gae, successor_index
-from rift_agents.rollout import (
-    CollectConfig,
-    collect,
-    load_transitions,
-    mean_candidate_state,
-    save_transitions,
-)
-from rift_agents.trainer import (
-    TrainConfig,
-    ValueHead,
-    prepare_targets,
-    schedule,
-    trainable_parameters,
-    update,
-)
-from rift_agents.workers import sample_index
+from rift_agents.planner import ValueHead
+from rift_agents.planner.value import mean_candidate_state
+from rift_agents.targets import gae, successor_index
+from rift_agents.targets.round_targets import prepare_targets
+from rift_agents.update import TrainConfig, schedule, trainable_parameters, update
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
@@ -109,7 +99,8 @@ def test_sampled_collection_is_deterministic_and_the_same_in_worker_processes(po
 def test_a_scenario_draws_from_its_own_seeded_generator():
     """The draws of a scenario come from ``default_rng([exploration_seed, scenario seed])`` in sorted agent
     order: they depend neither on the worker count nor on which runner takes the seed."""
-    from rift_agents.workers import Plan, ScenarioRunner
+    from rift_agents.collection import ScenarioRunner
+    from rift_agents.collection.runners import Plan
 
     runner = ScenarioRunner(SAMPLE.runner_config(False), [4])
     obs = runner.next_scenario()
@@ -123,7 +114,8 @@ def test_a_scenario_draws_from_its_own_seeded_generator():
 
 
 def test_ppo_ratios_use_the_behaviour_log_probability(sampled):
-    from rift_agents.trainer import RoundTargets, objective
+    from rift_agents.objectives import objective
+    from rift_agents.targets.round_targets import RoundTargets
 
     method = get_method("ppo")
     batch = sampled.index(slice(0, 8))
@@ -237,7 +229,8 @@ def test_a_round_reports_its_clip_and_dual_clip_fractions(policy):
 
 
 def test_the_dual_clip_fraction_counts_negative_advantages_above_c(sampled):
-    from rift_agents.trainer import RoundTargets, objective
+    from rift_agents.objectives import objective
+    from rift_agents.targets.round_targets import RoundTargets
 
     batch = sampled.index(slice(0, 1))
     g = batch.candidate_mask.shape[1]

@@ -1,17 +1,19 @@
 """Collection with forward-simulated candidates, the updates of every method, and resume."""
 
 import dataclasses
+import math
 
 import pytest
 import torch
 
 from rift_agents import PlannerConfig, PlutoPolicy
+from rift_agents.collection import CollectConfig, collect
 from rift_agents.finetune import FinetuneConfig, finetune, training_seeds
-from rift_agents.losses import rift_loss
 from rift_agents.methods import METHODS, MethodConfig, get_method
-from rift_agents.rollout import CollectConfig, collect
+from rift_agents.objectives import rift_loss
+from rift_agents.planner import ValueHead
 from rift_agents.run_state import load_run_state
-from rift_agents.trainer import TrainConfig, ValueHead, round_lr, schedule, trainable_parameters, update
+from rift_agents.update import TrainConfig, round_lr, schedule, trainable_parameters, update
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
@@ -101,12 +103,26 @@ def test_a_collection_is_the_same_for_any_number_of_workers():
         CollectConfig(concurrent_scenarios=0)
 
 
-def test_every_objective_has_its_loss():
+def test_every_objective_has_its_loss(collected):
+    """``LOSSES[name](inputs, method) -> LossOutput`` for every objective, on a real minibatch: a finite
+    scalar loss, group-relative exactly for RIFT and GRPO."""
     from rift_agents.methods import OBJECTIVES
-    from rift_agents.trainer import LOSSES
+    from rift_agents.objectives import LOSSES, LossInputs
+    from rift_agents.targets.round_targets import prepare_targets
 
     assert set(LOSSES) == set(OBJECTIVES)
-    assert {name for name, spec in LOSSES.items() if spec.group} == {"rift", "grpo"}
+    policy, data, _ = collected
+    batch = data.index(slice(0, 16))
+    for name in OBJECTIVES:
+        method = next(m for m in METHODS.values() if m.objective == name and m.adversarial is None)
+        value_head = ValueHead(SMALL.dim, (16, 16)) if method.uses_value_head else None
+        reference = policy.scorer if method.uses_reference else None
+        round_targets = prepare_targets(batch, method, value_head, reference)
+        logits = policy.score(batch.hidden, batch.candidate_mask)
+        values = value_head(batch.hidden, batch.candidate_mask) if value_head is not None else None
+        out = LOSSES[name](LossInputs(logits, torch.log_softmax(logits, 1), values, batch, round_targets), method)
+        assert out.loss.shape == () and bool(torch.isfinite(out.loss)), name
+        assert out.group == (name in ("rift", "grpo")), name
 
 
 @pytest.mark.parametrize("name", sorted(METHODS))
@@ -130,8 +146,15 @@ def test_every_method_updates_its_parameters_only(collected, name):
     assert _changed(gen_before, policy.generator) == method.train_generator
     if value_head is not None:
         assert _changed(value_before, value_head) and "value_loss" in log
-    if method.uses_reference:
-        assert log["kl_to_pretrained"] >= -1e-6
+    if method.uses_reference:  # 0 at the first minibatch, positive once the scores have moved
+        assert log["kl_to_pretrained"] > 0.0
+        from rift_agents.objectives import kl_to_reference
+
+        with torch.no_grad():
+            moved = kl_to_reference(torch.log_softmax(policy.score(data.hidden, data.candidate_mask), 1),
+                                    torch.log_softmax(reference(data.hidden, data.candidate_mask), 1),
+                                    data.candidate_mask)
+        assert float(moved) > 0.0
 
 
 def test_rift_update_improves_its_objective(collected):
@@ -202,8 +225,7 @@ def test_learning_rate_schedule():
 
 
 def test_a_reused_pool_gives_what_a_fresh_one_gives():
-    from rift_agents.rollout import CollectConfig
-    from rift_agents.workers import RunnerPool
+    from rift_agents.collection import CollectConfig, RunnerPool
 
     torch.manual_seed(0)
     policy = PlutoPolicy(SMALL)
@@ -219,8 +241,7 @@ def test_a_reused_pool_gives_what_a_fresh_one_gives():
 
 
 def test_the_traffic_backend_reaches_every_env_of_the_run():
-    from rift_agents.rollout import CollectConfig
-    from rift_agents.workers import ScenarioRunner
+    from rift_agents.collection import CollectConfig, ScenarioRunner
 
     cfg = FinetuneConfig(traffic_backend="compiled")
     assert cfg.env_overrides == {"traffic_backend": "compiled"}
@@ -235,9 +256,8 @@ def test_the_traffic_backend_reaches_every_env_of_the_run():
 
 
 def test_the_teacher_drives_at_the_scenario_cruise_speed():
-    from rift_agents.rollout import CollectConfig
+    from rift_agents.collection import CollectConfig, ScenarioRunner
     from rift_agents.scenarios import BUILTIN_SCENARIOS, scenario_cruise_speed, scenario_of
-    from rift_agents.workers import ScenarioRunner
 
     seeds = list(range(10, 10 + len(BUILTIN_SCENARIOS)))
     runner = ScenarioRunner(CollectConfig(scenarios=BUILTIN_SCENARIOS).runner_config(False), seeds)
@@ -265,7 +285,7 @@ def test_seeds_cycle_through_the_scenarios():
 
 @pytest.mark.parametrize("scenario", ["merge", "town"])
 def test_a_tiny_finetuning_round_runs_on(tmp_path, scenario):
-    from rift_agents.rollout import CollectConfig
+    from rift_agents.collection import CollectConfig
 
     torch.manual_seed(0)
     PlutoPolicy(SMALL).save(tmp_path / "start.pt")
@@ -288,3 +308,42 @@ def test_a_mixed_evaluation_reports_every_scenario():
     ev = evaluate(PlutoPolicy(SMALL), 2, scenarios=("roundabout", "merge"), horizon=0,
                   env_overrides={"episode_duration_s": 12.0})  # short scenarios: the split is what is tested
     assert set(ev.metrics_by_scenario) == {"roundabout", "merge"} and len(ev.records) == 2
+
+
+@pytest.mark.parametrize(("make", "field"), [
+    (lambda: TrainConfig(epochs=0), "epochs"),
+    (lambda: TrainConfig(lr=0.0), "lr"),
+    (lambda: TrainConfig(lr_decay=1.5), "lr_decay"),
+    (lambda: TrainConfig(epochs=4, warmup_epochs=5), "warmup_epochs"),
+    (lambda: TrainConfig(max_grad_norm=-1.0), "max_grad_norm"),
+    (lambda: CollectConfig(scenarios=("nowhere",)), "nowhere"),
+    (lambda: CollectConfig(gamma=1.5), "gamma"),
+    (lambda: CollectConfig(max_cbvs=0), "max_cbvs"),
+    (lambda: CollectConfig(reward_style="wild"), "reward_style"),
+    (lambda: CollectConfig(teacher_speed=0.0), "teacher_speed"),
+    (lambda: FinetuneConfig(method="nope"), "nope"),
+    (lambda: FinetuneConfig(style="wild"), "style"),
+    (lambda: FinetuneConfig(seed=10), "seed"),
+    (lambda: FinetuneConfig(rounds=100), "rounds"),
+    (lambda: FinetuneConfig(workers=0), "workers"),
+    (lambda: FinetuneConfig(steps_per_round=0), "steps_per_round"),
+])
+def test_the_fine_tuning_configs_reject_bad_values_by_name(make, field):
+    with pytest.raises(ValueError, match=field):
+        make()
+
+
+def test_the_warmup_defaults_to_three_epochs_and_leaves_one_for_the_cosine():
+    assert TrainConfig().warmup == 3 and TrainConfig(epochs=16).warmup_epochs is None
+    assert [TrainConfig(epochs=n).warmup for n in (1, 2, 3, 4, 16)] == [0, 1, 2, 3, 3]
+    assert TrainConfig(epochs=2, warmup_epochs=2).warmup == 2
+    cfg = TrainConfig(epochs=2, lr=1.0, min_lr=0.0)  # warm-up over epoch 0, cosine over epoch 1
+    assert schedule(1.0, 0.5, cfg) == pytest.approx(0.5 + 1e-3)
+    assert schedule(1.0, 1.5, cfg) == pytest.approx(0.5 * (1.0 + math.cos(math.pi * 0.5)))
+
+
+def test_mixed_names_the_five_builtin_scenarios():
+    from rift_agents.scenarios import BUILTIN_SCENARIOS
+
+    assert CollectConfig(scenarios=("mixed",)).scenarios == BUILTIN_SCENARIOS
+    assert CollectConfig(scenarios=["merge", "town"]).scenarios == ("merge", "town")

@@ -7,16 +7,18 @@ import pytest
 import torch
 
 from rift_agents import PlannerConfig, PlutoPolicy, collate
-from rift_agents.demos import DemoConfig, collect, episodes_for, load, save, split_by_episode
 from rift_agents.imitation import (
-    constant_velocity_baseline,
+    DemoConfig,
+    collect_demos,
     imitation_loss,
+    load_demos,
     make_targets,
     open_loop_quality,
-    progress_along,
-    quality,
+    save_demos,
     summarize_quality,
 )
+from rift_agents.imitation.demos import episodes_per_scenario, split_by_episode
+from rift_agents.imitation.pretrain import constant_velocity_baseline, progress_along, quality
 from rift_agents.scenarios import BUILTIN_SCENARIOS, scenario_top_speed
 from rift_env.scenario import build_scenario, default_config
 
@@ -28,14 +30,14 @@ SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_a
 
 @pytest.fixture(scope="module")
 def demos():
-    return collect(DemoConfig(episodes=2, seed=5, record_every=10, per_step=3, scenarios=("intersection",)),
+    return collect_demos(DemoConfig(episodes=2, seed=5, record_every=10, per_step=3, scenarios=("intersection",)),
                    progress=False)
 
 
 @pytest.fixture(scope="module")
 def every_scenario():
     """One short episode of every built-in scenario (the Town's: 1 episode, its 150 s scaled from 40 s)."""
-    return collect(DemoConfig(episodes=1, seed=2, record_every=20, per_step=2), progress=False)
+    return collect_demos(DemoConfig(episodes=1, seed=2, record_every=20, per_step=2), progress=False)
 
 
 def test_demonstrations_are_consistent(demos, tmp_path):
@@ -48,15 +50,15 @@ def test_demonstrations_are_consistent(demos, tmp_path):
     np.testing.assert_allclose(np.linalg.norm(first, axis=1), speed * 0.1, atol=0.05)
     assert np.allclose(np.hypot(demos["future"][..., 2], demos["future"][..., 3]), 1.0, atol=1e-5)
     path = tmp_path / "d.npz"
-    save(demos, path)
-    back = load(path)
+    save_demos(demos, path)
+    back = load_demos(path)
     np.testing.assert_allclose(back["future"], demos["future"])
     np.testing.assert_allclose(back["agent_history"], demos["agent_history"], atol=0.1)  # float16 storage
     np.testing.assert_array_equal(back["map_mask"] > 0, demos["map_mask"] > 0)
     train, val = split_by_episode(demos, 0.5, seed=0)
     assert not set(train["episode"]) & set(val["episode"])
     assert len(train["episode"]) + len(val["episode"]) == n
-    again = collect(DemoConfig(episodes=2, seed=5, record_every=10, per_step=3, scenarios=("intersection",)),
+    again = collect_demos(DemoConfig(episodes=2, seed=5, record_every=10, per_step=3, scenarios=("intersection",)),
                     progress=False)
     np.testing.assert_array_equal(again["future"], demos["future"])  # seeded and reproducible
     assert set(demos["scenario"]) == {"intersection"}
@@ -73,15 +75,15 @@ def test_demonstrations_of_every_scenario_carry_its_top_speed(every_scenario, tm
         mask = d["scenario"] == name
         assert mask.sum() > 5, name
         np.testing.assert_allclose(d["top_speed"][mask], 1.25 * scenario.speed_limit, rtol=1e-6)
-        assert len(np.unique(d["episode"][mask])) == episodes_for(DemoConfig(episodes=1), scenario.episode_duration_s)
+        assert len(np.unique(d["episode"][mask])) == episodes_per_scenario(DemoConfig(episodes=1), scenario.episode_duration_s)
     # episodes are numbered across scenarios, so no two scenarios share one
     for name in BUILTIN_SCENARIOS:
         others = d["episode"][d["scenario"] != name]
         assert not set(d["episode"][d["scenario"] == name]) & set(others)
     assert scenario_top_speed("merge") == pytest.approx(31.25) and scenario_top_speed("town") == pytest.approx(17.375)
     path = tmp_path / "all.npz"
-    save(d, path)
-    back = load(path)
+    save_demos(d, path)
+    back = load_demos(path)
     np.testing.assert_array_equal(back["scenario"], d["scenario"])
     np.testing.assert_array_equal(back["top_speed"], d["top_speed"])
     # a split by episode holds validation episodes of every scenario (here: each one's only episode)
@@ -91,9 +93,9 @@ def test_demonstrations_of_every_scenario_carry_its_top_speed(every_scenario, tm
 
 
 def test_a_sample_target_and_episode_scaling():
-    assert episodes_for(DemoConfig(episodes=60), 40.0) == 60 and episodes_for(DemoConfig(episodes=60), 150.0) == 16
-    assert episodes_for(DemoConfig(episodes=1), 150.0) == 1
-    d = collect(DemoConfig(seed=1, record_every=20, per_step=2, scenarios=("merge",), samples_per_scenario=30),
+    assert episodes_per_scenario(DemoConfig(episodes=60), 40.0) == 60 and episodes_per_scenario(DemoConfig(episodes=60), 150.0) == 16
+    assert episodes_per_scenario(DemoConfig(episodes=1), 150.0) == 1
+    d = collect_demos(DemoConfig(seed=1, record_every=20, per_step=2, scenarios=("merge",), samples_per_scenario=30),
                 progress=False)
     counts = np.unique(d["episode"], return_counts=True)[1]
     assert len(d["episode"]) >= 30 and len(d["episode"]) - counts[-1] < 30  # whole episodes until 30 are reached
@@ -105,8 +107,8 @@ def test_a_sample_target_and_episode_scaling():
 
 def test_files_without_scenarios_load_as_intersection(demos, tmp_path):
     path = tmp_path / "old.npz"
-    save({k: v for k, v in demos.items() if k not in ("scenario", "top_speed")}, path)
-    back = load(path)
+    save_demos({k: v for k, v in demos.items() if k not in ("scenario", "top_speed")}, path)
+    back = load_demos(path)
     assert set(back["scenario"]) == {"intersection"}
     np.testing.assert_allclose(back["top_speed"], INTERSECTION_TOP_SPEED)
 
@@ -184,7 +186,7 @@ def test_loss_and_quality_on_planner_outputs(demos):
 def test_line_keeping_is_zero_on_the_line_and_grows_off_it():
     from types import SimpleNamespace
 
-    from rift_agents.imitation import line_keeping
+    from rift_agents.imitation.pretrain import line_keeping
 
     x = np.arange(120, dtype=np.float32)
     lines, valid = line_batch([np.stack([x, np.zeros(120)], 1)])
@@ -224,13 +226,13 @@ def test_open_loop_quality_per_scenario(every_scenario):
 def test_av_demonstrations_record_the_av_alone():
     config = DemoConfig(episodes=1, seed=3, record_every=10, per_step=3, scenarios=("intersection",),
                         demonstrators="av")
-    d = collect(config, progress=False)
+    d = collect_demos(config, progress=False)
     n = len(d["episode"])
     assert n > 5
     # Row 0 of every observation is the observed vehicle itself: the AV (category 0), one per recording.
     assert np.all(d["agent_category"][:, 0] == 0.0)
     assert n <= 40.0 / 0.1 / config.record_every
-    traffic = collect(replace(config, demonstrators="traffic"), progress=False)
+    traffic = collect_demos(replace(config, demonstrators="traffic"), progress=False)
     assert np.any(traffic["agent_category"][:, 0] != 0.0)
     with pytest.raises(ValueError, match="demonstrators must be one of"):
         DemoConfig(demonstrators="cbv")

@@ -5,13 +5,13 @@ import math
 import pytest
 import torch
 
-from rift_agents import losses
+from rift_agents import objectives, targets
 
 
 def test_group_advantages_hand_worked():
     r = torch.tensor([[1.0, 2.0, 3.0, 0.0]])
     m = torch.tensor([[True, True, True, False]])
-    adv = losses.group_advantages(r, m, eps=0.0)
+    adv = targets.group_advantages(r, m, eps=0.0)
     std = math.sqrt(2.0 / 3.0)  # population std of 1, 2, 3
     torch.testing.assert_close(adv, torch.tensor([[-1 / std, 0.0, 1 / std, 0.0]]))
 
@@ -19,20 +19,20 @@ def test_group_advantages_hand_worked():
 def test_equal_returns_single_candidate_and_empty_rows_give_zero_not_nan():
     r = torch.tensor([[5.0, 5.0, 5.0], [1.0, 9.0, 9.0], [2.0, 3.0, 4.0]])
     m = torch.tensor([[True, True, True], [True, False, False], [False, False, False]])
-    adv = losses.group_advantages(r, m)
+    adv = targets.group_advantages(r, m)
     assert torch.all(adv == 0.0)
     logp = torch.log_softmax(torch.randn(3, 3), dim=1).requires_grad_()
-    loss = losses.rift_loss(logp, logp.detach(), adv, m)
+    loss = objectives.rift_loss(logp, logp.detach(), adv, m)
     loss.backward()
     assert torch.isfinite(loss) and float(loss) == 0.0 and torch.all(torch.isfinite(logp.grad))
-    empty = losses.rift_loss(logp, logp.detach(), adv, torch.zeros(3, 3, dtype=torch.bool))
+    empty = objectives.rift_loss(logp, logp.detach(), adv, torch.zeros(3, 3, dtype=torch.bool))
     assert float(empty) == 0.0
 
 
 def test_on_policy_gradient_is_the_advantage_weighted_score():
     adv = torch.tensor([[1.0, -1.0, 0.5, -0.5]])
     logp = torch.log(torch.tensor([[0.1, 0.2, 0.3, 0.4]])).requires_grad_()
-    loss = losses.rift_loss(logp, logp.detach(), adv)  # rho = 1: J = mean(A) = 0
+    loss = objectives.rift_loss(logp, logp.detach(), adv)  # rho = 1: J = mean(A) = 0
     assert float(loss) == pytest.approx(0.0)
     loss.backward()
     torch.testing.assert_close(logp.grad, -adv / 4)  # d(-J)/d logp_i = -A_i / G
@@ -41,7 +41,7 @@ def test_on_policy_gradient_is_the_advantage_weighted_score():
 def one(rho: float, adv: float, **kw):
     logp_old = torch.tensor([[math.log(0.5)]])
     logp = (logp_old + math.log(rho)).requires_grad_()
-    loss = losses.rift_loss(logp, logp_old, torch.tensor([[adv]]), **kw)
+    loss = objectives.rift_loss(logp, logp_old, torch.tensor([[adv]]), **kw)
     loss.backward()
     return float(loss), float(logp.grad)
 
@@ -64,10 +64,10 @@ def test_clipping_cases():
 def test_old_policy_weighting():
     logp_old = torch.log(torch.tensor([[0.7, 0.2, 0.1]]))
     adv = torch.tensor([[1.0, -2.0, 3.0]])
-    loss = losses.rift_loss(logp_old.clone(), logp_old, adv, weighting="old")
+    loss = objectives.rift_loss(logp_old.clone(), logp_old, adv, weighting="old")
     assert float(loss) == pytest.approx(-(0.7 * 1.0 + 0.2 * -2.0 + 0.1 * 3.0))
     with pytest.raises(ValueError, match="weighting"):
-        losses.rift_loss(logp_old, logp_old, adv, weighting="new")
+        objectives.rift_loss(logp_old, logp_old, adv, weighting="new")
 
 
 @pytest.mark.parametrize("weighting", ["equal", "old"])
@@ -75,14 +75,14 @@ def test_gradients_match_finite_differences(weighting):
     torch.manual_seed(0)
     logits_old = torch.randn(3, 5, dtype=torch.float64)
     logp_old = torch.log_softmax(logits_old, dim=1)
-    adv = losses.group_advantages(torch.randn(3, 5, dtype=torch.float64))
+    adv = targets.group_advantages(torch.randn(3, 5, dtype=torch.float64))
     mask = torch.tensor([[True] * 5, [True, True, True, False, False], [True] * 5])
     # small perturbation: ratios stay inside the clip range, away from the kinks
     logits = (logits_old + 0.05 * torch.randn(3, 5, dtype=torch.float64)).requires_grad_()
 
     def f(x):
         logp = torch.log_softmax(x.masked_fill(~mask, -1e9), dim=1)
-        return losses.rift_loss(logp, logp_old, adv, mask, weighting=weighting)
+        return objectives.rift_loss(logp, logp_old, adv, mask, weighting=weighting)
 
     assert torch.autograd.gradcheck(f, (logits,), eps=1e-6, atol=1e-6)
 
@@ -92,37 +92,37 @@ def test_grpo_adds_kl_to_the_reference():
     logp = torch.log(torch.tensor([[0.8, 0.2]]))
     adv = torch.zeros(1, 2)
     kl = 0.8 * math.log(0.8 / 0.5) + 0.2 * math.log(0.2 / 0.5)
-    assert float(losses.kl_to_reference(logp, logp_ref)) == pytest.approx(kl)
-    assert float(losses.grpo_loss(logp, logp, adv, logp_ref, beta=0.2)) == pytest.approx(0.2 * kl)
+    assert float(objectives.kl_to_reference(logp, logp_ref)) == pytest.approx(kl)
+    assert float(objectives.grpo_loss(logp, logp, adv, logp_ref, beta=0.2)) == pytest.approx(0.2 * kl)
 
 
 def test_single_candidate_losses():
     logp_all = torch.log(torch.tensor([[0.25, 0.75], [0.5, 0.5]])).requires_grad_()
     action = torch.tensor([1, 0])
     returns = torch.tensor([3.0, 1.0])
-    loss = losses.reinforce_loss(logp_all, action, returns)  # baseline 2: advantages +1, -1
+    loss = objectives.reinforce_loss(logp_all, action, returns)  # baseline 2: advantages +1, -1
     assert float(loss) == pytest.approx(-(1.0 * math.log(0.75) - 1.0 * math.log(0.5)) / 2)
     # importance-weighted: the same gradient while the policy is the behaviour policy ...
     behaviour = logp_all.detach().gather(1, action[:, None]).squeeze(1)
     on_policy = torch.autograd.grad(loss, logp_all)[0]
-    weighted = losses.reinforce_loss(logp_all, action, returns, behaviour)
+    weighted = objectives.reinforce_loss(logp_all, action, returns, behaviour)
     assert float(weighted) == pytest.approx(0.0)  # -mean(A * 1), A = +1, -1
     torch.testing.assert_close(torch.autograd.grad(weighted, logp_all)[0], on_policy)
     # ... and, after the policy moved, d/dlogp of -A rho / B = -A rho / B with rho = pi / b, by hand
     drawn_with = torch.log(torch.tensor([0.5, 0.25]))  # rho = 0.75 / 0.5 = 1.5 and 0.5 / 0.25 = 2
-    grad = torch.autograd.grad(losses.reinforce_loss(logp_all, action, returns, drawn_with), logp_all)[0]
+    grad = torch.autograd.grad(objectives.reinforce_loss(logp_all, action, returns, drawn_with), logp_all)[0]
     torch.testing.assert_close(grad, torch.tensor([[0.0, -1.0 * 1.5 / 2], [1.0 * 2.0 / 2, 0.0]]))
-    ppo = losses.ppo_loss(logp_all, logp_all.detach().gather(1, action[:, None]).squeeze(1), action,
+    ppo = objectives.ppo_loss(logp_all, logp_all.detach().gather(1, action[:, None]).squeeze(1), action,
                           torch.tensor([1.0, -1.0]), torch.tensor([0.0, 0.0]), torch.tensor([1.0, 1.0]),
                           entropy_coef=0.0, normalize_advantages=False)
     assert float(ppo) == pytest.approx(0.0 + 0.5 * 1.0)  # rho = 1: mean(A) = 0; value MSE = 1
-    assert float(losses.sft_loss(torch.tensor([[0.0, 0.0]]), torch.tensor([1]))) == pytest.approx(math.log(2))
-    assert float(losses.rtr_loss(torch.tensor(1.0), torch.tensor(2.0))) == 7.0
-    assert float(losses.speed_shaping(torch.tensor(10.0), torch.tensor(7.0))) == pytest.approx(-0.6)
+    assert float(objectives.sft_loss(torch.tensor([[0.0, 0.0]]), torch.tensor([1]))) == pytest.approx(math.log(2))
+    assert float(objectives.rtr_loss(torch.tensor(1.0), torch.tensor(2.0))) == 7.0
+    assert float(targets.speed_shaping(torch.tensor(10.0), torch.tensor(7.0))) == pytest.approx(-0.6)
 
 
 def test_entropy_by_hand_and_finite_gradient_with_masked_candidates():
-    from rift_agents.losses import entropy
+    from rift_agents.objectives import entropy
 
     logits = torch.tensor([[0.0, 0.0, float("-inf")], [0.0, math.log(3.0), float("-inf")]],
                           requires_grad=True)
@@ -141,25 +141,25 @@ def test_grpo_weighs_every_candidate_equally_by_default_and_keeps_the_old_weight
     psi = [6 / 7 * 1.0, 1.5 * -2.0, 1.0 * 3.0]  # inside the clip, or (rho 1.5, A < 0) the unclipped min
     ref = logp_old
     kl = sum(p * math.log(p / q) for p, q in zip([0.6, 0.3, 0.1], [0.7, 0.2, 0.1], strict=True))
-    equal = losses.grpo_loss(logp, logp_old, adv, ref, beta=0.2)
+    equal = objectives.grpo_loss(logp, logp_old, adv, ref, beta=0.2)
     assert float(equal) == pytest.approx(-sum(psi) / 3 + 0.2 * kl, rel=1e-6)
-    old = losses.grpo_loss(logp, logp_old, adv, ref, beta=0.2, weighting="old")
+    old = objectives.grpo_loss(logp, logp_old, adv, ref, beta=0.2, weighting="old")
     assert float(old) == pytest.approx(-(0.7 * psi[0] + 0.2 * psi[1] + 0.1 * psi[2]) + 0.2 * kl, rel=1e-6)
     # GRPO = RIFT without the dual clip, plus the KL term
-    rift = losses.rift_loss(logp, logp_old, adv, dual_clip=None)
+    rift = objectives.rift_loss(logp, logp_old, adv, dual_clip=None)
     assert float(equal) == pytest.approx(float(rift) + 0.2 * kl, rel=1e-6)
 
 
 def test_clip_fractions_by_hand():
     ratio = torch.tensor([1.0, 1.3, 0.7, 3.5, 2.5, 4.0])
     adv = torch.tensor([1.0, 1.0, -1.0, -1.0, -1.0, 2.0])
-    clipped, dual = losses.clip_fractions(ratio, adv, clip_eps=0.2, dual_clip=3.0)
+    clipped, dual = objectives.clip_fractions(ratio, adv, clip_eps=0.2, dual_clip=3.0)
     assert float(clipped) == pytest.approx(5 / 6)  # all but the ratio 1
     assert float(dual) == pytest.approx(1 / 6)     # only rho 3.5 with A < 0 is above c = 3
-    _, tighter = losses.clip_fractions(ratio, adv, clip_eps=0.2, dual_clip=2.0)
+    _, tighter = objectives.clip_fractions(ratio, adv, clip_eps=0.2, dual_clip=2.0)
     assert float(tighter) == pytest.approx(2 / 6)  # rho 3.5 and 2.5
-    _, default = losses.clip_fractions(ratio, adv, clip_eps=0.2, dual_clip=None)
+    _, default = objectives.clip_fractions(ratio, adv, clip_eps=0.2, dual_clip=None)
     assert float(default) == pytest.approx(1 / 6)  # would bind at the default c = 3
-    assert losses.DEFAULT_DUAL_CLIP == 3.0
-    empty = losses.clip_fractions(torch.zeros(0), torch.zeros(0), 0.2, 3.0)
+    assert objectives.DEFAULT_DUAL_CLIP == 3.0
+    empty = objectives.clip_fractions(torch.zeros(0), torch.zeros(0), 0.2, 3.0)
     assert float(empty[0]) == 0.0 and float(empty[1]) == 0.0

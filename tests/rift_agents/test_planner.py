@@ -6,8 +6,8 @@ import torch
 
 import rift_env
 from rift_agents import PlannerConfig, PlutoPolicy, collate, to_actions
-from rift_agents.batch import concat_batches
 from rift_agents.finetune import FinetuneConfig
+from rift_agents.planner.batch import concat_batches
 
 SMALL = PlannerConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, max_agents=9, max_polylines=16,
                       fourier_frequencies=8)
@@ -189,13 +189,26 @@ def test_the_default_bundled_planner_is_the_five_scenario_one():
         FinetuneConfig(pretrained="nope")
 
 
+@pytest.fixture(scope="module")
+def new_demonstrations():
+    """Intersection demonstrations of seeds no pre-training run recorded (those start at 0)."""
+    from rift_agents.imitation import DemoConfig, collect_demos
+
+    return collect_demos(DemoConfig(episodes=2, seed=90_000, record_every=10, per_step=3, scenarios=("intersection",)),
+                         progress=False)
+
+
 @pytest.mark.parametrize("name", ["intersection", "scenarios"])
-def test_bundled_checkpoint_loads_offline_and_drives(observations, name):
+def test_bundled_checkpoint_loads_offline_and_drives(observations, new_demonstrations, name):
+    from rift_agents.imitation import open_loop_quality
+
     policy = PlutoPolicy.from_pretrained(name)
     assert policy.config.decoding == {"intersection": "absolute", "scenarios": "anchored"}[name]
     assert not policy.training
-    report = policy.checkpoint_extra["report"]
-    assert report["validation"]["fde"] < report["validation"]["cv_fde"]  # beats the baseline it was checked on
+    # recomputed on demonstrations it never saw: its top-1 endpoint beats driving on at constant speed
+    quality = open_loop_quality(policy, new_demonstrations)
+    assert len(quality["fde"]) >= 50
+    assert quality["fde"].mean() < 0.75 * quality["cv_fde"].mean(), (quality["fde"].mean(), quality["cv_fde"].mean())
     out = policy(collate(observations, policy.config))
     assert torch.isfinite(out.trajectories).all() and torch.isfinite(out.logits[out.candidate_mask]).all()
     from rift_agents.agent import PlannerAgent

@@ -2,14 +2,7 @@
 
 import numpy as np
 
-from rift_agents.returns import (
-    discounted_returns,
-    gae,
-    path_speed,
-    sparse_reward,
-    successor_index,
-    teacher_labels,
-)
+from rift_agents.targets import gae, path_speed, returns_to_go, sparse_reward, successor_index, teacher_labels
 
 
 def test_successor_links_the_rows_of_each_life():
@@ -20,7 +13,7 @@ def test_successor_links_the_rows_of_each_life():
 def test_discounted_returns_by_hand():
     track = np.array([0, 1, 0, 1, 0])
     rewards = np.array([1.0, 10.0, 2.0, 20.0, 3.0])
-    got = discounted_returns(rewards, successor_index(track), gamma=0.5)
+    got = returns_to_go(rewards, successor_index(track), gamma=0.5)
     # life 0: 1 + 0.5 (2 + 0.5 * 3) = 2.75, 2 + 1.5 = 3.5, 3; life 1: 10 + 10 = 20, 20
     np.testing.assert_allclose(got, [2.75, 20.0, 3.5, 20.0, 3.0])
 
@@ -45,7 +38,7 @@ def test_gae_with_lambda_one_is_the_return_minus_the_value():
     rewards, values = rng.normal(size=6), rng.normal(size=6)
     succ = successor_index(np.zeros(6, dtype=int))
     adv, _ = gae(rewards, values, succ, np.array([False] * 5 + [True]), 0.95, 1.0)
-    np.testing.assert_allclose(adv, discounted_returns(rewards, succ, 0.95) - values, atol=1e-12)
+    np.testing.assert_allclose(adv, returns_to_go(rewards, succ, 0.95) - values, atol=1e-12)
 
 
 def test_sparse_reward():

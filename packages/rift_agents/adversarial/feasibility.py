@@ -4,7 +4,7 @@ FREA pre-computes the AV's *largest feasible region* ``{s : V_h(s) <= 0}`` from 
 Hamilton-Jacobi reachability: ``h(s) > 0`` marks a constraint violation (the AV closer than a threshold
 to another vehicle), and ``V_h`` is the discounted worst ``h`` ahead,
 ``V_h(s) = (1 - gamma) h(s) + gamma max(h(s), V_h(s'))``. Here ``V_h`` is fitted on the transitions a
-fine-tuning collection records (:attr:`~rift_agents.rollout.Transitions.av_features` and the AV's gaps,
+fine-tuning collection records (:attr:`~rift_agents.collection.transitions.Transitions.av_features` and the AV's gaps,
 :mod:`rift_env.av_context`) by fitted value iteration: every sweep recomputes the targets
 (:func:`~rift_agents.adversarial.rewards.reachability_targets`) with the network of the sweep before and
 regresses on them (an expectile loss; least squares by default). Without the AV's actions in the data this

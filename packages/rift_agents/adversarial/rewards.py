@@ -1,7 +1,7 @@
 """The adversarial rewards and FREA's advantage: pure functions on numpy arrays.
 
 Rows are CBV steps in collection order; a life's rows are linked by
-:func:`rift_agents.returns.successor_index` (``-1`` after its last row).
+:func:`rift_agents.targets.returns.successor_index` (``-1`` after its last row).
 """
 
 from __future__ import annotations

@@ -15,15 +15,15 @@ from rift_agents.adversarial.rewards import (
     frea_advantages,
     standardize,
 )
-from rift_agents.returns import gae, successor_index
-from rift_agents.rollout import Transitions
+from rift_agents.collection.transitions import Transitions
+from rift_agents.targets.returns import gae, successor_index
 
 
 def check_av_context(data: Transitions) -> None:
     """Raise a ``ValueError`` for transitions without the AV context the adversarial rewards read."""
     if not data.has_av_context:
         raise ValueError("the adversarial methods need transitions with an AV context (av_features etc., recorded "
-                         "by rift_agents.rollout.collect with CollectConfig(record_av_context=True)); these were "
+                         "by rift_agents.collection.collector.collect with CollectConfig(record_av_context=True)); these were "
                          "collected or stored without one")
 
 
@@ -52,7 +52,7 @@ def adversarial_targets(data: Transitions, config: AdversarialConfig, values: np
     """Advantages and value targets of the executed candidates (PPO's), and statistics.
 
     ``pure`` and ``shaped``: GAE of :func:`step_rewards` with the value head's ``values`` (``next_values``:
-    ``V(s_{t+1})`` of truncated lives, see :func:`rift_agents.returns.gae`). ``frea``: that GAE of the
+    ``V(s_{t+1})`` of truncated lives, see :func:`rift_agents.targets.returns.gae`). ``frea``: that GAE of the
     adversarial reward and the feasibility advantage
     (:func:`~rift_agents.adversarial.rewards.feasibility_advantages`), each standardised, combined by
     :func:`~rift_agents.adversarial.rewards.frea_advantages`. The value targets are always those of the

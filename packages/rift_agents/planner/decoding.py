@@ -1,6 +1,6 @@
 """From the trajectory head's outputs to planned trajectories ``(..., T, 6)`` (x, y, cos, sin, vx, vy).
 
-Two decodings (:attr:`rift_agents.config.PlannerConfig.decoding`):
+Two decodings (:attr:`rift_agents.planner.config.PlannerConfig.decoding`):
 
 * ``"absolute"`` (Pluto's): the head regresses the 80 x 6 channels directly in the vehicle frame. The
   plan's speed over its first second need not match the vehicle's speed: a planner that does not see

@@ -16,8 +16,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from rift_agents.batch import PlannerBatch
-from rift_agents.config import PlannerConfig
+from rift_agents.planner.batch import PlannerBatch
+from rift_agents.planner.config import PlannerConfig
 from rift_agents.planner.decoding import (
     KINEMATIC_CHANNELS,
     PATH_CHANNELS,
@@ -198,7 +198,7 @@ class PlutoPolicy(nn.Module):
     """Pluto-style planner with a separable scoring head.
 
     Args:
-        config: sizes (:class:`~rift_agents.config.PlannerConfig`).
+        config: sizes (:class:`~rift_agents.planner.config.PlannerConfig`).
     """
 
     checkpoint_extra: dict

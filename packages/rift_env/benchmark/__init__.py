@@ -8,7 +8,7 @@ the AV's route as lane ids, traffic density and time limit. Its :meth:`RouteSet.
 stay comparable across releases; a changed set is a new version (``ROUTES_V2``).
 
 Run an AV over it with ``examples/evaluate_av.py`` or
-``rift_agents.evaluation.evaluate_routes(cbv_policy, ROUTES_V1, av_policy=...)`` (docs/av_testing.md).
+``rift_agents.evaluation.evaluator.evaluate_routes(cbv_policy, ROUTES_V1, av_policy=...)`` (docs/av_testing.md).
 
 This package does not import torch.
 """

@@ -44,4 +44,4 @@ class RuleBasedCBVs:
             RuntimeError: always.
         """
         raise RuntimeError("RuleBasedCBVs drives at the cruise speed of a scenario: call for_scenario(name) for the "
-                           "policy of a scenario (rift_agents.evaluation.evaluate does)")
+                           "policy of a scenario (rift_agents.evaluation.evaluator.evaluate does)")

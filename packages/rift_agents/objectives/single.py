@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from rift_agents.losses.group import clipped_surrogate
+from rift_agents.objectives.group import clipped_surrogate
 
 
 def entropy(logp_all: torch.Tensor) -> torch.Tensor:
@@ -72,6 +72,3 @@ def rtr_loss(ppo: torch.Tensor, sft: torch.Tensor, ppo_weight: float = 5.0) -> t
     return ppo_weight * ppo + sft
 
 
-def speed_shaping(teacher_speed: torch.Tensor, candidate_speed: torch.Tensor, weight: float = 0.2) -> torch.Tensor:
-    """RS's shaping reward ``weight * (-|teacher speed - candidate speed|)``."""
-    return -weight * (teacher_speed - candidate_speed).abs()

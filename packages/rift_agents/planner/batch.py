@@ -8,7 +8,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
-from rift_agents.config import PlannerConfig
+from rift_agents.planner.config import PlannerConfig
 
 OBS_KEYS = ("agent_history", "agent_history_mask", "agent_mask", "agent_category", "current_state", "map",
             "map_mask", "reference_lines", "reference_lines_mask", "reference_line_points_mask")

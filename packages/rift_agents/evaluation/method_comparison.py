@@ -2,7 +2,7 @@
 
 Every finished run of ``examples/compare_methods.py --record-dir DIR`` leaves ``DIR/<method>/seed<k>.json``
 (the run's ``results.json``: its rounds, the evaluation after fine-tuning with its
-:class:`~rift_agents.evaluation.EpisodeTotals`, and its paired comparison with the pre-trained planner)
+:class:`~rift_agents.evaluation.paired.EpisodeTotals`, and its paired comparison with the pre-trained planner)
 and the pre-trained planner's evaluation ``DIR/pluto/eval_<style>.json``. From those files alone:
 
 * :func:`load_record_dir` reads them (:class:`RunRecord`, :class:`Baseline`);
@@ -26,15 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from rift_agents.evaluation import (
-    DEFAULT_BOOTSTRAP,
-    BootstrapConfig,
-    EpisodeTotals,
-    Estimate,
-    EvaluationReport,
-    PairedDifference,
-    totals_difference,
-)
+from rift_agents.evaluation.paired import EpisodeTotals, PairedDifference, totals_difference
+from rift_agents.evaluation.reports import DEFAULT_BOOTSTRAP, BootstrapConfig, Estimate, EvaluationReport
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """Closed-loop collection for RL fine-tuning (SPEC section 12, paper Algorithm 1).
 
 The old policy (eval mode) drives every CBV of one or more :func:`rift_env.parallel_env` scenarios
-(:class:`~rift_agents.workers.RunnerPool`: in this process or in worker processes, or Ray actors,
-:mod:`rift_agents.backends`; one batched planner call per step across all of them). :attr:`CollectConfig.scenarios` may name several scenarios: seed
+(:class:`~rift_agents.collection.runners.RunnerPool`: in this process or in worker processes, or Ray actors,
+:mod:`rift_agents.collection.backends`; one batched planner call per step across all of them). :attr:`CollectConfig.scenarios` may name several scenarios: seed
 ``s`` then runs ``scenarios[s % len(scenarios)]`` (:func:`~rift_agents.scenarios.scenario_of`), so
 consecutive seeds cycle through them and a collection stays deterministic. At each CBV step it outputs ``G = R x M`` candidates and their
 scores; all ``G`` are forward-simulated (SPEC section 7) and their returns become group advantages.
@@ -22,174 +22,29 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from rift_agents.backends import BackendConfig, Pool, make_executor
-from rift_agents.batch import PlannerBatch, collate, concat_batches, to_actions
-from rift_agents.losses import group_advantages
+from rift_agents.collection.backends import BackendConfig, Pool, make_executor
+from rift_agents.collection.runners import (
+    DEFAULT_CONCURRENT_SCENARIOS,
+    EpisodeJob,
+    Plan,
+    RunnerConfig,
+    RunnerPool,
+)
+from rift_agents.collection.transitions import Transitions, av_defaults
+from rift_agents.planner.batch import collate, concat_batches, to_actions
 from rift_agents.planner.model import PlutoPolicy
-from rift_agents.returns import path_speed, successor_index
-from rift_agents.run_state import CorruptFileError, load_tensor_file, save_tensor_file
-from rift_agents.workers import DEFAULT_CONCURRENT_SCENARIOS, EpisodeJob, Plan, RunnerConfig, RunnerPool
-
-
-@dataclass
-class Transitions:
-    """``N`` CBV steps, in collection order (the steps of one CBV life are in time order).
-
-    Attributes:
-        hidden: ``(N, R, M, D)`` frozen decoder states.
-        candidate_mask: ``(N, G)`` bool.
-        old_logits: ``(N, G)`` scores of the collecting policy (``-inf`` where masked).
-        returns: ``(N, G)`` forward-simulation returns of every candidate.
-        advantages: ``(N, G)`` group advantages of those returns.
-        executed: ``(N,)`` index of the executed candidate (greedy or drawn).
-        behaviour_logp: ``(N,)`` log-probability of the executed candidate under the distribution it
-            was drawn from: ``log_softmax(old_logits)[executed]`` when sampled, 0 for a greedy choice
-            (a deterministic one).
-        env_reward: ``(N,)`` dense reward of the real step.
-        done: ``(N,)`` bool, the CBV's life ended with this step (terminated or truncated).
-        terminated: ``(N,)`` bool, it ended by a terminal event (collision, goal, release).
-        collision: ``(N,)`` bool, the CBV collided in the real step.
-        offroad: ``(N,)`` bool, the CBV was off-road after the real step.
-        teacher_speed: ``(N,)`` the rule-based teacher's mean speed over the horizon [m/s].
-        candidate_speed: ``(N, G)`` mean speed of every candidate over the horizon [m/s].
-        track: ``(N,)`` long, id of the CBV life.
-        bootstrap_state: ``(N, D)`` for the last row of a life that ended without a terminal event
-            (truncated by the scenario's end, or cut by the full buffer): the mean decoder state
-            (:func:`mean_candidate_state`) of the state after that row, for ``V(s_{t+1})``; 0 elsewhere.
-        bootstrap: ``(N,)`` bool, where ``bootstrap_state`` holds such a state.
-        observations: the planner inputs of every step (only when collected with
-            ``store_observations``, for methods that train the generator too).
-        av_features, av_next_features: ``(N, F)`` the AV's situation before and after the step
-            (:func:`rift_env.av_context.av_features`, the input of the adversarial methods' feasibility
-            value); ``(N, 0)`` in transitions built without them.
-        av_distance, av_next_distance: ``(N,)`` centre distance from the CBV to the AV before and after
-            the step [m] (``inf`` where unknown or the CBV has left).
-        av_collision: ``(N,)`` bool, the CBV hit the AV in the step.
-        av_gap, av_next_gap: ``(N,)`` the AV's smallest box gap to any vehicle before and after the
-            step [m] (``inf`` where unknown).
-
-    The ``av_*`` fields (:mod:`rift_env.av_context`) default to those empty / ``inf`` / False values.
-    """
-
-    hidden: torch.Tensor
-    candidate_mask: torch.Tensor
-    old_logits: torch.Tensor
-    returns: torch.Tensor
-    advantages: torch.Tensor
-    executed: torch.Tensor
-    env_reward: torch.Tensor
-    done: torch.Tensor
-    terminated: torch.Tensor
-    collision: torch.Tensor
-    offroad: torch.Tensor
-    teacher_speed: torch.Tensor
-    candidate_speed: torch.Tensor
-    track: torch.Tensor
-    behaviour_logp: torch.Tensor
-    bootstrap_state: torch.Tensor
-    bootstrap: torch.Tensor
-    observations: PlannerBatch | None = None
-    av_features: torch.Tensor | None = None
-    av_next_features: torch.Tensor | None = None
-    av_distance: torch.Tensor | None = None
-    av_next_distance: torch.Tensor | None = None
-    av_collision: torch.Tensor | None = None
-    av_gap: torch.Tensor | None = None
-    av_next_gap: torch.Tensor | None = None
-
-    def __post_init__(self) -> None:
-        for name, value in av_defaults(self.hidden.shape[0]).items():
-            if getattr(self, name) is None:
-                setattr(self, name, value)
-
-    def __len__(self) -> int:
-        return self.hidden.shape[0]
-
-    @property
-    def has_av_context(self) -> bool:
-        """Whether the ``av_*`` fields were recorded (transitions collected before them have none)."""
-        assert self.av_features is not None  # filled in by __post_init__
-        return self.av_features.shape[1] > 0
-
-    def index(self, idx) -> Transitions:
-        """Rows ``idx`` of the transitions (a slice, an index tensor or a list)."""
-        values = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "observations"}
-        return Transitions(**values, observations=None if self.observations is None else self.observations.index(idx))
-
-    @property
-    def executed_returns(self) -> torch.Tensor:
-        """``(N,)`` forward-simulation return of the executed candidate."""
-        return self.returns.gather(1, self.executed[:, None]).squeeze(1)
-
-
-def av_defaults(n: int) -> dict[str, torch.Tensor]:
-    """The ``av_*`` fields of ``n`` transitions without an AV context: empty features, infinite (unknown)
-    distances and gaps, no collision."""
-    unknown = torch.full((n,), float("inf"))
-    return {"av_features": torch.zeros(n, 0), "av_next_features": torch.zeros(n, 0), "av_distance": unknown,
-            "av_next_distance": unknown.clone(), "av_collision": torch.zeros(n, dtype=torch.bool), "av_gap": unknown.clone(),
-            "av_next_gap": unknown.clone()}
-
-
-AV_FIELDS = tuple(av_defaults(0))
-TRANSITIONS_KIND = "transitions"
-LEGACY_FIELDS = ("behaviour_logp", "bootstrap_state", "bootstrap")
-"""Fields that transitions saved before they existed lack; :func:`load_transitions` fills them as the
-collection of that time made them: greedy choices (behaviour log-probability 0) and no bootstrap state
-(GAE then falls back to the value of the last stored state)."""
-
-
-def mean_candidate_state(hidden: torch.Tensor, candidate_mask: torch.Tensor) -> torch.Tensor:
-    """``(B, R, M, D)`` decoder states, ``(B, R*M)`` mask -> ``(B, D)``: the mean over the valid candidates
-    (over all of them in a row without any), what the value head reads."""
-    flat = hidden.flatten(1, 2)
-    w = candidate_mask.to(flat.dtype)
-    w = torch.where(candidate_mask.any(dim=1, keepdim=True), w, torch.ones_like(w))
-    return (flat * w[..., None]).sum(1) / w.sum(1, keepdim=True)
-
-
-def save_transitions(path: str | Path, data: Transitions) -> None:
-    """Write ``data`` as a checksummed tensor file (:mod:`rift_agents.run_state`), atomically; the
-    stored observations, when there are any, as ``observations/<field>``."""
-    tensors = {f.name: getattr(data, f.name) for f in fields(Transitions) if f.name != "observations"}
-    if data.observations is not None:
-        tensors.update({f"observations/{f.name}": getattr(data.observations, f.name)
-                        for f in fields(PlannerBatch)})
-    save_tensor_file(path, TRANSITIONS_KIND, {"steps": len(data)}, tensors)
-
-
-def load_transitions(path: str | Path) -> Transitions:
-    """Read transitions written by :func:`save_transitions` (checksum verified, nothing unpickled).
-
-    Raises:
-        FileNotFoundError: no such file.
-        CorruptFileError: (a ``ValueError``) the file is damaged, modified or holds other data.
-    """
-    meta, tensors = load_tensor_file(path, TRANSITIONS_KIND)
-    names = [f.name for f in fields(Transitions) if f.name != "observations"]
-    observation_names = [f"observations/{f.name}" for f in fields(PlannerBatch)]
-    has_observations = any(k.startswith("observations/") for k in tensors)
-    steps = meta.get("steps")
-    if isinstance(steps, int) and "hidden" in tensors and tensors["hidden"].shape[:1] == (steps,):
-        legacy = {"behaviour_logp": torch.zeros(steps), "bootstrap": torch.zeros(steps, dtype=torch.bool),
-                  "bootstrap_state": torch.zeros(steps, tensors["hidden"].shape[-1])}
-        legacy.update(av_defaults(steps))
-        for k in LEGACY_FIELDS + AV_FIELDS:
-            tensors.setdefault(k, legacy[k])
-    missing = [k for k in names + (observation_names if has_observations else []) if k not in tensors]
-    if missing or any(tensors[k].shape[:1] != (meta.get("steps"),) for k in names if k in tensors):
-        raise CorruptFileError(f"{path} does not hold complete transitions of {meta.get('steps')} steps "
-                               f"(missing {missing})")
-    observations = None
-    if has_observations:
-        observations = PlannerBatch(**{k.removeprefix("observations/"): tensors[k] for k in observation_names})
-    return Transitions(**{k: tensors[k] for k in names}, observations=observations)
+from rift_agents.planner.value import mean_candidate_state
+from rift_agents.scenarios import BUILTIN_SCENARIOS, MIXED, check_scenarios
+from rift_agents.targets.advantages import group_advantages
+from rift_agents.targets.returns import successor_index
+from rift_agents.targets.teacher import path_speed
+from rift_env.config import REWARD_STYLES
+from rift_env.validation import check_choice, check_int, check_range
 
 
 @dataclass(frozen=True)
@@ -208,7 +63,8 @@ class CollectConfig:
     """Target speed of the rule-based teacher of SFT, RTR and RS [m/s]; None: the ``cruise_speed`` of
     each step's scenario (10 m/s on the Intersection, 20 on the Highway)."""
     scenarios: tuple[str, ...] = ("intersection",)
-    """Scenarios of the seeds, cycled (seed ``s`` runs ``scenarios[s % len(scenarios)]``)."""
+    """Scenarios of the seeds, cycled (seed ``s`` runs ``scenarios[s % len(scenarios)]``); ``("mixed",)``:
+    the five built-in ones (:data:`rift_agents.scenarios.BUILTIN_SCENARIOS`)."""
     exploration: str = "greedy"
     """How the executed candidate is chosen: "greedy" (the argmax of the scores) or "sample" (drawn
     from their softmax); :attr:`rift_agents.methods.MethodConfig.exploration`."""
@@ -234,6 +90,15 @@ class CollectConfig:
     field existed; the results then depend on ``workers``)."""
 
     def __post_init__(self) -> None:
+        names = BUILTIN_SCENARIOS if tuple(self.scenarios) == (MIXED,) else self.scenarios
+        object.__setattr__(self, "scenarios", check_scenarios(names, "CollectConfig.scenarios"))
+        check_int("horizon", self.horizon, 0)
+        check_range("gamma", self.gamma, 0.0, 1.0)
+        check_int("max_cbvs", self.max_cbvs, 1, 16)
+        check_choice("reward_style", self.reward_style, REWARD_STYLES)
+        check_int("exploration_seed", self.exploration_seed, 0)
+        if self.teacher_speed is not None:
+            check_range("teacher_speed", self.teacher_speed, 0.0, low_open=True)
         if self.exploration not in ("greedy", "sample"):
             raise ValueError(f"exploration must be 'greedy' or 'sample', got {self.exploration!r}")
         check_concurrency(self.concurrent_scenarios)
@@ -328,18 +193,18 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
     """Run scenarios from ``seeds`` until ``steps`` CBV steps are stored.
 
     A seed ``s`` runs :func:`~rift_agents.scenarios.scenario_of` ``(s, config.scenarios)``; an
-    :class:`~rift_agents.workers.EpisodeJob` names its scenario and settings of its own.
+    :class:`~rift_agents.collection.runners.EpisodeJob` names its scenario and settings of its own.
 
     ``R`` runners (:attr:`CollectConfig.concurrent_scenarios`; one per worker where it is None) run
     scenarios at once, runner ``r`` taking ``seeds[r::R]`` in order; ``workers > 1`` spreads them over
     that many processes (runner ``r`` on worker ``r % workers``), with the same results. With
     ``workers = 1`` everything runs in this process. ``backend`` runs the runners elsewhere (e.g. on
-    Ray actors, :mod:`rift_agents.backends`) with the same results.
+    Ray actors, :mod:`rift_agents.collection.backends`) with the same results.
 
     Args:
         policy: the planner that drives the CBVs (greedy or sampled, ``config.exploration``).
         steps: CBV steps to store (with ``whole_episodes``, 0 or less: run every seed).
-        seeds: scenario seeds (or :class:`~rift_agents.workers.EpisodeJob` instances), in order.
+        seeds: scenario seeds (or :class:`~rift_agents.collection.runners.EpisodeJob` instances), in order.
         config: the collection settings (default :class:`CollectConfig`).
         progress: an optional tqdm bar, advanced by the stored steps.
         whole_episodes: finish the running scenarios after ``steps`` are reached (for evaluation), and
@@ -350,14 +215,14 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
             ``stats["episode_scenarios"]``).
         store_observations: keep the planner inputs (for methods that train the generator).
         in_process: run all runners in this process (same results as worker processes).
-        pool: a runner pool to reuse (a :class:`~rift_agents.workers.RunnerPool`, or
-            :meth:`rift_agents.backends.Executor.runner_pool`'s; it stays open; its workers count as
+        pool: a runner pool to reuse (a :class:`~rift_agents.collection.runners.RunnerPool`, or
+            :meth:`rift_agents.collection.backends.Executor.runner_pool`'s; it stays open; its workers count as
             ``workers``); by default a pool is made for this call and closed after it.
         batch_per_runner: one planner call per runner and step (the CBVs of one scenario) instead of
             one over all runners: the planner's inputs are then those of the scenario alone, whatever
             runs beside it (the evaluations recorded before ``concurrent_scenarios`` existed); one call
             over all runners is faster.
-        backend: where the pool made for this call runs (:class:`~rift_agents.backends.BackendConfig`;
+        backend: where the pool made for this call runs (:class:`~rift_agents.collection.backends.BackendConfig`;
             its ``workers`` are the runners, ``workers`` must then be 1 or the same); None: the local
             pool of ``workers`` (``in_process`` as above).
 

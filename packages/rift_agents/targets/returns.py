@@ -2,10 +2,10 @@
 
 A buffer interleaves the steps of several CBVs: row ``i`` belongs to life ``track[i]`` and the rows of
 a life are in time order. :func:`successor_index` links every row to the next row of its life, and
-:func:`discounted_returns` and :func:`gae` run backwards along those links. A life that ends without a
+:func:`returns_to_go` and :func:`gae` run backwards along those links. A life that ends without a
 terminal event (the scenario ended, or the buffer filled up) is *truncated*: the return-to-go stops
 there, and GAE bootstraps with the value of the state after its last stored row, ``V(s_{t+1})``
-(the collection keeps that state: :attr:`rift_agents.rollout.Transitions.bootstrap_state`).
+(the collection keeps that state: :attr:`rift_agents.collection.transitions.Transitions.bootstrap_state`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def successor_index(track: np.ndarray) -> np.ndarray:
     return nxt
 
 
-def discounted_returns(rewards: np.ndarray, successor: np.ndarray, gamma: float) -> np.ndarray:
+def returns_to_go(rewards: np.ndarray, successor: np.ndarray, gamma: float) -> np.ndarray:
     """Return-to-go ``G_t = r_t + gamma G_{t+1}`` along each life (0 after its last row)."""
     out = np.zeros(len(rewards), dtype=np.float64)
     for i in range(len(rewards) - 1, -1, -1):
@@ -74,37 +74,3 @@ def gae(rewards: np.ndarray, values: np.ndarray, successor: np.ndarray, terminat
     return adv, adv + values
 
 
-def sparse_reward(collision: np.ndarray, offroad: np.ndarray, collision_penalty: float = -15.0,
-                  offroad_penalty: float = -15.0) -> np.ndarray:
-    """The sparse reward of RTR and RS: a penalty at a collision step and at every off-road step."""
-    return (np.where(collision, collision_penalty, 0.0) + np.where(offroad, offroad_penalty, 0.0)).astype(np.float64)
-
-
-def path_speed(points: np.ndarray, steps: int, dt: float = 0.1) -> np.ndarray:
-    """Mean speed of trajectories ``(..., T, >=2)`` in the vehicle frame over their first ``steps``
-    points: the path length from the origin (the vehicle) through those points over ``steps * dt``."""
-    xy = np.asarray(points, dtype=np.float64)[..., :steps, :2]
-    start = np.zeros_like(xy[..., :1, :])
-    length = np.linalg.norm(np.diff(np.concatenate([start, xy], axis=-2), axis=-2), axis=-1).sum(axis=-1)
-    return length / (steps * dt)
-
-
-def teacher_labels(logits: np.ndarray, candidate_speed: np.ndarray, teacher_speed: np.ndarray, modes: int) -> np.ndarray:
-    """SFT labels: keep the reference line of the model's best candidate and take its mode whose
-    speed is closest to the teacher's.
-
-    Args:
-        logits: ``(N, G)`` candidate scores (``-inf`` for invalid candidates); ``G = R * modes``.
-        candidate_speed: ``(N, G)`` mean speeds of the candidates.
-        teacher_speed: ``(N,)`` the teacher's speeds.
-        modes: longitudinal modes per reference line (``M``).
-
-    Returns:
-        ``(N,)`` candidate indices.
-    """
-    n, g = logits.shape
-    line = np.argmax(logits, axis=1) // modes
-    cols = line[:, None] * modes + np.arange(modes)[None, :]
-    gap = np.abs(np.take_along_axis(candidate_speed, cols, axis=1) - np.asarray(teacher_speed)[:, None])
-    gap = np.where(np.isfinite(np.take_along_axis(logits, cols, axis=1)), gap, np.inf)
-    return cols[np.arange(n), np.argmin(gap, axis=1)]

@@ -9,34 +9,11 @@ from __future__ import annotations
 
 import torch
 
+from rift_agents.targets.advantages import valid_mask
+
 WEIGHTINGS = ("equal", "old")
 DEFAULT_DUAL_CLIP = 3.0
 """RIFT's dual-clip constant ``c`` (paper Table 6)."""
-
-
-def _mask(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-    return torch.ones_like(x, dtype=torch.bool) if mask is None else mask.to(torch.bool)
-
-
-def group_advantages(returns: torch.Tensor, mask: torch.Tensor | None = None, eps: float = 1e-8) -> torch.Tensor:
-    """Group-relative advantages (paper eq. 3): ``(R - mean(R)) / sqrt(var(R) + eps)`` over the valid
-    candidates of each row, population variance; 0 where masked.
-
-    Args:
-        returns: ``(B, G)`` discounted returns of the candidates' rollouts.
-        mask: ``(B, G)`` bool, True for valid candidates.
-        eps: added to the variance.
-
-    Returns:
-        ``(B, G)`` advantages.
-    """
-    m = _mask(returns, mask)
-    count = m.sum(dim=1, keepdim=True).clamp(min=1)
-    r = torch.where(m, returns, torch.zeros_like(returns))
-    mean = r.sum(dim=1, keepdim=True) / count
-    var = (torch.where(m, returns - mean, torch.zeros_like(returns)) ** 2).sum(dim=1, keepdim=True) / count
-    adv = (returns - mean) / torch.sqrt(var + eps)
-    return torch.where(m, adv, torch.zeros_like(adv))
 
 
 def clipped_surrogate(ratio: torch.Tensor, advantages: torch.Tensor, clip_eps: float,
@@ -87,7 +64,7 @@ def rift_loss(logp: torch.Tensor, logp_old: torch.Tensor, advantages: torch.Tens
     Returns:
         The scalar loss.
     """
-    m = _mask(logp, mask)
+    m = valid_mask(logp, mask)
     log_ratio = torch.where(m, logp - logp_old.detach(), torch.zeros_like(logp))
     psi = clipped_surrogate(torch.exp(log_ratio), advantages.detach(), clip_eps, dual_clip)
     return -_weighted_mean(psi, logp_old.detach(), m, weighting)
@@ -95,7 +72,7 @@ def rift_loss(logp: torch.Tensor, logp_old: torch.Tensor, advantages: torch.Tens
 
 def kl_to_reference(logp: torch.Tensor, logp_ref: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """``KL(pi_theta || pi_ref)`` over the candidate set, mean over rows with a valid candidate."""
-    m = _mask(logp, mask)
+    m = valid_mask(logp, mask)
     p = torch.where(m, logp.exp(), torch.zeros_like(logp))
     per_row = (p * torch.where(m, logp - logp_ref.detach(), torch.zeros_like(logp))).sum(dim=1)
     rows = m.any(dim=1)

@@ -1,6 +1,6 @@
 """docs/results.md from a record folder: the method tables with intervals, and a verdict per claim of the paper.
 
-The record folder (:mod:`rift_agents.method_comparison`) holds the pre-trained planner's evaluation and
+The record folder (:mod:`rift_agents.evaluation.method_comparison`) holds the pre-trained planner's evaluation and
 one small results file per fine-tuning run. From those files alone this module builds
 
 * the tables of the methods, the RIFT ablations and the adversarial baselines: each metric's mean and
@@ -12,7 +12,7 @@ one small results file per fine-tuning run. From those files alone this module b
 How a difference ``a - b`` gets its interval (:func:`difference`):
 
 * a ratio metric (CPK, RP, ORR, ...): the runs of each method are pooled episode by episode
-  (:func:`~rift_agents.method_comparison.pooled_totals`, the mean over runs) and the paired difference
+  (:func:`~rift_agents.evaluation.method_comparison.pooled_totals`, the mean over runs) and the paired difference
   is bootstrapped over scenarios, the resampling unit of the evaluation;
 * a distribution statistic (S-SW, S-WD, A-SW), which the result files carry only as each run's value:
   Welch's t interval over the training seeds (a one-sample interval against a single run, none between
@@ -40,20 +40,15 @@ from typing import Any, Literal
 import numpy as np
 from scipy import stats
 
-from rift_agents.evaluation import (
-    DEFAULT_BOOTSTRAP,
-    BootstrapConfig,
-    EpisodeTotals,
-    Estimate,
-    totals_difference,
-)
-from rift_agents.method_comparison import (
+from rift_agents.evaluation.method_comparison import (
     Baseline,
     RunRecord,
     load_record_dir,
     method_difference,
     pooled_totals,
 )
+from rift_agents.evaluation.paired import EpisodeTotals, totals_difference
+from rift_agents.evaluation.reports import DEFAULT_BOOTSTRAP, BootstrapConfig, Estimate
 from rift_agents.methods import ABLATIONS, ADVERSARIAL, BASELINES, VARIANTS
 from rift_env.io import atomic_write_text
 from rift_env.metrics import METRICS
@@ -145,7 +140,7 @@ class Records:
 
     @classmethod
     def load(cls, path: str | Path) -> Records:
-        """The records of a record folder (:func:`~rift_agents.method_comparison.load_record_dir`)."""
+        """The records of a record folder (:func:`~rift_agents.evaluation.method_comparison.load_record_dir`)."""
         return cls(*load_record_dir(path))
 
     def count(self, method: str) -> int:

@@ -7,7 +7,7 @@ candidate trajectories, the executed index and each candidate's reference line) 
 the candidates, computes the rule-based teacher's speed (the teacher drives at the running scenario's
 ``cruise_speed`` unless :attr:`RunnerConfig.teacher_speed` is set), steps the env and reports one
 :class:`AgentStep` per CBV. The planner stays in the main process: :func:`collect
-<rift_agents.rollout.collect>` gathers the observations of every runner and calls it once per step.
+<rift_agents.collection.collector.collect>` gathers the observations of every runner and calls it once per step.
 
 :class:`RunnerPool` hosts ``R`` runners on ``W`` workers: all in this process (``W = 1``) or in ``W``
 worker processes (``spawn``, one pipe each, runner ``r`` on worker ``r % W``), stepped in lock step.
@@ -32,7 +32,7 @@ from rift_env.metrics import EpisodeRecord, MetricsRecorder
 
 DEFAULT_CONCURRENT_SCENARIOS = 16
 """Scenarios that a collection or an evaluation runs at once by default, stepped in lock step
-(:attr:`rift_agents.rollout.CollectConfig.concurrent_scenarios`)."""
+(:attr:`rift_agents.collection.collector.CollectConfig.concurrent_scenarios`)."""
 
 
 @dataclass(frozen=True)

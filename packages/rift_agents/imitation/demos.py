@@ -2,7 +2,7 @@
 
 The rule-based drivers (IDM/MOBIL BVs with randomised parameters and routes, and the AV's planner) are
 the experts. Each scenario of :attr:`DemoConfig.scenarios` runs its own seeded episodes (scaled to its
-episode length, :func:`episodes_for`, or until it holds :attr:`DemoConfig.samples_per_scenario`).
+episode length, :func:`episodes_per_scenario`, or until it holds :attr:`DemoConfig.samples_per_scenario`).
 Every ``record_every`` steps, up to ``per_step`` sampled vehicles are observed exactly as a CBV would
 be (vehicle-centric observation, reference lines along their route); their realised next 8 s (80
 steps of x, y, cos, sin, vx, vy in the frame of the observation) complete the sample. Samples whose
@@ -14,7 +14,7 @@ the planner's rows, nearest first), float16 for the large arrays, an ``episode``
 scenarios of a file) used to split train and validation by episode, and per sample the ``scenario``
 name and its ``top_speed`` [m/s] (the candidate lattice's top speed on that scenario, which the
 imitation targets' longitudinal bins span: :func:`rift_agents.scenarios.top_speed_of`). Files written
-before scenarios existed hold Intersection samples only; :func:`load` fills both in for them.
+before scenarios existed hold Intersection samples only; :func:`load_demos` fills both in for them.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class DemoConfig:
     """What to record."""
 
     episodes: int = 60
-    """Episodes of each scenario whose episodes last 40 s; others run :func:`episodes_for` (scaled to
+    """Episodes of each scenario whose episodes last 40 s; others run :func:`episodes_per_scenario` (scaled to
     their episode length)."""
     seed: int = 0
     """Seed of the first episode of every scenario (episode ``i`` uses ``seed + i``) and of the vehicle
@@ -92,7 +92,7 @@ class DemoConfig:
                              f"got {self.samples_per_scenario!r}")
 
 
-def episodes_for(config: DemoConfig, episode_duration_s: float) -> int:
+def episodes_per_scenario(config: DemoConfig, episode_duration_s: float) -> int:
     """Episodes recorded of a scenario whose episodes last ``episode_duration_s`` [s]:
     ``round(episodes x 40 s / episode_duration_s)``, at least 1, so that every scenario contributes
     about the same simulated time (e.g. 60 Intersection episodes of 40 s, 16 Town episodes of 150 s)."""
@@ -106,7 +106,7 @@ def future_in_frame(frames: np.ndarray, origin: np.ndarray, heading: float) -> n
     return np.column_stack([xy, np.cos(rel), np.sin(rel), frames[:, 3] * np.cos(rel), frames[:, 3] * np.sin(rel)])
 
 
-def collect(config: DemoConfig, progress: bool = True) -> dict[str, np.ndarray]:
+def collect_demos(config: DemoConfig, progress: bool = True) -> dict[str, np.ndarray]:
     """Run the episodes of every scenario and return the samples as a dict of stacked arrays.
 
     Returns:
@@ -130,7 +130,7 @@ def _collect_scenario(config: DemoConfig, name: str, first_episode: int, samples
     top_speed = np.float32(top_speed_of(sim.scenario))
     rng = np.random.default_rng([config.seed, zlib.crc32(name.encode())])
     target = config.samples_per_scenario
-    planned = episodes_for(config, sim.scenario.episode_duration_s) if target is None else None
+    planned = episodes_per_scenario(config, sim.scenario.episode_duration_s) if target is None else None
     start = len(samples.get("episode", []))
 
     def recorded() -> int:
@@ -184,7 +184,7 @@ def _collect_scenario(config: DemoConfig, name: str, first_episode: int, samples
     return first_episode + i
 
 
-def save(samples: dict[str, np.ndarray], path: str | Path) -> None:
+def save_demos(samples: dict[str, np.ndarray], path: str | Path) -> None:
     """Compressed ``.npz``, written atomically; positions and features as float16, masks as bool,
     scenario names as fixed-width strings (no pickled objects)."""
     out: dict[str, Any] = {}
@@ -199,7 +199,7 @@ def save(samples: dict[str, np.ndarray], path: str | Path) -> None:
         np.savez_compressed(f, **out)
 
 
-def load(path: str | Path) -> dict[str, np.ndarray]:
+def load_demos(path: str | Path) -> dict[str, np.ndarray]:
     """Samples as float32 / bool arrays (masks as float32 0/1, as the env gives them); nothing is
     unpickled. A file without ``scenario`` / ``top_speed`` (recorded before scenarios existed, on the
     Intersection) gets the Intersection's."""

@@ -2,14 +2,14 @@ r"""Where the env side of collection and evaluation runs: the local process pool
 
 A :class:`BackendConfig` names the backend (``kind``), the number of env workers and, for Ray, the
 cluster to join; :func:`make_executor` turns it into an :class:`Executor`, the one object that
-:func:`rift_agents.rollout.collect` (through the runner pool it makes), :func:`rift_agents.evaluation.evaluate`
+:func:`rift_agents.collection.collector.collect` (through the runner pool it makes), :func:`rift_agents.evaluation.evaluator.evaluate`
 and :func:`rift_agents.finetune.finetune` use, so none of them knows which backend runs it:
 
-* :meth:`Executor.runner_pool`: stateful :class:`~rift_agents.workers.ScenarioRunner`\ s, as many as
+* :meth:`Executor.runner_pool`: stateful :class:`~rift_agents.collection.runners.ScenarioRunner`\ s, as many as
   the collection runs scenarios at once, hosted by ``workers`` workers and stepped in lock step
-  (collection and the planner path of evaluation). Local: a :class:`~rift_agents.workers.RunnerPool`
+  (collection and the planner path of evaluation). Local: a :class:`~rift_agents.collection.runners.RunnerPool`
   (in this process for one worker, else one ``spawn`` process per worker); Ray: one
-  :class:`~rift_agents.workers.RunnerHost` actor per worker (:class:`RayRunnerPool`).
+  :class:`~rift_agents.collection.runners.RunnerHost` actor per worker (:class:`RayRunnerPool`).
 * :meth:`Executor.submit` / :meth:`Executor.map`: stateless picklable tasks (the callable-policy path of
   evaluation: one chunk of episodes per worker). Local: this process for one worker, else a
   ``spawn`` :class:`concurrent.futures.ProcessPoolExecutor`; Ray: remote tasks.
@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol, cast
 
-from rift_agents.workers import EpisodeJob, RunnerConfig, RunnerHost, RunnerPool, hosted_by
+from rift_agents.collection.runners import EpisodeJob, RunnerConfig, RunnerHost, RunnerPool, hosted_by
 
 BackendKind = Literal["local", "ray"]
 BACKENDS: tuple[str, ...] = ("local", "ray")
@@ -131,7 +131,7 @@ class Future(Protocol):
 
 
 class Pool(Protocol):
-    """What :func:`rift_agents.rollout.collect` needs of a runner pool (see :class:`RunnerPool`)."""
+    """What :func:`rift_agents.collection.collector.collect` needs of a runner pool (see :class:`RunnerPool`)."""
 
     workers: int
     """The workers that host the runners (what the runners compute does not depend on it)."""
@@ -201,7 +201,7 @@ class LocalExecutor(Executor):
         self._tasks: concurrent.futures.ProcessPoolExecutor | None = None
 
     def runner_pool(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None) -> RunnerPool:
-        """A :class:`~rift_agents.workers.RunnerPool` of ``workers`` workers (see :meth:`Executor.runner_pool`)."""
+        """A :class:`~rift_agents.collection.runners.RunnerPool` of ``workers`` workers (see :meth:`Executor.runner_pool`)."""
         return RunnerPool(config, seeds, self.workers)
 
     def submit(self, fn: Callable, *args) -> Future:
@@ -239,9 +239,9 @@ def _ray_host_class(ray):
 
 
 class RayRunnerPool:
-    """Scenario runners hosted by ``workers`` :class:`~rift_agents.workers.RunnerHost` actors (one CPU
+    """Scenario runners hosted by ``workers`` :class:`~rift_agents.collection.runners.RunnerHost` actors (one CPU
     each, runner ``r`` on actor ``r % workers``), stepped in lock step like a
-    :class:`~rift_agents.workers.RunnerPool` (same interface, same results)."""
+    :class:`~rift_agents.collection.runners.RunnerPool` (same interface, same results)."""
 
     def __init__(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None, workers: int = 1) -> None:
         self._ray = require_ray()

@@ -4,7 +4,7 @@ Target candidate from the realised future (not from predictions): ``r*`` = the v
 closest to the realised 8 s endpoint (laterally), ``m*`` = the longitudinal mode of the endpoint's
 progress along ``r*``, with 12 bins spread over ``0 .. horizon x top_speed``. ``top_speed`` is per
 sample: the top speed of the candidate lattice on the sample's scenario (``1.25 x speed_limit``,
-:func:`rift_agents.demos.top_speed_of`; stored in the demonstrations). Loss: smooth-L1 (beta 1) on
+:func:`rift_agents.imitation.demos.top_speed_of`; stored in the demonstrations). Loss: smooth-L1 (beta 1) on
 that candidate's 80 x 6 trajectory plus the cross-entropy of the scores over all valid candidates.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from rift_agents.batch import PlannerBatch, collate
+from rift_agents.planner.batch import PlannerBatch, collate
 from rift_agents.planner.model import PlannerOutput, PlutoPolicy
 
 HORIZON_S = 8.0  # [s]
