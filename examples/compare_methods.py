@@ -204,6 +204,10 @@ def run_all(args: Args) -> None:
     for seed in args.seeds:
         for method in methods_of(args):
             out = root / method / f"seed{seed}"
+            recorded = record_dir(args) / method / f"seed{seed}.json"
+            if recorded.exists() and not (out / "results.json").exists():
+                print(f"{method} seed {seed}: recorded in {recorded}, not run again", flush=True)
+                continue
             if not (out / "results.json").exists():
                 start = time.time()
                 cfg = FinetuneConfig(method=method, rounds=args.rounds, steps_per_round=args.steps_per_round,
@@ -220,7 +224,7 @@ def run_all(args: Args) -> None:
                       f"{results['after']['mean_executed_return']:.3f}, paired "
                       f"{results['after'].get('paired_return', {}).get('after', float('nan')):.3f} "
                       f"({(time.time() - start) / 60:.1f} min)", flush=True)
-            if (out / "results.json").exists() and not (record_dir(args) / method / f"seed{seed}.json").exists():
+            if (out / "results.json").exists() and not recorded.exists():
                 _record(args, out / "results.json", f"{method}/seed{seed}.json")
         if args.sb3_timesteps > 0 and not (record_dir(args) / "sb3-ppo" / f"seed{seed}.json").exists():
             out = root / "sb3-ppo" / f"seed{seed}"
