@@ -227,7 +227,7 @@ def build_scene(seed: int) -> Scene:
         raise RuntimeError("no CBV survived the warm-up steps")
     sim = env.sim
     vid = int(sorted(env.agents)[0][len("cbv_"):])
-    config = ForwardConfig(horizon=HORIZON, neighbour_radius=sim.config.neighbour_radius)
+    config = ForwardConfig(horizon=HORIZON, neighbour_radius=sim.config.observation.neighbour_radius)
 
     full = sim.snapshot(vid)
     dist = np.linalg.norm(full.neighbours[:, :2] - full.ego[:2], axis=1)

@@ -99,7 +99,7 @@ def time_rift(backend: str, steps: int, resets: int, seed: int) -> dict[str, flo
 
     env = gym.make("RIFT-Intersection-v0", num_vehicles=20, action_type="continuous", traffic_backend=backend)
     sim = env.unwrapped.sim
-    return time_gym_env(env, steps, resets, seed, lambda: sim.world.step_count * sim.config.dt)
+    return time_gym_env(env, steps, resets, seed, lambda: sim.world.step_count * sim.config.episode.dt)
 
 
 def time_highway_env(steps: int, resets: int, seed: int) -> dict[str, float]:

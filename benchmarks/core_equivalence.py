@@ -90,7 +90,7 @@ class TrafficTally:
         self.steps = 0
 
     def on_advance(self, sim, events=None) -> None:
-        world, dt = sim.world, sim.config.dt
+        world, dt = sim.world, sim.config.episode.dt
         self.steps += 1
         now = set()
         for v in world.road.vehicles:

@@ -68,7 +68,7 @@ def measure(name: str, episodes: int) -> dict:
             steps += 1
             for v in world.road.vehicles:
                 if v.role == "bv":
-                    km += abs(v.speed) * env.config.dt / 1000.0
+                    km += abs(v.speed) * env.config.episode.dt / 1000.0
                     speeds.append(abs(v.speed))
     total_lines = sum(lines.values()) or 1
     return {
@@ -101,8 +101,8 @@ def traffic_collisions(name: str, episodes: int) -> dict:
         while not sim.world.scenario_over:
             events = sim.advance({})
             collisions += sum(1 for a, b in events.collisions if 0 not in (a, b))
-            km += sum(abs(v.speed) for v in sim.world.road.vehicles if v.role == "bv") * sim.config.dt / 1000.0
-            hours += sim.config.dt / 3600.0
+            km += sum(abs(v.speed) for v in sim.world.road.vehicles if v.role == "bv") * sim.config.episode.dt / 1000.0
+            hours += sim.config.episode.dt / 3600.0
     return {"bv_collisions": collisions, "traffic_km": round(km, 2), "collisions_per_km": collisions / max(km, 1e-9),
             "traffic_hours": hours, "flow_veh_per_h_lane": km / max(lane_km * hours, 1e-9)}
 

@@ -82,7 +82,7 @@ def test_exported_ppo_av_drives_as_the_trained_model(tmp_path):
 
     # As av_policy of the CBV view, on the sizes it was trained with.
     fields = {k: v for k, v in bundle.env_fields.items() if k != "scenario"}
-    sim = RiftSimulation(make_config(av_policy=av, **fields))
+    sim = RiftSimulation(make_config(**fields), av_policy=av)
     sim.reset_traffic(7)
     start = sim.world.av.position.copy()
     for _ in range(10):

@@ -58,7 +58,7 @@ from tqdm import tqdm
 from rift_agents.adversarial import FeasibilityValue, fit_feasibility, load_feasibility, save_feasibility
 from rift_agents.collection.backends import BackendConfig, Pool, make_executor
 from rift_agents.collection.collector import CollectConfig, collect
-from rift_agents.collection.runners import DEFAULT_CONCURRENT_SCENARIOS
+from rift_agents.collection.runners import DEFAULT_CONCURRENT_SCENARIOS, FORWARD
 from rift_agents.collection.transitions import Transitions, load_transitions, save_transitions
 from rift_agents.evaluation.evaluator import evaluate as evaluate_policy
 from rift_agents.evaluation.evaluator import evaluation_seeds
@@ -227,7 +227,7 @@ def load_evaluation(path: str | Path) -> Evaluation:
 
 
 def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers: int = 1, max_cbvs: int = 2,
-             env_overrides: dict | None = None, horizon: int = 40, pool: Pool | None = None,
+             env_overrides: dict | None = None, horizon: int = FORWARD.horizon, pool: Pool | None = None,
              scenarios: tuple[str, ...] = ("intersection",), bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
              options: MetricOptions = PAPER, backend: BackendConfig | None = None,
              concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS) -> Evaluation:
@@ -297,7 +297,7 @@ class FinetuneConfig:
     """Ray backend: the cluster to join ("auto": the one ``ray start`` runs here); None: a Ray instance
     started on this machine for the run"""
     traffic_backend: Literal["python", "compiled"] = "python"
-    """how the env steps its rule-based traffic in collection and evaluation (:attr:`rift_env.EnvConfig.traffic_backend`):
+    """how the env steps its rule-based traffic in collection and evaluation (:attr:`rift_env.config.TrafficConfig.traffic_backend`):
     "python" (highway-env's vehicle objects, the default, in which the bundled results were recorded) or
     "compiled" (the array core: the same episodes to floating-point rounding, about 1.4x the collection
     speed; docs/performance.md)"""

@@ -2,8 +2,8 @@
 
 * :class:`RuleBasedAV`: the **rule-based privileged reference AV**, the world's own AV planner (IDM
   car following on its route with privileged state, lane keeping, and the junction manager's right
-  of way, served first). It reads the world, not the observation: :class:`~rift_env.config.EnvConfig`
-  stores ``av_policy=RuleBasedAV()`` as ``None``, the rule-based planner. It is the reference of the
+  of way, served first). It reads the world, not the observation: ``av_policy=RuleBasedAV()`` resolves
+  to ``None`` (:class:`~rift_env.config.Policies`), the rule-based planner. It is the reference of the
   ΔDS of :mod:`examples/evaluate_av.py`, as PDM-Lite is in the paper.
 * :class:`IDMOnlyAV`: the **IDM-only AV**, the weakest baseline: from its observation it follows its
   route's reference line at the lane's speed limit with IDM car following behind the nearest vehicle
@@ -21,6 +21,7 @@ from typing import ClassVar
 import numpy as np
 
 from rift_env.policies import ReferenceLineFollower
+from rift_env.sim.vehicles import IDM_TIME_HEADWAY
 
 MAP_ON_ROUTE, MAP_SPEED_LIMIT = 5, 6
 """Channels of the observation's ``map`` points: the on-route flag and the lane's speed limit [m/s]."""
@@ -30,12 +31,12 @@ MAP_ON_ROUTE, MAP_SPEED_LIMIT = 5, 6
 class RuleBasedAV:
     """The rule-based privileged reference AV: the world's own AV planner (see the module docstring).
 
-    ``EnvConfig(av_policy=RuleBasedAV())`` (or the import path ``"rift_env.avs:RuleBasedAV"``) is the
-    same as ``av_policy=None``: the config keeps ``None``.
+    ``av_policy=RuleBasedAV()`` (or the import path ``"rift_env.avs:RuleBasedAV"``) is the same as
+    ``av_policy=None``: :class:`~rift_env.config.Policies` keeps ``None``.
     """
 
     world_planner: ClassVar[bool] = True
-    """Marks the world's own planner for :class:`~rift_env.config.EnvConfig`."""
+    """Marks the world's own planner for :class:`~rift_env.config.Policies`."""
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Not callable: the world drives this AV itself (give the instance as ``av_policy``).
@@ -44,7 +45,7 @@ class RuleBasedAV:
             RuntimeError: always.
         """
         raise RuntimeError("RuleBasedAV is the world's own AV planner (privileged state and right of way), not a "
-                           "function of the observation: give it as av_policy=, which EnvConfig turns into None")
+                           "function of the observation: give it as av_policy=, which the environment turns into None")
 
 
 def speed_limit_ahead(obs: dict[str, np.ndarray]) -> float | None:
@@ -80,7 +81,7 @@ class IDMOnlyAV:
     speed_factor: float = 1.0
     default_speed: float = 10.0
     car_following: bool = True
-    time_headway: float = 1.5
+    time_headway: float = IDM_TIME_HEADWAY
     horizon: int = 80
     dt: float = 0.1
     action_type: str = "trajectory"

@@ -20,13 +20,26 @@ from typing import cast
 
 import numpy as np
 
+from rift_env.sim.kinematics import VEHICLE_LENGTH
+from rift_env.sim.tracking import TrackingGains
 from rift_env.sim.vehicles import (
     CURVE_DECELERATION,
+    IDM_DELTA,
+    IDM_TIME_HEADWAY,
+    SPEED_LOOKAHEAD,
+    STOP_BRAKING_FACTOR,
+    STOP_BRAKING_ONSET,
     STOP_HORIZON,
     STOP_MARGIN,
+    STOP_MIN_ROOM,
     RouteVehicle,
     idm_acceleration,
 )
+
+LEADER_MIN_AHEAD = 0.5
+"""[m] :class:`ReferenceLineFollower` follows a neighbour on its line only when the neighbour lies more
+than this far along the line."""
+_AIM = TrackingGains()  # the tracking controller's aim point, which ReferenceLineFollower's continuous action uses
 
 
 def _polyline_arclength(points: np.ndarray) -> np.ndarray:
@@ -53,6 +66,11 @@ def interpolate_polyline(points: np.ndarray, s: np.ndarray) -> np.ndarray:
 class ReferenceLineFollower:
     """Follow reference line ``line`` at ``target_speed`` with IDM car following.
 
+    The speed profile is IDM with the rule-based drivers' constants (:class:`~rift_env.sim.vehicles.RouteVehicle`:
+    comfortable acceleration and braking, jam distance; highway-env's acceleration exponent) and its own
+    time headway; the continuous action aims as the tracking controller does
+    (:class:`~rift_env.sim.tracking.TrackingGains`).
+
     Args:
         target_speed: desired speed [m/s].
         line: index of the reference line to follow (falls back to line 0 when it is padded).
@@ -60,6 +78,10 @@ class ReferenceLineFollower:
         dt: time step [s].
         action_type: "trajectory" returns ``(horizon, 2)`` points; "continuous" returns the
             normalised ``(acceleration, steering)`` of the first step (pure pursuit on the line).
+        max_acceleration: acceleration of a continuous action of 1, and the profile's limit [m/s2].
+        max_steering: steering of a continuous action of 1 [rad].
+        time_headway: IDM time headway [s].
+        lateral_tolerance: a neighbour within this distance of the line is on it [m].
     """
 
     target_speed: float = 10.0
@@ -69,7 +91,7 @@ class ReferenceLineFollower:
     action_type: str = "trajectory"
     max_acceleration: float = 5.0
     max_steering: float = np.pi / 4
-    time_headway: float = 1.5
+    time_headway: float = IDM_TIME_HEADWAY
     lateral_tolerance: float = 2.5
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -88,10 +110,11 @@ class ReferenceLineFollower:
         for xy_v in agents[valid]:
             d = np.linalg.norm(pts - xy_v[:2], axis=1)
             k = int(np.argmin(d))
-            if d[k] < self.lateral_tolerance and cum[k] > 0.5:
+            if d[k] < self.lateral_tolerance and cum[k] > LEADER_MIN_AHEAD:
                 if gap is None or cum[k] < gap:
                     gap, leader_speed = float(cum[k]), float(np.hypot(xy_v[4], xy_v[5]))
-        kw = dict(a_max=3.0, b_comf=5.0, s0=7.0, time_headway=self.time_headway, delta=4.0)
+        kw = dict(a_max=RouteVehicle.COMFORT_ACC_MAX, b_comf=-RouteVehicle.COMFORT_ACC_MIN,
+                  s0=RouteVehicle.DISTANCE_WANTED, time_headway=self.time_headway, delta=IDM_DELTA)
         s, v, a_first = 0.0, speed, 0.0
         positions = np.empty(self.horizon)
         for t in range(self.horizon):
@@ -108,9 +131,10 @@ class ReferenceLineFollower:
             return traj.astype(np.float32)
         # Continuous: first-step acceleration and pure-pursuit steering towards the line.
         a0 = max(a_first, -speed / self.dt)
-        aim = interpolate_polyline(pts, np.array([np.clip(0.5 * speed + 2.5, 5.0, 8.0)]))[0]
+        g = _AIM
+        aim = interpolate_polyline(pts, np.array([np.clip(g.aim_gain * speed + g.aim_offset, g.aim_min, g.aim_max)]))[0]
         bearing = np.arctan2(aim[1], aim[0])
-        k = 5.0 / cast(float, max(np.linalg.norm(aim), 1e-6))
+        k = VEHICLE_LENGTH / cast(float, max(np.linalg.norm(aim), 1e-6))
         beta = np.arctan2(k * np.sin(bearing), 1.0 + k * np.cos(bearing))
         steer = np.arctan(2.0 * np.tan(beta))
         return np.clip(np.array([a0 / self.max_acceleration, steer / self.max_steering]), -1.0, 1.0).astype(np.float32)
@@ -119,8 +143,8 @@ class ReferenceLineFollower:
 def idm_speed_profile(speed: float, desired_speed: float, horizon: int, dt: float = 0.1, *,
                       leader_gap: float | None = None, leader_speed: float = 0.0, stop_distance: float | None = None,
                       a_max: float = RouteVehicle.COMFORT_ACC_MAX, b_comf: float = -RouteVehicle.COMFORT_ACC_MIN,
-                      s0: float = RouteVehicle.DISTANCE_WANTED, time_headway: float = 1.5, delta: float = 4.0,
-                      acc_max: float = RouteVehicle.ACC_MAX) -> tuple[np.ndarray, np.ndarray]:
+                      s0: float = RouteVehicle.DISTANCE_WANTED, time_headway: float = IDM_TIME_HEADWAY,
+                      delta: float = IDM_DELTA, acc_max: float = RouteVehicle.ACC_MAX) -> tuple[np.ndarray, np.ndarray]:
     """Speeds and distances of the rule-based driver's longitudinal model over ``horizon`` steps.
 
     Each step applies :meth:`RouteVehicle.longitudinal_acceleration
@@ -142,10 +166,10 @@ def idm_speed_profile(speed: float, desired_speed: float, horizon: int, dt: floa
         if stop_distance is not None:
             remaining = stop_distance - travelled
             acc = min(acc, idm_acceleration(v, desired_speed, remaining - STOP_MARGIN + s0, v, **kw))
-            room = max(remaining - STOP_MARGIN, 0.1)
+            room = max(remaining - STOP_MARGIN, STOP_MIN_ROOM)
             required = v ** 2 / (2.0 * room)
-            if required > 0.5 * b_comf:
-                acc = min(acc, -1.2 * required)
+            if required > STOP_BRAKING_ONSET * b_comf:
+                acc = min(acc, -STOP_BRAKING_FACTOR * required)
         acc = float(np.clip(acc, -acc_max, acc_max))
         acc = max(acc, -v / STOP_HORIZON)
         v_next = max(v + acc * dt, 0.0)
@@ -184,7 +208,7 @@ class RuleBasedPlan:
 def route_desired_speed(vehicle: RouteVehicle, target_speed: float | None = None) -> float:
     """The desired speed of the rule-based driver on ``vehicle``'s route
     (:meth:`~rift_env.sim.vehicles.RouteVehicle.desired_speed`): its speed factor times the lane's
-    speed limit, lowered for slower lanes within 80 m at ``CURVE_DECELERATION``. With ``target_speed``
+    speed limit, lowered for slower lanes within ``SPEED_LOOKAHEAD`` at ``CURVE_DECELERATION``. With ``target_speed``
     the aim is that speed instead of speed factor times limit, still at most each lane's limit and
     lowered for the lanes ahead in the same way."""
     if target_speed is None:
@@ -193,7 +217,7 @@ def route_desired_speed(vehicle: RouteVehicle, target_speed: float | None = None
     v0 = min(float(target_speed), float(vehicle.lane.speed_limit))
     ahead = vehicle.lane.length - vehicle.s
     for idx in vehicle.route[1:]:
-        if ahead > 80.0:
+        if ahead > SPEED_LOOKAHEAD:
             break
         limit = min(float(target_speed), float(graph.lanes[idx].speed_limit))
         v0 = min(v0, float(np.sqrt(limit ** 2 + 2.0 * CURVE_DECELERATION * max(ahead, 0.0))))
@@ -215,7 +239,7 @@ def rule_based_plan(world, vehicle_id: int, horizon: int, target_speed: float | 
     Args:
         world: a :class:`~rift_env.sim.world.World` (either traffic backend).
         vehicle_id: the vehicle.
-        horizon: steps of ``world.config.dt``.
+        horizon: steps of ``world.config.episode.dt``.
         target_speed: the speed to aim at [m/s]; None: the vehicle's driver's own.
     """
     v = world.vehicle(vehicle_id)
@@ -227,9 +251,9 @@ def rule_based_plan(world, vehicle_id: int, horizon: int, target_speed: float | 
     stop = world.junction.wait_distance(v, world.traffic(), external)
     desired = route_desired_speed(v, target_speed)
     speeds, distances = idm_speed_profile(
-        float(v.speed), desired, int(horizon), float(world.config.dt),
+        float(v.speed), desired, int(horizon), float(world.config.episode.dt),
         leader_gap=float(gap) if leader is not None else None, leader_speed=leader_speed, stop_distance=stop,
         time_headway=float(v.params.time_headway), delta=float(v.params.delta))
     return RuleBasedPlan(speeds=speeds, distances=distances, desired_speed=desired,
                          leader_gap=float(gap) if leader is not None else None, stop_distance=stop,
-                         dt=float(world.config.dt))
+                         dt=float(world.config.episode.dt))

@@ -2,8 +2,9 @@
 
 ``r = R_collision + R_offroad + R_comfort + R_align + R_center + R_velocity + R_timestep`` over per-step
 features (:class:`StepFeatures`); every term is a pure, vectorised function of arrays of any shape.
-Styles are named presets of :class:`RewardWeights`; :class:`RewardModel` accepts a style name or a
-weights object.
+Styles are named presets of :class:`RewardWeights`; the thresholds the terms switch at are fields of
+:class:`~rift_env.config.RewardConfig`. :class:`RewardModel` accepts a style name, a weights object or
+a reward config.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from dataclasses import dataclass
 from typing import cast
 
 import numpy as np
+
+from rift_env.config.reward import REWARD_STYLES, RewardConfig
 
 
 @dataclass(frozen=True)
@@ -24,7 +27,8 @@ class RewardWeights:
     a_boundary: float = 5.0
     """Off-road penalty."""
     a_comfort: float = 0.8
-    """Penalty per comfort violation (``|a| > 4`` and ``|w| > 4``)."""
+    """Penalty per comfort violation (``|a|`` above ``comfort_acceleration``, ``|w|`` above
+    ``comfort_yaw_acceleration`` of :class:`~rift_env.config.RewardConfig`)."""
     a_align: float = 0.5
     """Heading-alignment weight."""
     a_vel_align: float = 0.05
@@ -49,7 +53,11 @@ STYLES: dict[str, RewardWeights] = {
     "normal": RewardWeights(),
     "aggressive": RewardWeights(a_collision=5.0, a_velocity=0.2),
 }
-"""Named presets (SPEC section 8 table)."""
+"""Named presets (SPEC section 8 table); their names are :data:`rift_env.config.REWARD_STYLES`."""
+if tuple(STYLES) != REWARD_STYLES:
+    raise RuntimeError(f"the reward presets {tuple(STYLES)} are not the styles of RewardConfig {REWARD_STYLES}")
+DEFAULT_THRESHOLDS = RewardConfig()
+"""The thresholds of the reward terms by default (those of ``RewardConfig()``)."""
 
 
 @dataclass(frozen=True)
@@ -75,8 +83,16 @@ class StepFeatures:
     lateral_offset: np.ndarray
 
 
-def reward_terms(f: StepFeatures, w: RewardWeights) -> dict[str, np.ndarray]:
-    """The seven terms of the reward, each an array of the features' shape."""
+def reward_terms(f: StepFeatures, w: RewardWeights, thresholds: RewardConfig = DEFAULT_THRESHOLDS
+                 ) -> dict[str, np.ndarray]:
+    """The seven terms of the reward, each an array of the features' shape.
+
+    Args:
+        f: the features.
+        w: the weights (a style's preset or custom).
+        thresholds: where the terms switch (the thresholds of a :class:`~rift_env.config.RewardConfig`;
+            its ``reward_style`` is not read here).
+    """
     v = np.abs(np.asarray(f.speed, dtype=np.float64))
     a = np.abs(np.asarray(f.acceleration, dtype=np.float64))
     yaw_acc = np.abs(np.asarray(f.yaw_acceleration, dtype=np.float64))
@@ -85,14 +101,18 @@ def reward_terms(f: StepFeatures, w: RewardWeights) -> dict[str, np.ndarray]:
     x = np.asarray(f.lateral_offset, dtype=np.float64)
     dev = np.abs(x - w.a_bias)
     speed_signed = np.asarray(f.speed, dtype=np.float64)
+    c = thresholds
+    v_low, v_high = c.velocity_reward_range
     return {
         "collision": -(w.a_collision + v) * np.asarray(f.collision, dtype=np.float64),
         "offroad": -w.a_boundary * np.asarray(f.offroad, dtype=np.float64),
-        "comfort": -w.a_comfort * ((a > 4.0).astype(np.float64) + (yaw_acc > 4.0).astype(np.float64)),
+        "comfort": -w.a_comfort * ((a > c.comfort_acceleration).astype(np.float64)
+                                   + (yaw_acc > c.comfort_yaw_acceleration).astype(np.float64)),
         "align": w.a_align * (np.minimum(cos_t, 0.0) + w.a_vel_align * np.minimum(speed_signed * cos_t, 0.0)
-                              + 0.25 * (1.0 - np.abs(theta) / (np.pi / 2))),
-        "center": -w.a_center * (cos_t > 0.5) * (dev - 0.05 / np.exp(dev - 0.5)),
-        "velocity": w.a_velocity * np.maximum(cos_t, 0.0) * ((v > 3.0) & (v < 20.0)) * v,
+                              + c.align_heading_weight * (1.0 - np.abs(theta) / (np.pi / 2))),
+        "center": -w.a_center * (cos_t > c.center_heading_cos) * (dev - c.center_bonus
+                                                                  / np.exp(dev - c.center_bonus_offset)),
+        "velocity": w.a_velocity * np.maximum(cos_t, 0.0) * ((v > v_low) & (v < v_high)) * v,
         "timestep": -w.a_timestep * ((v > 0.0) | (a > 0.0)).astype(np.float64),
     }
 
@@ -101,24 +121,35 @@ class RewardModel:
     """State-wise reward of a driving style.
 
     Args:
-        style: a preset name ("normal", "aggressive") or a :class:`RewardWeights`.
+        style: a preset name ("normal", "aggressive"), a :class:`RewardWeights` or a
+            :class:`~rift_env.config.RewardConfig` (its ``reward_style`` and thresholds).
+        thresholds: the thresholds of the terms for a preset name or weights (a
+            :class:`~rift_env.config.RewardConfig`, whose ``reward_style`` is not read; default
+            :data:`DEFAULT_THRESHOLDS`); with a reward config as ``style``, its own.
 
     Raises:
         ValueError: for an unknown style name (the message lists the valid ones).
     """
 
-    def __init__(self, style: str | RewardWeights = "normal") -> None:
-        if isinstance(style, RewardWeights):
-            self.weights, self.style = style, "custom"
-        elif isinstance(style, str) and style in STYLES:
-            self.weights, self.style = STYLES[style], style
+    def __init__(self, style: str | RewardWeights | RewardConfig = "normal",
+                 thresholds: RewardConfig | None = None) -> None:
+        if isinstance(style, RewardConfig):
+            if thresholds is not None:
+                raise ValueError("give the thresholds in the RewardConfig, not as well as thresholds=")
+            thresholds = style
+        name = style.reward_style if isinstance(style, RewardConfig) else style
+        if isinstance(name, RewardWeights):
+            self.weights, self.style = name, "custom"
+        elif isinstance(name, str) and name in STYLES:
+            self.weights, self.style = STYLES[name], name
         else:
             raise ValueError(f"unknown reward style {style!r}; valid styles are {sorted(STYLES)} "
                              "or a RewardWeights object")
+        self.thresholds = thresholds if thresholds is not None else DEFAULT_THRESHOLDS
 
     def terms(self, features: StepFeatures) -> dict[str, np.ndarray]:
         """The reward terms of ``features``, by name (each of the features' shape)."""
-        return reward_terms(features, self.weights)
+        return reward_terms(features, self.weights, self.thresholds)
 
     def __call__(self, features: StepFeatures) -> np.ndarray:
         """Total reward, an array of the features' shape."""

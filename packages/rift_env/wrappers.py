@@ -68,7 +68,8 @@ class TargetSpeedActions(gym.ActionWrapper):
 
     Args:
         env: an env whose action space is the candidates' ``Discrete(max_reference_lines * n_lon)``,
-            with ``env.unwrapped.config`` its :class:`~rift_env.config.EnvConfig`.
+            with ``env.unwrapped.config`` its :class:`~rift_env.config.EnvConfig` and ``env.unwrapped.sim``
+            its :class:`~rift_env.envs.core.RiftSimulation`.
 
     Raises:
         ValueError: when the env's action type is not ``"candidates"`` or it has a custom
@@ -78,13 +79,15 @@ class TargetSpeedActions(gym.ActionWrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         cfg = getattr(env.unwrapped, "config", None)
-        if cfg is None or cfg.action_type != "candidates":
-            raise ValueError("TargetSpeedActions needs an env with action_type='candidates', got "
-                             f"{getattr(cfg, 'action_type', None)!r}")
-        if cfg.candidate_generator is not None:
+        action_type = cfg.action.action_type if cfg is not None else None
+        if action_type != "candidates":
+            raise ValueError(f"TargetSpeedActions needs an env with action_type='candidates', got {action_type!r}")
+        assert cfg is not None  # its action type was read just above
+        policies = getattr(getattr(env.unwrapped, "sim", None), "policies", None)
+        if getattr(policies, "candidate_generator", None) is not None:
             raise ValueError("TargetSpeedActions needs the built-in LatticeGenerator (line-major rows), "
                              "not a custom candidate_generator")
-        self.n_lon = cfg.n_lon
+        self.n_lon = cfg.action.n_lon
         self.action_space = gym.spaces.Discrete(self.n_lon)
 
     def action(self, action: Any) -> int:

@@ -3,6 +3,7 @@ factories, max_cycles, scenario-end flags, policy import paths, unknown options.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import types
 import warnings
@@ -13,6 +14,7 @@ import pytest
 from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test, seed_test
 
 import rift_env
+from rift_env.candidates import LatticeGenerator
 from rift_env.config import UnknownFieldError, make_config
 from rift_env.envs.parallel import max_cbv_vehicle_id
 from rift_env.features.layout import box_fields, split_box
@@ -238,10 +240,15 @@ def test_unknown_options_raise_a_type_error_that_lists_the_valid_fields():
 def test_policy_options_take_import_paths_and_the_spec_round_trips():
     path = "rift_env.policies:ReferenceLineFollower"
     env = gym.make("RIFT-Intersection-v0", av_policy=path, background_cbv_policy=path, max_cbvs=2)
-    assert isinstance(env.unwrapped.config.av_policy, rift_env.ReferenceLineFollower)
+    policies = env.unwrapped.sim.policies
+    assert isinstance(policies.av_policy, rift_env.ReferenceLineFollower)
+    assert env.unwrapped.background_policy is policies.background_cbv_policy
+    assert "av_policy" not in {f.name for f in dataclasses.fields(env.unwrapped.config)}  # not a config value
     text = env.spec.to_json()
     again = gym.make(gym.envs.registration.EnvSpec.from_json(text))
-    assert again.spec.kwargs["av_policy"] == path
+    assert again.spec.kwargs["av_policy"] == path and again.spec.kwargs["background_cbv_policy"] == path
+    assert isinstance(again.unwrapped.sim.policies.av_policy, rift_env.ReferenceLineFollower)
+    assert again.unwrapped.sim.policies.av_policy is not policies.av_policy  # each env resolves its own
     for e in (env, again):
         e.reset(seed=3)
     zero = np.zeros((80, 2), np.float32)
@@ -252,7 +259,8 @@ def test_policy_options_take_import_paths_and_the_spec_round_trips():
         assert a[1:4] == b[1:4]
     function = rift_env.parallel_env(candidate_generator="rift_env.candidates:LatticeGenerator",
                                      action_type="candidates")
-    assert callable(function.config.candidate_generator)
+    assert isinstance(function.sim.policies.candidate_generator, LatticeGenerator)
+    assert function.sim.candidate_generator is function.sim.policies.candidate_generator
 
 
 @pytest.mark.parametrize("path, match", [
@@ -264,7 +272,7 @@ def test_policy_options_take_import_paths_and_the_spec_round_trips():
 ])
 def test_bad_import_paths_are_refused_naming_the_field(path, match):
     with pytest.raises(ValueError, match=f"av_policy.*{match}|{match}"):
-        make_config(av_policy=path)
+        rift_env.parallel_env(av_policy=path)
 
 
 def test_a_spec_written_from_a_policy_object_is_refused_with_the_remedy():

@@ -48,7 +48,7 @@ def _run_episodes(env, policy, count: int, seed: int) -> tuple[int, int]:
 
 def test_adapter_episodes_are_valid_rllib_episodes():
     env = RiftMultiAgentEnv({"action_type": "continuous", "max_cbvs": 3, "num_vehicles": 16})
-    assert env.env.config.observation_layout == "box"
+    assert env.env.config.observation.observation_layout == "box"
     ended, continued = _run_episodes(env, lambda agent, obs: env.get_action_space(agent).sample(), 2, seed=5)
     assert ended + continued == 2
     with pytest.raises(ValueError, match="agent_ids"):

@@ -14,7 +14,7 @@ from rift_env.sim.world import AV_ID
 
 def drive(av_policy, steps: int = 30, seed: int = 11) -> tuple[RiftSimulation, float]:
     """The simulation after ``steps`` steps with ``av_policy`` driving the AV, and how far it moved [m]."""
-    sim = RiftSimulation(make_config(av_policy=av_policy))
+    sim = RiftSimulation(make_config(), av_policy=av_policy)
     sim.reset_traffic(seed)
     start = sim.world.av.position.copy()
     for _ in range(steps):

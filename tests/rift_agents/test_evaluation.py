@@ -234,7 +234,7 @@ def test_routes_run_with_their_own_density_and_time_limit_and_cbvs_per_scenario(
         while env.agents:
             obs, *_ = env.step({a: follower(obs[a]) for a in env.agents})
         records.extend(recorder.episodes)
-        assert env.sim.world.step_count <= route.time_limit_s / env.config.dt
+        assert env.sim.world.step_count <= route.time_limit_s / env.config.episode.dt
     expected = report_of(records, report.episodes, bootstrap=config)
     assert report.metrics == expected.metrics
     with pytest.raises(ValueError, match="either episodes or scenarios"):

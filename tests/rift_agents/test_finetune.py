@@ -247,7 +247,7 @@ def test_the_traffic_backend_reaches_every_env_of_the_run():
     assert cfg.env_overrides == {"traffic_backend": "compiled"}
     runner = ScenarioRunner(cfg.collect_config().runner_config(False), [0])
     assert runner.next_scenario() is not None
-    assert runner.env.sim.config.traffic_backend == "compiled" and runner.env.sim.world.compiled
+    assert runner.env.sim.config.traffic.traffic_backend == "compiled" and runner.env.sim.world.compiled
     assert FinetuneConfig().collect_config().runner_config(False).env["traffic_backend"] == "python"
     with pytest.raises(ValueError, match="traffic_backend"):
         FinetuneConfig(traffic_backend="numba")

@@ -17,7 +17,7 @@ from rift_env.av_context import (
     cbv_distance,
     touches_av,
 )
-from rift_env.config import EnvConfig
+from rift_env.config import make_config
 from rift_env.sim.world import World
 
 AV_ROUTE = [("o0", "ir0", 0), ("ir0", "il2", 0), ("il2", "o2", 0)]  # straight through the intersection
@@ -26,7 +26,7 @@ AV_ROUTE = [("o0", "ir0", 0), ("ir0", "il2", 0), ("il2", "o2", 0)]  # straight t
 @pytest.fixture
 def scene(scenario):
     """The AV at 8 m/s, a vehicle 10 m ahead (centres) at 5 m/s, and one overlapping the AV."""
-    world = World(EnvConfig(num_vehicles=0), scenario)
+    world = World(make_config(num_vehicles=0), scenario)
     world.reset(0, populate=False)
     av = world.place(AV_ROUTE, 20.0, 8.0, role="av")
     ahead = world.place(AV_ROUTE, 30.0, 5.0)

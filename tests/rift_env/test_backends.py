@@ -139,8 +139,8 @@ def test_compiled_backend_is_deterministic():
 
 
 def test_traffic_backend_is_validated():
-    assert make_config().traffic_backend == "python"
-    assert make_config(traffic_backend="compiled").traffic_backend == "compiled"
+    assert make_config().traffic.traffic_backend == "python"
+    assert make_config(traffic_backend="compiled").traffic.traffic_backend == "compiled"
     for bad in ("numba", "", None, 1):
         with pytest.raises(ValueError, match="traffic_backend must be one of"):
             make_config(traffic_backend=bad)

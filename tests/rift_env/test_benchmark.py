@@ -12,7 +12,7 @@ import pytest
 import rift_env
 from rift_env.avs import ConstantVelocityAV, IDMOnlyAV, RuleBasedAV, speed_limit_ahead
 from rift_env.benchmark import ROUTES_V1, ROUTES_V1_SHA256, BenchmarkRoute, RouteSet, RuleBasedCBVs
-from rift_env.config import EnvConfig, make_config
+from rift_env.config import Policies, make_config
 from rift_env.envs.core import RiftSimulation
 from rift_env.metrics import MetricsRecorder
 from rift_env.scenario import SCENARIOS, build_scenario, default_config
@@ -85,7 +85,7 @@ def test_a_route_is_reproduced_when_run(name):
     first attempt with the AV on the route; the recorder measures the route's length."""
     route = ROUTES_V1.of(name)[1]
     env = rift_env.parallel_env(scenario=name, **route.env_overrides())
-    assert env.config.num_vehicles == route.num_vehicles and env.config.episode_duration_s == route.time_limit_s
+    assert env.config.traffic.num_vehicles == route.num_vehicles and env.config.episode_duration_s == route.time_limit_s
     watch, recorder = _RouteAtReset(), MetricsRecorder()
     env.sim.add_observer(watch)
     recorder.attach(env.sim)
@@ -99,8 +99,8 @@ def test_a_route_is_reproduced_when_run(name):
 
 # --- the AVs under test ------------------------------------------------------------------------------
 def test_the_rule_based_av_is_the_worlds_planner():
-    assert EnvConfig(av_policy=RuleBasedAV()).av_policy is None
-    assert make_config(av_policy="rift_env.avs:RuleBasedAV").av_policy is None
+    assert Policies.of(av_policy=RuleBasedAV()).av_policy is None
+    assert RiftSimulation(make_config(), av_policy="rift_env.avs:RuleBasedAV").policies.av_policy is None
     with pytest.raises(RuntimeError, match="world's own AV planner"):
         RuleBasedAV()({})
 
@@ -124,7 +124,7 @@ def test_speed_limit_ahead_reads_the_nearest_route_point():
 
 
 def _drive(av_policy, leader_s=None, steps=120):
-    sim = RiftSimulation(EnvConfig(num_vehicles=0, delta=1e-3, av_policy=av_policy))
+    sim = RiftSimulation(make_config(num_vehicles=0, delta=1e-3), av_policy=av_policy)
     world = sim.world
     world.reset(0, populate=False)
     world.place(AV_ROUTE, 20.0, 5.0, role="av")

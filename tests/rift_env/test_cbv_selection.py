@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rift_env.cbv.selection import interaction_points, select_cbvs
-from rift_env.config import EnvConfig
+from rift_env.config import EnvConfig, make_config
 from rift_env.sim.world import World
 
 AV_ROUTE = [("o0", "ir0", 0), ("ir0", "il2", 0), ("il2", "o2", 0)]  # straight through, x = 2
@@ -12,7 +12,7 @@ BV_ROUTE = [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)]  # crossing, 
 
 
 def scene(scenario, bv_s, **overrides):
-    cfg = EnvConfig(num_vehicles=0, **overrides)
+    cfg = make_config(num_vehicles=0, **overrides)
     world = World(cfg, scenario)
     world.reset(0, populate=False)
     world.place(AV_ROUTE, 125.0, 8.0, role="av")
@@ -25,16 +25,16 @@ def independent_min_difference(world, bv):
     cfg, graph, av = world.config, world.graph, world.av
     best = np.inf
     path = graph.path(av.route)
-    for k in range(1, int(cfg.interaction_horizon / cfg.interaction_spacing) + 1):
-        d_av = k * cfg.interaction_spacing
+    for k in range(1, int(cfg.cbv.interaction_horizon / cfg.cbv.interaction_spacing) + 1):
+        d_av = k * cfg.cbv.interaction_spacing
         d = av.s + d_av
         lane_no = int(np.searchsorted(path.offsets, d, side="right") - 1)
         lane, s = av.route[lane_no], d - path.offsets[lane_no]
         p = graph.lanes[lane].position(s, 0.0)
         rel = p - bv.position
         dist = np.linalg.norm(rel)
-        if dist > cfg.interaction_max_distance or rel @ [np.cos(bv.heading), np.sin(bv.heading)] < np.cos(
-                np.radians(cfg.interaction_cone_deg)) * dist:
+        if dist > cfg.cbv.interaction_max_distance or rel @ [np.cos(bv.heading), np.sin(bv.heading)] < np.cos(
+                np.radians(cfg.cbv.interaction_cone_deg)) * dist:
             continue
         for start in [bv.lane_index] + graph.side_lanes(bv.lane_index):
             # walk the lane sequence by hand: start lane remainder + whole lanes + s on the goal lane
@@ -54,7 +54,7 @@ def test_bv_matching_the_av_within_delta_is_selected(scenario):
     world, bv = scene(scenario, bv_s=129.0)  # both ~39 m from the crossing at (2, 2)
     assert 10.0 <= np.linalg.norm(bv.position - world.av.position) <= 60.0
     diff = independent_min_difference(world, bv)
-    assert diff < world.config.delta
+    assert diff < world.config.cbv.delta
     new = world.select_new_cbvs()
     assert new == [bv.vehicle_id]
     sel = world.cbvs[bv.vehicle_id].selection
@@ -63,7 +63,7 @@ def test_bv_matching_the_av_within_delta_is_selected(scenario):
     assert world.vehicle(bv.vehicle_id).role == "cbv"
     # the CBV's route: A* path to the interaction point, extended to about cbv_route_length
     assert sel.route[0] == bv.lane_index and sel.interaction_lane in sel.route
-    assert world.vehicle(bv.vehicle_id).route_remaining() >= world.config.cbv_route_length - 1.0 or \
+    assert world.vehicle(bv.vehicle_id).route_remaining() >= world.config.cbv.cbv_route_length - 1.0 or \
         not world.graph.successors(sel.route[-1])
     info = sel.as_info()
     assert set(info) >= {"interaction_point", "distance_difference", "route"}
@@ -151,7 +151,7 @@ def test_at_least_one_cbv_in_90_percent_of_20_default_episodes(scenario):
 
 
 def test_cbv_released_at_the_end_of_the_road_is_still_observable_in_that_step(scenario):
-    cfg = EnvConfig(num_vehicles=0)
+    cfg = make_config(num_vehicles=0)
     world = World(cfg, scenario)
     world.reset(0, populate=False)
     world.place(AV_ROUTE, 125.0, 8.0, role="av")
@@ -183,7 +183,7 @@ def test_a_cbv_that_takes_another_branch_of_a_fork_gets_a_route_along_it(scenari
     from rift_env.road.reference_lines import reference_lines
     from rift_env.sim.world import CBVState
 
-    cfg = EnvConfig(num_vehicles=0)
+    cfg = make_config(num_vehicles=0)
     world = World(cfg, scenario)
     world.reset(0, populate=False)
     world.place([("o0", "ir0", 0)], 20.0, 0.0, role="av")  # parked far from the CBV's way
@@ -193,9 +193,9 @@ def test_a_cbv_that_takes_another_branch_of_a_fork_gets_a_route_along_it(scenari
     world.cbvs[cbv.vehicle_id] = CBVState(cbv.vehicle_id, CBVSelection(cbv.vehicle_id, cbv.position, route[-1], 100.0,
                                                                         0.0, 0.0, 0.0, 0.0, tuple(route)), 0)
     cbv.role = "cbv"
-    polylines = MapPolylines.build(scenario.graph, cfg.polyline_length, cfg.polyline_points)
-    kw = dict(max_lines=cfg.max_reference_lines, n_points=cfg.reference_line_points,
-              spacing=cfg.reference_line_spacing, merge_distance=cfg.reference_line_merge_distance)
+    polylines = MapPolylines.build(scenario.graph, cfg.observation.polyline_length, cfg.observation.polyline_points)
+    kw = dict(max_lines=cfg.observation.max_reference_lines, n_points=cfg.observation.reference_line_points,
+              spacing=cfg.observation.reference_line_spacing, merge_distance=cfg.observation.reference_line_merge_distance)
     lines = reference_lines(scenario.graph, cbv.lane_index, cbv.position, cbv.route, **kw)
     assert lines.lanes[2][1] == ("ir1", "il2", 0)  # line 2: the left turn, a branch of the fork
     left = {("ir1", "il2", 0), ("il2", "o2", 0)}

@@ -67,5 +67,5 @@ def test_the_simulation_converts_cbv_and_av_actions_alike():
     action = np.array([0.3, 0.1])
     cbv = sim.plan_control(vid, action, "continuous", agent)
     av = sim.plan_av_action(action, "continuous")
-    assert (cbv.acceleration, cbv.steering) == av.control == (0.3 * sim.config.max_acceleration,
-                                                              0.1 * sim.config.max_steering)
+    assert (cbv.acceleration, cbv.steering) == av.control == (0.3 * sim.config.action.max_acceleration,
+                                                              0.1 * sim.config.action.max_steering)

@@ -10,7 +10,7 @@ import pytest
 import scipy.stats
 
 import rift_env
-from rift_env.config import EnvConfig
+from rift_env.config import make_config
 from rift_env.envs.core import RiftSimulation
 from rift_env.metrics import (
     CBV_PAIRS,
@@ -364,7 +364,7 @@ def test_blocked_rule_matches_the_simulator():
 # --- scripted episodes: DS, BR, CPK ----------------------------------------------------------------
 def scripted_sim(**overrides):
     # delta tiny: the hand-placed BV never becomes a CBV
-    return RiftSimulation(EnvConfig(num_vehicles=0, **{"delta": 1e-3, **overrides}))
+    return RiftSimulation(make_config(num_vehicles=0, **{"delta": 1e-3, **overrides}))
 
 
 def run_scripted(sim, recorder, av_control, max_steps=1000):
@@ -426,7 +426,7 @@ def test_scripted_collision_blocked_and_goal_give_ds_and_br(scenario):
 
 
 def test_scripted_cbv_collision_counts_once_and_cpk(scenario):
-    sim, recorder = RiftSimulation(EnvConfig(num_vehicles=0)), MetricsRecorder()
+    sim, recorder = RiftSimulation(make_config(num_vehicles=0)), MetricsRecorder()
     world = sim.world
     world.reset(0, populate=False)
     world.place(AV_ROUTE, 125.0, 8.0, role="av")
@@ -463,7 +463,7 @@ def test_scripted_cbv_collision_counts_once_and_cpk(scenario):
 
 @pytest.mark.parametrize("with_events", [True, False])
 def test_a_collision_of_two_cbvs_counts_once(scenario, with_events):
-    sim, recorder = RiftSimulation(EnvConfig(num_vehicles=0, max_cbvs=2)), MetricsRecorder()
+    sim, recorder = RiftSimulation(make_config(num_vehicles=0, max_cbvs=2)), MetricsRecorder()
     world = sim.world
     world.reset(0, populate=False)
     world.place(AV_ROUTE, 125.0, 8.0, role="av")
@@ -607,7 +607,8 @@ class _Scene:
     def __init__(self, ids, cbvs):
         self.world = SimpleNamespace(vehicles={vid: _Vehicle(vid) for vid in ids}, step_count=0, history={},
                                      end_reason=None, cbvs={vid: SimpleNamespace(selected_step=0) for vid in cbvs},
-                                     config=SimpleNamespace(dt=0.1, blocked_speed=0.1, blocked_duration_s=3.0))
+                                     config=SimpleNamespace(episode=SimpleNamespace(
+                                         dt=0.1, blocked_speed=0.1, blocked_duration_s=3.0)))
         self.world.av = self.world.vehicles[AV_ID]
 
     def frame(self, states):

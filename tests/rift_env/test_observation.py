@@ -41,10 +41,10 @@ def test_neighbours_are_sorted_within_the_radius_and_transformed(env_and_obs):
     rows = np.flatnonzero(obs["agent_mask"])
     xy = obs["agent_history"][rows, -1, :2]
     dist = np.linalg.norm(xy, axis=1)
-    assert np.all(np.diff(dist) >= -1e-4) and np.all(dist <= world.config.neighbour_radius + 1e-3)
+    assert np.all(np.diff(dist) >= -1e-4) and np.all(dist <= world.config.observation.neighbour_radius + 1e-3)
     expected = sum(1 for v in world.road.vehicles if v is not ego
-                   and np.linalg.norm(v.position - ego.position) <= world.config.neighbour_radius)
-    assert len(rows) == 1 + min(expected, world.config.max_agents - 1)
+                   and np.linalg.norm(v.position - ego.position) <= world.config.observation.neighbour_radius)
+    assert len(rows) == 1 + min(expected, world.config.observation.max_agents - 1)
     # an independent transform of the nearest neighbour
     others = sorted((v for v in world.road.vehicles if v is not ego), key=lambda v: np.linalg.norm(v.position - ego.position))
     nb = others[0]
@@ -62,7 +62,7 @@ def test_history_frames_are_aligned_in_time(env_and_obs):
     assert mask[-1] == 1
     vid = int(env.agents[0].split("_")[1])
     frames = list(world.history[vid])
-    assert mask.sum() == min(len(frames), world.config.history_frames)
+    assert mask.sum() == min(len(frames), world.config.observation.history_frames)
     # the frame one step back is the previous recorded pose
     prev = frames[-2]
     ego = world.vehicle(vid)
@@ -77,7 +77,7 @@ def test_map_segments_route_flags_and_reference_lines(env_and_obs):
     m = obs["map_mask"] > 0
     assert m.sum() > 10
     pts = obs["map"][m, :, :2]
-    assert np.all(np.linalg.norm(pts, axis=-1).min(axis=1) <= cfg.map_radius + 1e-3)
+    assert np.all(np.linalg.norm(pts, axis=-1).min(axis=1) <= cfg.observation.map_radius + 1e-3)
     assert np.any(obs["map"][m, 0, 5] == 1) and np.any(obs["map"][m, 0, 5] == 0)  # on and off the route
     assert np.all(obs["map"][~m] == 0)
     np.testing.assert_allclose(np.hypot(obs["map"][m, :, 2], obs["map"][m, :, 3]), 1.0, atol=1e-5)

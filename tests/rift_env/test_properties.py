@@ -26,7 +26,15 @@ from hypothesis import HealthCheck, assume, given, reject, settings
 from hypothesis import strategies as st
 
 import rift_env
-from rift_env.config import EnvConfig, make_config
+from rift_env.config import (
+    ENV_KEYWORDS,
+    FIELD_SECTIONS,
+    FLAT_FIELDS,
+    POLICY_FIELDS,
+    EnvConfig,
+    Policies,
+    make_config,
+)
 
 SETTINGS = dict(deadline=None, database=None, derandomize=not os.environ.get("RIFT_HYPOTHESIS_RANDOM"),
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -34,7 +42,7 @@ SETTINGS = dict(deadline=None, database=None, derandomize=not os.environ.get("RI
 SMALL = dict(num_vehicles=16, max_cbvs=3, episode_duration_s=12.0, cbv_warmup_s=0.2, delta=40.0)
 SEEDS = st.integers(0, 40)
 
-# --- the fields of EnvConfig and their valid values (mirrors EnvConfig.__post_init__) ------------------
+# --- the fields of EnvConfig's sections and their valid values (mirrors their __post_init__) -----------
 FLOATS = {  # name: (low, high, low_open)
     "dt": (0.01, 0.5, False), "blocked_speed": (0.0, 50.0, False), "blocked_duration_s": (0.0, 100.0, False),
     "spawn_min_gap": (6.0, 200.0, False), "cbv_warmup_s": (0.0, 100.0, False),
@@ -44,29 +52,48 @@ FLOATS = {  # name: (low, high, low_open)
     "polyline_length": (1.0, 100.0, False), "map_radius": (1.0, 1000.0, False),
     "reference_line_spacing": (0.1, 10.0, False), "reference_line_merge_distance": (0.0, 10.0, False),
     "max_acceleration": (0.1, 20.0, False), "max_steering": (0.01, math.pi / 3, False),
+    "entrance_speed_factor": (0.0, 2.0, False), "initial_spawn_gap_factor": (0.0, 10.0, False),
+    "initial_spawn_av_clearance": (0.0, 1000.0, False), "initial_spawn_end_margin": (0.0, 1000.0, False),
+    "comfort_acceleration": (0.0, 100.0, False), "comfort_yaw_acceleration": (0.0, 100.0, False),
+    "align_heading_weight": (0.0, 10.0, False), "center_heading_cos": (-1.0, 1.0, False),
+    "center_bonus": (0.0, 10.0, False), "center_bonus_offset": (0.0, 10.0, False),
 }
+FINITE_HIGH = ("dt", "spawn_min_gap", "interaction_cone_deg", "reference_line_spacing", "max_acceleration",
+               "max_steering", "entrance_speed_factor", "initial_spawn_gap_factor", "initial_spawn_av_clearance",
+               "initial_spawn_end_margin", "center_heading_cos")
+
 INTS = {  # name: (low, high)
     "num_vehicles": (0, 200), "max_cbvs": (1, 16), "cbv_selection_interval": (1, 1000), "max_agents": (1, 256),
     "history_frames": (1, 200), "max_polylines": (1, 1024), "polyline_points": (2, 200),
     "max_reference_lines": (1, 16), "reference_line_points": (2, 1000), "n_lon": (1, 64),
-    "trajectory_length": (2, 400),
+    "trajectory_length": (2, 400), "initial_spawn_attempts": (1, 10_000),
 }
 INTERVALS = {"bv_speed_factor": (0.1, 2.0), "bv_time_headway": (0.3, 5.0), "bv_politeness": (0.0, 1.0),
-             "cbv_distance_range": (0.0, 500.0)}
+             "bv_acceleration_exponent": (1.0, 10.0), "initial_speed_factor": (0.0, 2.0),
+             "cbv_distance_range": (0.0, 500.0), "velocity_reward_range": (0.0, 100.0)}
 CHOICES = {"observation_layout": ("nested", "flat", "box"), "agent_ids": ("vehicles", "slots"), "action_type": ("trajectory", "candidates", "continuous"),
            "av_action_type": ("trajectory", "continuous"), "reward_style": ("normal", "aggressive"),
            "trajectory_channels": (2, 6), "traffic_backend": ("python", "compiled"),
            "end_on_av_collision": (True, False)}
-CALLABLES = ("candidate_generator", "av_policy", "background_cbv_policy")
+CALLABLES = POLICY_FIELDS  # policy arguments of the environments, not config fields (Policies.of checks them)
+
+
+def stored(cfg: EnvConfig, name: str):
+    """The value of flat field ``name`` of ``cfg``, read from its section (``agent_ids`` from the config)."""
+    return getattr(getattr(cfg, FIELD_SECTIONS[name]), name) if name in FIELD_SECTIONS else getattr(cfg, name)
 
 
 def test_the_tables_cover_every_field():
-    covered = set(FLOATS) | set(INTS) | set(INTERVALS) | set(CHOICES) | set(CALLABLES) | {"max_vehicle_ids"}
+    covered = set(FLOATS) | set(INTS) | set(INTERVALS) | set(CHOICES) | {"max_vehicle_ids"}
     covered |= {"max_cycles"}  # an optional integer (None allowed): tests/integrations/test_pettingzoo.py
-    fields = {f.name for f in dataclasses.fields(EnvConfig)}
-    assert covered <= fields
-    # episode_duration_s and av_spawn_range are scenario settings (fields of the scenario config)
-    assert fields - covered - {"scenario", "scenario_config"} <= {"episode_duration_s", "av_spawn_range"}
+    fields = set(FLAT_FIELDS) | {"agent_ids"}
+    assert covered == fields
+    assert {f.name for f in dataclasses.fields(EnvConfig)} == {"scenario", "scenario_config", "agent_ids",
+                                                              "episode", "traffic", "cbv", "observation", "action",
+                                                              "reward"}
+    assert set(ENV_KEYWORDS) == fields | {"scenario", "scenario_config", "episode", "traffic", "cbv", "observation",
+                                          "action", "reward"}
+    assert not set(ENV_KEYWORDS) & set(CALLABLES)
 
 
 def real(low: float, high: float, low_open: bool = False) -> st.SearchStrategy:
@@ -98,7 +125,8 @@ def valid_overrides(draw) -> dict:
         elif name in CHOICES:
             out[name] = draw(st.sampled_from(CHOICES[name]))
     if "max_vehicle_ids" in names:
-        out["max_vehicle_ids"] = int(out.get("num_vehicles", EnvConfig.num_vehicles)) + 2 + draw(st.integers(0, 500))
+        out["max_vehicle_ids"] = int(out.get("num_vehicles", EnvConfig().traffic.num_vehicles)) + 2 + draw(
+            st.integers(0, 500))
     return out
 
 
@@ -107,16 +135,16 @@ def valid_overrides(draw) -> dict:
 def test_valid_overrides_construct_with_python_types(overrides):
     cfg = make_config(**overrides)
     for name, value in overrides.items():
-        stored = getattr(cfg, name)
+        got = stored(cfg, name)
         if name in FLOATS:
-            assert type(stored) is float and stored == float(value)
+            assert type(got) is float and got == float(value)
         elif name in INTS or name == "max_vehicle_ids":
-            assert type(stored) is int and stored == int(value)
+            assert type(got) is int and got == int(value)
         elif name in INTERVALS:
-            assert type(stored) is tuple and all(type(x) is float for x in stored)
-            assert stored == (float(value[0]), float(value[1]))
+            assert type(got) is tuple and all(type(x) is float for x in got)
+            assert got == (float(value[0]), float(value[1]))
         else:
-            assert stored == value and type(stored) is type(value)
+            assert got == value and type(got) is type(value)
     hash(cfg)
 
 
@@ -132,8 +160,7 @@ def invalid_override(draw) -> tuple[str, object]:
     if kind == "float":
         name = draw(st.sampled_from(sorted(FLOATS)))
         low, high, low_open = FLOATS[name]
-        finite_high = name in ("dt", "spawn_min_gap", "interaction_cone_deg", "reference_line_spacing",
-                               "max_acceleration", "max_steering")
+        finite_high = name in FINITE_HIGH
         bad = [st.floats(max_value=low, allow_nan=False, allow_infinity=False).filter(
                    lambda x: x < low or (low_open and x == low)),
                st.sampled_from([math.nan, math.inf, -math.inf, "1.0", None, True, [low]])]
@@ -154,7 +181,7 @@ def invalid_override(draw) -> tuple[str, object]:
         a = draw(st.floats(low, high))
         bad = [st.just((a + 1.0, a)), st.just((low - 1.0, a)), st.just((a,)),
                st.just((a, a, a)), st.just(a), st.just((a, math.nan)), st.just("ab"), st.just(None)]
-        if name != "cbv_distance_range":
+        if name not in ("cbv_distance_range", "velocity_reward_range"):
             bad.append(st.just((a, high + 1.0)))
         return name, draw(st.one_of(*bad))
     if kind == "choice":
@@ -172,11 +199,14 @@ def invalid_override(draw) -> tuple[str, object]:
 def test_invalid_overrides_raise_value_error_naming_the_field(field_value):
     name, value = field_value
     with pytest.raises(ValueError, match=name.split("[")[0]):
-        make_config(**{name: value})
+        if name in CALLABLES:  # an argument of the environments, resolved by Policies
+            Policies.of(**{name: value})
+        else:
+            make_config(**{name: value})
 
 
 @settings(max_examples=200, **SETTINGS)
-@given(st.sampled_from(sorted({f.name for f in dataclasses.fields(EnvConfig)})), JUNK)
+@given(st.sampled_from(sorted(ENV_KEYWORDS)), JUNK)
 def test_any_value_either_constructs_or_raises_value_error(name, value):
     try:
         make_config(**{name: value})
@@ -190,7 +220,7 @@ SCENARIO_FIELDS = {f.name for f in dataclasses.fields(type(EnvConfig().scenario_
 @settings(max_examples=50, **SETTINGS)
 @given(st.text(max_size=12), JUNK)
 def test_unknown_fields_raise_value_error(name, value):
-    assume(name not in {f.name for f in dataclasses.fields(EnvConfig)} | SCENARIO_FIELDS)
+    assume(name not in set(ENV_KEYWORDS) | SCENARIO_FIELDS)
     with pytest.raises(ValueError, match="unknown config field"):
         make_config(**{name: value})
 

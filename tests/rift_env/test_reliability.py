@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import rift_env
-from rift_env.config import EnvConfig, cbv_selection_problems, make_config
+from rift_env.config import FIELD_SECTIONS, EnvConfig, cbv_selection_problems, make_config
 from rift_env.envs.core import RiftSimulation
 
 FOLLOWER = rift_env.ReferenceLineFollower()
@@ -292,7 +292,7 @@ def test_trajectory_action_errors_give_the_first_bad_index():
 def test_integer_fields_refuse_floats():
     for field in ("trajectory_channels", "num_vehicles", "max_cbvs", "n_lon", "history_frames", "trajectory_length",
                   "cbv_selection_interval", "max_vehicle_ids", "max_agents"):
-        value = float(getattr(EnvConfig(), field))
+        value = float(getattr(getattr(EnvConfig(), FIELD_SECTIONS[field]), field))
         with pytest.raises(ValueError, match=field):
             make_config(**{field: value})
 
@@ -300,14 +300,14 @@ def test_integer_fields_refuse_floats():
 def test_numpy_scalars_are_accepted_and_stored_as_python_types():
     cfg = make_config(num_vehicles=np.int64(24), dt=np.float32(0.1), trajectory_channels=np.int32(6),
                       delta=np.float64(12.0), bv_politeness=[np.float32(0.1), 0.3], action_type=np.str_("continuous"))
-    assert type(cfg.num_vehicles) is int and cfg.num_vehicles == 24
-    assert type(cfg.dt) is float and cfg.dt == pytest.approx(0.1)
-    assert type(cfg.trajectory_channels) is int and cfg.trajectory_channels == 6
-    assert type(cfg.delta) is float
-    assert cfg.bv_politeness == pytest.approx((0.1, 0.3)) and type(cfg.bv_politeness) is tuple
-    assert all(type(x) is float for x in cfg.bv_politeness)
-    assert type(cfg.action_type) is str
-    assert type(make_config(max_acceleration=4).max_acceleration) is float
+    assert type(cfg.traffic.num_vehicles) is int and cfg.traffic.num_vehicles == 24
+    assert type(cfg.episode.dt) is float and cfg.episode.dt == pytest.approx(0.1)
+    assert type(cfg.action.trajectory_channels) is int and cfg.action.trajectory_channels == 6
+    assert type(cfg.cbv.delta) is float
+    assert cfg.traffic.bv_politeness == pytest.approx((0.1, 0.3)) and type(cfg.traffic.bv_politeness) is tuple
+    assert all(type(x) is float for x in cfg.traffic.bv_politeness)
+    assert type(cfg.action.action_type) is str
+    assert type(make_config(max_acceleration=4).action.max_acceleration) is float
     hash(cfg)  # frozen and hashable
 
 
@@ -425,5 +425,5 @@ def test_forward_simulate_refuses_padded_lines_and_accepts_valid_ones():
 
 def test_config_normalisation_keeps_replace_working():
     cfg = make_config(num_vehicles=np.int64(10))
-    again = dataclasses.replace(cfg, max_cbvs=np.int64(2))
-    assert type(again.max_cbvs) is int and again.num_vehicles == 10
+    again = dataclasses.replace(cfg, cbv=dataclasses.replace(cfg.cbv, max_cbvs=np.int64(2)))
+    assert type(again.cbv.max_cbvs) is int and again.traffic.num_vehicles == 10

@@ -37,11 +37,11 @@ def _traffic_run(name: str, seeds: range, duration_s: float) -> dict:
             for v in world.road.vehicles:
                 if v.role != "bv":
                     continue
-                out["km"] += abs(v.speed) * cfg.dt / 1000.0
+                out["km"] += abs(v.speed) * cfg.episode.dt / 1000.0
                 out["offroad"] += int(sim.is_offroad(v.vehicle_id))
                 leader, gap = world.road.leader(v)
                 waiting = v.stop_distance is not None or (leader is not None and gap < 30.0)
-                stopped[v.vehicle_id] = stopped.get(v.vehicle_id, 0.0) + cfg.dt if abs(v.speed) < 0.1 and not waiting else 0.0
+                stopped[v.vehicle_id] = stopped.get(v.vehicle_id, 0.0) + cfg.episode.dt if abs(v.speed) < 0.1 and not waiting else 0.0
                 out["longest_stop_s"] = max(out["longest_stop_s"], stopped[v.vehicle_id])
     return out
 
@@ -132,7 +132,7 @@ def test_reference_lines_are_continuous_and_follow_lane_centres(name):
             for r in np.flatnonzero(lines.mask):
                 pts = lines.points[r][lines.point_mask[r]]
                 gaps = np.linalg.norm(np.diff(pts[:, :2], axis=0), axis=1)
-                np.testing.assert_allclose(gaps, env.config.reference_line_spacing, atol=1e-6)
+                np.testing.assert_allclose(gaps, env.config.observation.reference_line_spacing, atol=1e-6)
                 path = sim.graph.path(lines.lanes[r])
                 for p in pts[::10, :2]:
                     lane_no = min(range(len(path.lanes)), key=lambda j: abs(path.lanes[j].local_coordinates(p)[1]))

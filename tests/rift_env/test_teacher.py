@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rift_env.cbv.selection import CBVSelection
-from rift_env.config import EnvConfig
+from rift_env.config import make_config
 from rift_env.policies import idm_speed_profile, route_desired_speed, rule_based_plan
 from rift_env.sim.world import CBVState, World
 
@@ -37,7 +37,7 @@ def test_a_stop_point_is_never_passed_and_a_standing_leader_never_reached():
 def _scene(scenario, av_lane_s, compiled=False):
     """The AV on its straight route (at ``av_lane_s``: lane, s) and a CBV 12 m before the crossing
     movement, at 8 m/s, on the crossing route."""
-    world = World(EnvConfig(num_vehicles=0, traffic_backend="compiled" if compiled else "python"), scenario)
+    world = World(make_config(num_vehicles=0, traffic_backend="compiled" if compiled else "python"), scenario)
     world.reset(0, populate=False)
     lane, s = av_lane_s
     world.place(AV_ROUTE[AV_ROUTE.index(lane):], s, 8.0, role="av")

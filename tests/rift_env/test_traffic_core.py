@@ -269,7 +269,7 @@ def test_core_episode_statistics_match_world(name):
     for seed in (10, 11, 12):
         world = _scene(name, seed, num_vehicles=40)
         core = TrafficCore.from_world(world)
-        dt, steps = world.config.dt, world.config.episode_steps
+        dt, steps = world.config.episode.dt, world.config.episode_steps
 
         def world_step(world=world):
             if world.scenario_over:

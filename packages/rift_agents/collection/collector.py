@@ -30,6 +30,7 @@ import torch
 from rift_agents.collection.backends import BackendConfig, Pool, make_executor
 from rift_agents.collection.runners import (
     DEFAULT_CONCURRENT_SCENARIOS,
+    FORWARD,
     EpisodeJob,
     Plan,
     RunnerConfig,
@@ -51,9 +52,9 @@ from rift_env.validation import check_choice, check_int, check_range
 class CollectConfig:
     """How transitions are collected."""
 
-    horizon: int = 40
+    horizon: int = FORWARD.horizon
     """Forward-simulation steps (4 s)."""
-    gamma: float = 0.98
+    gamma: float = FORWARD.gamma
     """Discount of the forward-simulation returns."""
     max_cbvs: int = 3
     """CBVs at a time (3 for training, 2 for evaluation)."""

@@ -29,6 +29,11 @@ import rift_env
 from rift_agents.scenarios import check_scenarios, scenario_of
 from rift_env.av_context import AVContext, av_scene, distance_to, features, smallest_gap, touching
 from rift_env.metrics import EpisodeRecord, MetricsRecorder
+from rift_env.sim.forward import ForwardConfig
+
+FORWARD = ForwardConfig()
+"""The forward simulation's defaults (:class:`rift_env.sim.forward.ForwardConfig`), the one source of the
+horizon and discount that collection uses."""
 
 DEFAULT_CONCURRENT_SCENARIOS = 16
 """Scenarios that a collection or an evaluation runs at once by default, stepped in lock step
@@ -71,8 +76,8 @@ class RunnerConfig:
     """
 
     env: dict[str, Any] = field(default_factory=dict)
-    horizon: int = 40
-    gamma: float = 0.98
+    horizon: int = FORWARD.horizon
+    gamma: float = FORWARD.gamma
     teacher_speed: float | None = None
     record_metrics: bool = False
     scenarios: tuple[str, ...] = ("intersection",)

@@ -260,7 +260,7 @@ def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: I
             (:class:`~rift_agents.collection.runners.EpisodeJob`), each with its own settings.
         workers: env worker processes (1: all in this process); results do not depend on it.
             With ``backend``, its ``workers`` (this must then be 1 or the same).
-        av_policy: the AV's policy (None: the rule-based AV), an ``EnvConfig.av_policy`` value.
+        av_policy: the AV's policy (None: the rule-based AV), an ``av_policy`` argument of the environments (:mod:`rift_env.config.policies`).
         max_cbvs: CBVs at a time (2 for evaluation in the paper).
         reward_style: the env's reward style (it changes the CBVs' rewards and the forward-simulation
             returns, not the metrics).

@@ -13,9 +13,9 @@
 
 Every action is checked: wrong shape, NaN, inf or values outside the space raise :class:`ValueError`
 naming the agent (and the first bad index); nothing is clipped silently. The same checks apply to the
-outputs of the user callables of :class:`~rift_env.config.EnvConfig` (``av_policy``,
-``background_cbv_policy``, ``candidate_generator``, see :func:`validate_candidates`), whose errors name
-the callable.
+outputs of the policies given to the environments (``av_policy``, ``background_cbv_policy``,
+``candidate_generator``, see :mod:`rift_env.config.policies` and :func:`validate_candidates`), whose
+errors name the callable.
 """
 
 from __future__ import annotations
@@ -23,10 +23,9 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from rift_env.config import EnvConfig
+from rift_env.config import TRAJECTORY_POSITION_BOUND, EnvConfig
 from rift_env.sim.geometry import from_frame, rotate
 
-TRAJECTORY_POSITION_BOUND = 400.0  # [m] bound of trajectory points in the vehicle frame
 TRAJECTORY_SPEED_BOUND = 50.0  # [m/s] bound of trajectory velocity channels
 
 
@@ -50,9 +49,9 @@ def action_space(cfg: EnvConfig, action_type: str | None = None) -> spaces.Space
     Raises:
         ValueError: for an unknown action type.
     """
-    action_type = action_type or cfg.action_type
+    action_type = action_type or cfg.action.action_type
     if action_type == "trajectory":
-        return trajectory_space(cfg.trajectory_length, cfg.trajectory_channels)
+        return trajectory_space(cfg.action.trajectory_length, cfg.action.trajectory_channels)
     if action_type == "continuous":
         return continuous_space()
     if action_type == "candidates":

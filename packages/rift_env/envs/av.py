@@ -10,13 +10,12 @@ interaction analysis as in the other views, are driven by ``cbv_policy``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from rift_env.config import EnvConfig, make_config, resolve_callable
+from rift_env.config import EnvConfig, Policies, PolicyArgument, make_config, resolve_policy
 from rift_env.envs.actions import action_space
 from rift_env.envs.av_rewards import (
     AVRewardWeights,
@@ -46,27 +45,6 @@ _WORLD_ENDS: dict[str | None, str] = {"av_goal": "goal", "av_collision": "collis
                                       "time_limit": "time_limit"}
 
 
-def resolve_policy(value: Any, name: str = "cbv_policy") -> Callable | None:
-    """A policy given as an object or an import path ``"module:attr"`` (see
-    :func:`rift_env.config.resolve_callable`: a class there is instantiated without arguments). The
-    path itself is what ``env.spec`` stores, so that ``env.spec.to_json()`` round-trips.
-
-    Raises:
-        ValueError: for a malformed path, a module that cannot be imported, a missing attribute or a
-            value that is not callable (the message names ``name``).
-    """
-    if isinstance(value, str):
-        return resolve_callable(name, value)
-    if isinstance(value, dict):
-        raise ValueError(f"{name} must be callable, None or an import path 'module:attr', got a dict {value!r}: "
-                         "Gymnasium's EnvSpec.to_json() writes a policy object as a dict of its attributes, which "
-                         "cannot be rebuilt; give the policy as an import path for a spec that round-trips")
-    if value is not None and not callable(value):
-        raise ValueError(f"{name} must be callable (observation -> action), None or an import path "
-                         f"'module:attr', got {value!r}")
-    return value
-
-
 class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see RenderingMixin)
     """Drive the AV along its route among rule-based traffic and policy-driven CBVs.
 
@@ -85,7 +63,7 @@ class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see 
     candidates and their mask.
 
     ## Action space
-    ``action_type`` (of :class:`~rift_env.config.EnvConfig`) is the AV's: ``"continuous"`` ``Box(-1, 1,
+    ``action_type`` (of :class:`~rift_env.config.ActionConfig`) is the AV's: ``"continuous"`` ``Box(-1, 1,
     (2,))`` (acceleration and steering as fractions of ``max_acceleration`` and ``max_steering``),
     ``"candidates"`` ``Discrete(G)``, a meta action that picks one of the ``G`` lattice trajectories
     (reference line x target speed, :class:`rift_env.candidates.LatticeGenerator`) tracked by the
@@ -122,8 +100,11 @@ class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see 
     * ``cbv_action_type``: ``"trajectory"`` (default) or ``"continuous"``, the format of ``cbv_policy``'s
       actions.
     * ``reward_weights``: :class:`~rift_env.envs.av_rewards.AVRewardWeights`, a dict of its fields or None.
-    * ``config`` and/or keyword overrides of :class:`~rift_env.config.EnvConfig` fields (``av_policy``
-      and ``background_cbv_policy`` belong to the other views and are refused), ``render_mode``.
+    * ``candidate_generator``: the AV's candidates for ``action_type="candidates"`` (None: the
+      built-in lattice), a callable or an import path (:mod:`rift_env.config.policies`); ``av_policy``
+      and ``background_cbv_policy`` belong to the other views and are refused.
+    * ``config`` and/or keyword overrides of :class:`~rift_env.config.EnvConfig` fields, flat or by
+      section (:func:`~rift_env.config.make_config`), ``render_mode``.
 
     ## Version History
     * v0: every registered scenario.
@@ -133,26 +114,30 @@ class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see 
 
     def __init__(self, render_mode: str | None = None, config: EnvConfig | None = None, *,
                  cbv_policy: Any = None, cbv_action_type: str = "trajectory",
-                 reward_weights: AVRewardWeights | dict | None = None, **overrides: Any) -> None:
+                 reward_weights: AVRewardWeights | dict | None = None, candidate_generator: PolicyArgument = None,
+                 av_policy: PolicyArgument = None, background_cbv_policy: PolicyArgument = None,
+                 **overrides: Any) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {list(RENDER_MODES)} or None, got {render_mode!r}")
         if cbv_action_type not in CBV_ACTION_TYPES:
             raise ValueError(f"cbv_action_type must be one of {list(CBV_ACTION_TYPES)}, got {cbv_action_type!r}")
         self.config = make_config(config, **overrides)
+        refused = Policies.of(av_policy=av_policy, background_cbv_policy=background_cbv_policy)
         for name, use in (("av_policy", "the learner drives the AV"), ("background_cbv_policy", "use cbv_policy")):
-            if getattr(self.config, name) is not None:
+            if getattr(refused, name) is not None:
                 raise ValueError(f"{name} is not an option of the AV-training view ({use})")
         if self.config.agent_ids != "vehicles":
             raise ValueError(f"agent_ids={self.config.agent_ids!r} applies to the PettingZoo view "
                              "(rift_env.parallel_env); the AV-training view has one agent, the AV")
         self.render_mode = render_mode
-        self.sim = RiftSimulation(self.config)
+        self.sim = RiftSimulation(self.config, candidate_generator=candidate_generator)
         self.weights = AVRewardWeights.from_value(reward_weights)
         self.cbv_action_type = cbv_action_type
+        act = self.config.action
         self.cbv_policy = resolve_policy(cbv_policy) or ReferenceLineFollower(
             target_speed=self.sim.scenario.cruise_speed, action_type=cbv_action_type,
-            horizon=self.config.trajectory_length, dt=self.config.dt,
-            max_acceleration=self.config.max_acceleration, max_steering=self.config.max_steering)
+            horizon=act.trajectory_length, dt=self.config.episode.dt,
+            max_acceleration=act.max_acceleration, max_steering=act.max_steering)
         self.cbv_source = "cbv_policy" if cbv_policy is not None else "the default cbv_policy (ReferenceLineFollower)"
         self.observation_space = observation_space(self.config)
         self.action_space = action_space(self.config)
@@ -222,7 +207,7 @@ class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see 
             raise RuntimeError("the episode is over; call reset()")
         sim = self.sim
         # Validate and convert everything first; nothing changes until sim.apply.
-        av_plan = sim.plan_av_action(action, self.config.action_type, agent="the AV (the learner's action)")
+        av_plan = sim.plan_av_action(action, self.config.action.action_type, agent="the AV (the learner's action)")
         plans: list[PlannedControl] = [
             sim.plan_control(vid, cbv_action, self.cbv_action_type, f"CBV {vid}",
                              what=f"{self.cbv_source}'s {self.cbv_action_type} action for CBV {vid}")
@@ -250,7 +235,7 @@ class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see 
         self._infractions["right_of_way"] += violation
         offroad = sim.is_offroad(AV_ID)
         a_long = float(av.action["acceleration"])
-        jerk = np.nan if self._last_acceleration is None else (a_long - self._last_acceleration) / cfg.dt
+        jerk = np.nan if self._last_acceleration is None else (a_long - self._last_acceleration) / cfg.episode.dt
         self._last_acceleration = a_long
         discomfort = bool(uncomfortable(a_long, av.speed * sim.yaw_rate(AV_ID), jerk))
         world_end = _WORLD_ENDS.get(world.end_reason) if world.scenario_over else None
@@ -262,7 +247,8 @@ class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see 
             end = "off_route"
         else:
             end = world_end
-        if end is None and cfg.max_cycles is not None and self._cycles >= cfg.max_cycles:
+        max_cycles = cfg.episode.max_cycles
+        if end is None and max_cycles is not None and self._cycles >= max_cycles:
             end = "max_cycles"
         if end is not None:
             sim.end_scenario(end)  # a no-op when the world itself has ended
@@ -271,7 +257,7 @@ class RiftAVEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see 
         outcome = AVStepOutcome(progress_m=gained or 0.0, goal=end == "goal", collision=collision,
                                 offroad=offroad, off_route=off_route and end == "off_route",
                                 right_of_way=violation, uncomfortable=discomfort, blocked=end == "blocked",
-                                elapsed_s=cfg.dt)
+                                elapsed_s=cfg.episode.dt)
         terms = av_reward_terms(outcome, self.weights)
         info = {**self._status(), "offroad": offroad, "off_route": off_route, "uncomfortable": discomfort,
                 "reward_terms": terms}

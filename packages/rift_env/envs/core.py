@@ -15,7 +15,7 @@ from typing import cast
 import numpy as np
 
 from rift_env.candidates import LatticeGenerator
-from rift_env.config import EnvConfig, check_cbv_selection
+from rift_env.config import EnvConfig, Policies, PolicyArgument, check_cbv_selection
 from rift_env.envs.actions import (
     trajectory_to_world,
     validate_candidates,
@@ -110,24 +110,41 @@ class AVPlan:
 
 
 class RiftSimulation:
-    """World + observation, action conversion, reward and info of the CBVs."""
+    """World + observation, action conversion, reward and info of the CBVs.
 
-    def __init__(self, config: EnvConfig) -> None:
+    Args:
+        config: the environment's config.
+        candidate_generator: the candidates of the ``"candidates"`` action type (None: the built-in
+            lattice); an object or an import path ``"module:attr"`` (:mod:`rift_env.config.policies`).
+        av_policy: drives the AV (None: the rule-based planner); an object or an import path.
+        background_cbv_policy: the Gymnasium view's policy of the other CBVs (kept in :attr:`policies`;
+            the simulation itself does not run it).
+
+    A policy left None falls back to the one ``config`` was built with, if any (see
+    :class:`~rift_env.config.EnvConfig`).
+    """
+
+    def __init__(self, config: EnvConfig, *, candidate_generator: PolicyArgument = None,
+                 av_policy: PolicyArgument = None, background_cbv_policy: PolicyArgument = None) -> None:
         self.config = config
+        self.policies = Policies.of(candidate_generator=candidate_generator, av_policy=av_policy,
+                                    background_cbv_policy=background_cbv_policy)
+        """The policies given (resolved), None where the defaults apply."""
+        obs, act = config.observation, config.action
         self.scenario: Scenario = build_scenario(config.scenario, config.scenario_config)
         self.graph = self.scenario.graph
-        self.polylines = _polylines(config.scenario, config.scenario_config, config.polyline_length,
-                                    config.polyline_points)
+        self.polylines = _polylines(config.scenario, config.scenario_config, obs.polyline_length,
+                                    obs.polyline_points)
         self.drivable = _drivable(config.scenario, config.scenario_config)
         self.world = World(config, self.scenario)
-        self.reward_model = RewardModel(config.reward_style)
-        self.gains = TrackingGains(max_acceleration=config.max_acceleration, max_steering=config.max_steering)
+        self.reward_model = RewardModel(config.reward)
+        self.gains = TrackingGains(max_acceleration=act.max_acceleration, max_steering=act.max_steering)
         self.av_tracking = TrackingState.zeros(1)
         self._lines: dict[int, tuple[int, ReferenceLines]] = {}
         self._candidates: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
-        self.candidate_generator = config.candidate_generator or LatticeGenerator(
-            n_lon=config.n_lon, horizon=config.trajectory_length, dt=config.dt,
-            speed_limit=self.scenario.speed_limit, max_lines=config.max_reference_lines)
+        self.candidate_generator = self.policies.candidate_generator or LatticeGenerator(
+            n_lon=act.n_lon, horizon=act.trajectory_length, dt=config.episode.dt,
+            speed_limit=self.scenario.speed_limit, max_lines=obs.max_reference_lines)
         self._yaw_rate: dict[int, float] = {}
         self.reset_attempts = 0
         self.observers: list = []
@@ -207,7 +224,7 @@ class RiftSimulation:
         compiled backend mirrors its arrays into them once, at the end
         (:meth:`rift_env.sim.world.World.deferred_mirroring`): the same world, without the per-step copy."""
         new: list[int] = []
-        defer = before_step is None and self.config.av_policy is None and not self.observers
+        defer = before_step is None and self.policies.av_policy is None and not self.observers
         with self.world.deferred_mirroring(enabled=defer):
             while not self.world.cbvs and not self.world.scenario_over:
                 if before_step is not None:
@@ -249,10 +266,10 @@ class RiftSimulation:
         cached = self._lines.get(vehicle_id)
         if cached is not None and cached[0] == self.world.step_count:
             return cached[1]
-        cfg, v = self.config, self.world.vehicle(vehicle_id)
-        lines = reference_lines(self.graph, v.lane_index, v.position, v.route, max_lines=cfg.max_reference_lines,
-                                n_points=cfg.reference_line_points, spacing=cfg.reference_line_spacing,
-                                merge_distance=cfg.reference_line_merge_distance)
+        obs, v = self.config.observation, self.world.vehicle(vehicle_id)
+        lines = reference_lines(self.graph, v.lane_index, v.position, v.route, max_lines=obs.max_reference_lines,
+                                n_points=obs.reference_line_points, spacing=obs.reference_line_spacing,
+                                merge_distance=obs.reference_line_merge_distance)
         self._lines[vehicle_id] = (self.world.step_count, lines)
         return lines
 
@@ -264,18 +281,18 @@ class RiftSimulation:
         """The observation in the configured ``observation_layout``, as the envs return it (with the
         candidates for the ``"candidates"`` action type)."""
         obs = self.observe(vehicle_id)
-        if self.config.action_type == "candidates":
+        if self.config.action.action_type == "candidates":
             trajectories, mask = self.candidates(vehicle_id, obs)
             obs = {**obs, "candidates": trajectories[..., :2].astype(np.float32), "candidates_mask": mask}
         if self.config.agent_ids == "slots":
             obs = {ACTIVE: np.ones(1, np.float32), **obs}
-        return apply_layout(self.config.observation_layout, obs)
+        return apply_layout(self.config.observation.observation_layout, obs)
 
     def empty_observation(self) -> dict[str, np.ndarray] | np.ndarray:
         """The observation of an empty slot (``agent_ids="slots"``): zeros, ``active`` 0, in the
         configured ``observation_layout``."""
         nested = agent_nested_space(self.config)
-        return apply_layout(self.config.observation_layout,
+        return apply_layout(self.config.observation.observation_layout,
                             {k: np.zeros(cast("tuple[int, ...]", space.shape), np.float32)
                              for k, space in nested.items()})
 
@@ -287,12 +304,12 @@ class RiftSimulation:
             return cached[1], cached[2]
         cfg = self.config
         obs = obs if obs is not None else self.observe(vehicle_id)
-        source = ("candidate_generator" if cfg.candidate_generator is not None
+        source = ("candidate_generator" if self.policies.candidate_generator is not None
                   else "the built-in LatticeGenerator (candidate_generator=None)")
         out = self.candidate_generator(obs)
         if not (isinstance(out, (tuple, list)) and len(out) == 2):
             raise ValueError(f"{source} must return a (trajectories, mask) pair, got {type(out).__name__}")
-        trajectories, mask = validate_candidates(out[0], out[1], cfg.num_candidates, cfg.trajectory_length,
+        trajectories, mask = validate_candidates(out[0], out[1], cfg.num_candidates, cfg.action.trajectory_length,
                                                  source=f"{source} (vehicle {vehicle_id})")
         self._candidates[vehicle_id] = (self.world.step_count, trajectories, mask)
         return trajectories, mask
@@ -301,8 +318,9 @@ class RiftSimulation:
     @property
     def control_limits(self) -> ControlLimits:
         """The config's limits and sizes that :func:`~rift_env.envs.controls.action_to_controls` reads."""
-        cfg = self.config
-        return ControlLimits(cfg.max_acceleration, cfg.max_steering, cfg.trajectory_length, cfg.num_candidates, cfg.dt)
+        cfg, act = self.config, self.config.action
+        return ControlLimits(act.max_acceleration, act.max_steering, act.trajectory_length, cfg.num_candidates,
+                             cfg.episode.dt)
 
     def plan_control(self, vehicle_id: int, action, action_type: str, agent: str, what: str | None = None
                      ) -> PlannedControl:
@@ -353,12 +371,11 @@ class RiftSimulation:
         Raises:
             ValueError: for an invalid ``av_policy`` output, naming ``av_policy``.
         """
-        cfg = self.config
-        if cfg.av_policy is None or self.world.scenario_over:
+        av_policy, action_type = self.policies.av_policy, self.config.action.av_action_type
+        if av_policy is None or self.world.scenario_over:
             return AVPlan(None)
-        action = cfg.av_policy(self.observe(AV_ID))
-        return self.plan_av_action(action, cfg.av_action_type,
-                                   what=f"av_policy's {cfg.av_action_type} action for the AV")
+        action = av_policy(self.observe(AV_ID))
+        return self.plan_av_action(action, action_type, what=f"av_policy's {action_type} action for the AV")
 
     def plan_av_action(self, action, action_type: str, agent: str = "the AV", what: str | None = None) -> AVPlan:
         """Validate an action of the AV and convert it into its controls for the next step, changing
@@ -387,7 +404,7 @@ class RiftSimulation:
         frames = self.world.history.get(vehicle_id)
         if not frames or len(frames) < lag + 2:
             return 0.0
-        return float(wrap_angle(frames[-1 - lag][3] - frames[-2 - lag][3]) / self.config.dt)
+        return float(wrap_angle(frames[-1 - lag][3] - frames[-2 - lag][3]) / self.config.episode.dt)
 
     def is_offroad(self, vehicle_id: int) -> bool:
         """Whether the vehicle's centre lies outside the drivable area (exact lane geometry)."""
@@ -406,7 +423,7 @@ class RiftSimulation:
         tracking = state.tracking.copy() if state is not None else TrackingState.zeros(1)
         return SceneSnapshot(ego=np.array([ego.position[0], ego.position[1], ego.heading, ego.speed]),
                              ego_size=np.array([ego.LENGTH, ego.WIDTH]), ego_yaw_rate=self.yaw_rate(vehicle_id),
-                             tracking=tracking, neighbours=neighbours, neighbour_size=sizes, dt=self.config.dt)
+                             tracking=tracking, neighbours=neighbours, neighbour_size=sizes, dt=self.config.episode.dt)
 
     def forward_simulate(self, vehicle_id: int, trajectories, horizon: int = 40, gamma: float = 0.98,
                          inflation: float = 1.1, line_of=None, agent: str = "the vehicle") -> RolloutResult:
@@ -416,7 +433,7 @@ class RiftSimulation:
             arr = np.asarray(trajectories, dtype=np.float64)
         except (TypeError, ValueError, OverflowError) as exc:
             raise ValueError(f"trajectories of {agent} must be a numeric array of shape (G, T, 2 | 6): {exc}") from None
-        length = arr.shape[1] if arr.ndim == 3 else cfg.trajectory_length
+        length = arr.shape[1] if arr.ndim == 3 else cfg.action.trajectory_length
         local = validate_trajectory(agent, arr, length, batched=True)
         if isinstance(horizon, numbers.Integral) and not isinstance(horizon, bool):
             horizon = int(horizon)
@@ -424,7 +441,7 @@ class RiftSimulation:
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise ValueError(f"{name} must be a real number, got {value!r}")
         forward = ForwardConfig(horizon=horizon, gamma=float(gamma), inflation=float(inflation),
-                                neighbour_radius=cfg.neighbour_radius)
+                                neighbour_radius=cfg.observation.neighbour_radius)
         if local.shape[1] < forward.horizon:
             raise ValueError(f"trajectories of {agent} have {local.shape[1]} points, fewer than horizon={forward.horizon}")
         lines = self.reference_lines(vehicle_id)
@@ -459,7 +476,7 @@ class RiftSimulation:
         return StepFeatures(
             collision=np.array(collided), offroad=np.array(self.is_offroad(vehicle_id)),
             speed=np.array(v.speed), acceleration=np.array(np.hypot(a_long, a_lat)),
-            yaw_acceleration=np.array((yaw_rate - yaw_prev) / self.config.dt),
+            yaw_acceleration=np.array((yaw_rate - yaw_prev) / self.config.episode.dt),
             heading_error=np.array(errors[best] if best is not None else 0.0),
             lateral_offset=np.array(offsets[best] if best is not None else 0.0))
 

@@ -13,7 +13,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from rift_env.config import EnvConfig, make_config
+from rift_env.config import EnvConfig, PolicyArgument, make_config
 from rift_env.envs.actions import action_space
 from rift_env.envs.core import AGENT_PREFIX, RiftSimulation, agent_name, check_seed, vehicle_of
 from rift_env.features.observation import observation_space
@@ -33,7 +33,7 @@ def max_cbv_vehicle_id(cfg: EnvConfig) -> int:
     in steps before the one that ends a full-length scenario, so no CBV's id exceeds
     ``num_vehicles + episode_steps - 1``; nor ``max_vehicle_ids - 1``, the world's cap.
     """
-    return min(cfg.max_vehicle_ids - 1, cfg.num_vehicles + max(cfg.episode_steps - 1, 0))
+    return min(cfg.traffic.max_vehicle_ids - 1, cfg.traffic.num_vehicles + max(cfg.episode_steps - 1, 0))
 
 
 def slot_name(slot: int) -> str:
@@ -129,9 +129,13 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
     the next ``step()`` raises until ``reset()``.
 
     ## Arguments
-    ``config`` (an :class:`~rift_env.config.EnvConfig`) and/or keyword overrides of its fields;
-    ``render_mode`` "human" or "rgb_array". A config that can never select a CBV (no agents, ever) is
-    refused with the reason (:func:`rift_env.config.cbv_selection_problems`).
+    ``config`` (an :class:`~rift_env.config.EnvConfig`) and/or keyword overrides of its fields, flat
+    (``max_cbvs=3``) or by section (``traffic=TrafficConfig(...)``, see
+    :func:`~rift_env.config.make_config`); ``render_mode`` "human" or "rgb_array";
+    ``candidate_generator`` and ``av_policy`` (and ``background_cbv_policy``, which only the Gymnasium
+    view runs): callables or import paths ``"module:attr"`` (:mod:`rift_env.config.policies`). A config
+    that can never select a CBV (no agents, ever) is refused with the reason
+    (:func:`rift_env.config.cbv_selection_problems`).
 
     ## Version History
     * v0: Intersection scenario.
@@ -140,18 +144,22 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
     metadata = {"name": "rift_intersection_v0", "render_modes": list(RENDER_MODES), "render_fps": 10,
                 "is_parallelizable": True}
 
-    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides: Any) -> None:
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
+                 candidate_generator: PolicyArgument = None, av_policy: PolicyArgument = None,
+                 background_cbv_policy: PolicyArgument = None, **overrides: Any) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {list(RENDER_MODES)} or None, got {render_mode!r}")
         self.config = make_config(config, **overrides)
         slug = "".join(c if c.isalnum() else "_" for c in self.config.scenario).lower()
         self.metadata = {**type(self).metadata, "name": f"rift_{slug}_v0"}
         self.render_mode = render_mode
-        self.sim = RiftSimulation(self.config)
+        self.sim = RiftSimulation(self.config, candidate_generator=candidate_generator, av_policy=av_policy,
+                                  background_cbv_policy=background_cbv_policy)
         self.sim.check_cbv_selection()
         self.slots = self.config.agent_ids == "slots"
+        max_cbvs = self.config.cbv.max_cbvs
         if self.slots:
-            self.possible_agents = [slot_name(k) for k in range(self.config.max_cbvs)]
+            self.possible_agents = [slot_name(k) for k in range(max_cbvs)]
         else:
             self.possible_agents = [agent_name(i) for i in range(1, max_cbv_vehicle_id(self.config) + 1)]
         self._possible = frozenset(self.possible_agents)
@@ -159,7 +167,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         self._observation_space = observation_space(self.config)
         self._obs_spaces: dict[str, spaces.Space] = {}
         self._act_spaces: dict[str, spaces.Space] = {}
-        self._slot_vehicle: list[int | None] = [None] * self.config.max_cbvs
+        self._slot_vehicle: list[int | None] = [None] * max_cbvs
         self._seed_rng = np.random.default_rng()
         self._renderer = None
         self._cycles = 0
@@ -220,7 +228,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         self.agents = []
         ids = self.sim.reset(self.episode_seed)
         if self.slots:
-            self._slot_vehicle = [None] * self.config.max_cbvs
+            self._slot_vehicle = [None] * self.config.cbv.max_cbvs
             self._slot_vehicle[:len(ids)] = ids
             observations, infos = {}, {}
             for k, agent in enumerate(self.possible_agents):
@@ -270,7 +278,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
             raise ValueError(f"no action given for agent(s) {missing}")
         sim = self.sim
         # Validate and convert everything first; nothing changes until sim.apply.
-        plans = [sim.plan_control(vid, actions[a], self.config.action_type, a) for a, vid in drivers.items()]
+        plans = [sim.plan_control(vid, actions[a], self.config.action.action_type, a) for a, vid in drivers.items()]
         av_plan = sim.plan_av()
         try:
             return self._advance(plans, av_plan, drivers)
@@ -300,7 +308,8 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
                 info["release_reason"] = release
             acted.append(_Acted(vid, sim.agent_observation(vid), float(sim.reward_model(features)), info, release))
         new = list(events.new_cbvs)
-        cycles_over = self.config.max_cycles is not None and self._cycles >= self.config.max_cycles
+        max_cycles = self.config.episode.max_cycles
+        cycles_over = max_cycles is not None and self._cycles >= max_cycles
         continuing = [a for a in acted if a.release is None]
         if not continuing and not new and not world.scenario_over and not cycles_over:
             world.flush_removals()
@@ -411,7 +420,8 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
 
 
 def parallel_env(scenario: str = "intersection", render_mode: str | None = None, **overrides: Any) -> RiftParallelEnv:
-    """The PettingZoo ``ParallelEnv`` of a scenario (keyword overrides of :class:`EnvConfig` fields)."""
+    """The PettingZoo ``ParallelEnv`` of a scenario: ``overrides`` are the keywords of
+    :class:`RiftParallelEnv` (config fields, flat or by section, and the policies)."""
     return RiftParallelEnv(render_mode=render_mode, scenario=scenario, **overrides)
 
 

@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from rift_env.config import EnvConfig, make_config
+from rift_env.config import EnvConfig, PolicyArgument, make_config
 from rift_env.envs.actions import action_space
 from rift_env.envs.core import RiftSimulation, check_seed
 from rift_env.features.observation import observation_space
@@ -51,7 +51,10 @@ class RiftGymEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see
     after the simulation has advanced ends the episode (the next ``step()`` raises until ``reset()``).
 
     ## Arguments
-    ``config`` and/or keyword overrides of :class:`~rift_env.config.EnvConfig` fields, ``render_mode``.
+    ``config`` and/or keyword overrides of :class:`~rift_env.config.EnvConfig` fields, flat or by
+    section (:func:`~rift_env.config.make_config`), ``render_mode``, and the policies
+    ``candidate_generator``, ``av_policy`` and ``background_cbv_policy``: callables or import paths
+    ``"module:attr"`` (:mod:`rift_env.config.policies`; a path keeps ``env.spec`` serialisable).
     A config that can never select a CBV is refused with the reason
     (:func:`rift_env.config.cbv_selection_problems`).
 
@@ -61,7 +64,9 @@ class RiftGymEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
 
-    def __init__(self, render_mode: str | None = None, config: EnvConfig | None = None, **overrides: Any) -> None:
+    def __init__(self, render_mode: str | None = None, config: EnvConfig | None = None, *,
+                 candidate_generator: PolicyArgument = None, av_policy: PolicyArgument = None,
+                 background_cbv_policy: PolicyArgument = None, **overrides: Any) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {list(RENDER_MODES)} or None, got {render_mode!r}")
         self.config = make_config(config, **overrides)
@@ -69,16 +74,19 @@ class RiftGymEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see
             raise ValueError(f"agent_ids={self.config.agent_ids!r} applies to the PettingZoo view "
                              "(rift_env.parallel_env); the Gymnasium view follows one CBV, agent_ids='vehicles'")
         self.render_mode = render_mode
-        self.sim = RiftSimulation(self.config)
+        self.sim = RiftSimulation(self.config, candidate_generator=candidate_generator, av_policy=av_policy,
+                                  background_cbv_policy=background_cbv_policy)
         self.sim.check_cbv_selection()
         self.observation_space = observation_space(self.config)
         self.action_space = action_space(self.config)
+        act = self.config.action
         # Background CBVs act with continuous controls when the agent does, with trajectories otherwise.
-        self.background_action_type = "continuous" if self.config.action_type == "continuous" else "trajectory"
-        self.background_policy = self.config.background_cbv_policy or ReferenceLineFollower(
-            action_type=self.background_action_type, horizon=self.config.trajectory_length, dt=self.config.dt,
-            max_acceleration=self.config.max_acceleration, max_steering=self.config.max_steering)
-        self.background_source = ("background_cbv_policy" if self.config.background_cbv_policy is not None
+        self.background_action_type = "continuous" if act.action_type == "continuous" else "trajectory"
+        given = self.sim.policies.background_cbv_policy
+        self.background_policy = given or ReferenceLineFollower(
+            action_type=self.background_action_type, horizon=act.trajectory_length, dt=self.config.episode.dt,
+            max_acceleration=act.max_acceleration, max_steering=act.max_steering)
+        self.background_source = ("background_cbv_policy" if given is not None
                                   else "the default background policy (background_cbv_policy=None)")
         self.ego: int | None = None
         self._done = True
@@ -119,7 +127,7 @@ class RiftGymEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see
             raise RuntimeError("the episode is over; call reset()")
         sim, world, cfg = self.sim, self.sim.world, self.config
         # Validate and convert everything first; nothing changes until sim.apply.
-        plans = [sim.plan_control(self.ego, action, cfg.action_type, "the agent's CBV")]
+        plans = [sim.plan_control(self.ego, action, cfg.action.action_type, "the agent's CBV")]
         for vid in world.cbvs:
             if vid != self.ego:
                 plans.append(sim.plan_control(
@@ -144,7 +152,8 @@ class RiftGymEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see
         info = sim.step_info(self.ego, features)
         release = events.released.get(self.ego)
         self._cycles += 1
-        cycles_over = self.config.max_cycles is not None and self._cycles >= self.config.max_cycles
+        max_cycles = self.config.episode.max_cycles
+        cycles_over = max_cycles is not None and self._cycles >= max_cycles
         terminated = release is not None
         truncated = not terminated and (world.scenario_over or cycles_over)
         if release is not None:

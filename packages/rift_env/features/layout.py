@@ -1,6 +1,6 @@
 """Observation layouts: how the arrays of :mod:`rift_env.features.observation` reach the agent.
 
-``observation_layout`` (an :class:`~rift_env.config.EnvConfig` field):
+``observation_layout`` (a field of :class:`~rift_env.config.ObservationConfig`):
 
 * ``"nested"``: a ``Dict`` of the arrays in their own shapes (SPEC section 5);
 * ``"flat"``: the same ``Dict`` with every array flattened to one dimension (row-major), as

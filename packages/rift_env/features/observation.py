@@ -37,7 +37,7 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.road.road import LaneIndex
 
-from rift_env.config import EnvConfig
+from rift_env.config import TRAJECTORY_POSITION_BOUND, EnvConfig
 from rift_env.features.layout import layout_space, with_active
 from rift_env.road.geometry import lane_headings, lane_positions
 from rift_env.road.lane_graph import LaneGraph
@@ -49,7 +49,7 @@ MAP_CHANNELS = 7
 CATEGORY = {"av": 0, "bv": 1, "cbv": 2}
 POSITION_BOUND = 1000.0  # [m] bound of every frame-relative coordinate
 SPEED_BOUND = 100.0  # [m/s]
-CANDIDATE_BOUND = 400.0  # [m] bound of candidate points (the trajectory action's bound)
+CANDIDATE_BOUND = TRAJECTORY_POSITION_BOUND  # [m] bound of candidate points (the trajectory action's bound)
 
 
 def flatten_layout(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -62,8 +62,8 @@ def agent_nested_space(cfg: EnvConfig) -> spaces.Dict:
     ``action_type="candidates"`` also ``candidates`` ``(G, T, 2)`` (x, y of each candidate in the CBV
     frame) and ``candidates_mask`` ``(G,)``, and with ``agent_ids="slots"`` the ``active`` flag."""
     nested = nested_observation_space(cfg)
-    if cfg.action_type == "candidates":
-        g, t = cfg.num_candidates, cfg.trajectory_length
+    if cfg.action.action_type == "candidates":
+        g, t = cfg.num_candidates, cfg.action.trajectory_length
         nested = spaces.Dict({**nested.spaces,
                               "candidates": spaces.Box(-CANDIDATE_BOUND, CANDIDATE_BOUND, (g, t, 2), np.float32),
                               "candidates_mask": spaces.Box(0.0, 1.0, (g,), np.float32)})
@@ -75,13 +75,14 @@ def agent_nested_space(cfg: EnvConfig) -> spaces.Dict:
 def observation_space(cfg: EnvConfig) -> spaces.Space:
     """An agent's observation space for a config, in its ``observation_layout``
     (:mod:`rift_env.features.layout`)."""
-    return layout_space(cfg.observation_layout, agent_nested_space(cfg))
+    return layout_space(cfg.observation.observation_layout, agent_nested_space(cfg))
 
 
 def nested_observation_space(cfg: EnvConfig) -> spaces.Dict:
     """The observation space in the "nested" layout of SPEC section 5."""
-    a, t, p, k = cfg.max_agents, cfg.history_frames, cfg.max_polylines, cfg.polyline_points
-    r, n = cfg.max_reference_lines, cfg.reference_line_points
+    obs = cfg.observation
+    a, t, p, k = obs.max_agents, obs.history_frames, obs.max_polylines, obs.polyline_points
+    r, n = obs.max_reference_lines, obs.reference_line_points
     f32 = np.float32
 
     def box(low, high, shape):
@@ -176,9 +177,10 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
         A dict matching :func:`nested_observation_space` (the envs flatten it for the "flat" layout).
     """
     cfg: EnvConfig = world.config
+    obs_cfg = cfg.observation
     ego = world.vehicle(vehicle_id)
     origin, h0 = ego.position.copy(), float(ego.heading)
-    a_max, t_max = cfg.max_agents, cfg.history_frames
+    a_max, t_max = obs_cfg.max_agents, obs_cfg.history_frames
 
     # --- agents -------------------------------------------------------------------------------
     others = [v for v in world.road.vehicles if v is not ego]
@@ -188,7 +190,7 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
     else:
         dists = np.zeros(0)
     order = np.argsort(dists, kind="stable")
-    agents = [ego] + [others[i] for i in order if dists[i] <= cfg.neighbour_radius][: a_max - 1]
+    agents = [ego] + [others[i] for i in order if dists[i] <= obs_cfg.neighbour_radius][: a_max - 1]
     history = np.zeros((a_max, t_max, AGENT_CHANNELS), np.float32)
     history_mask = np.zeros((a_max, t_max), np.float32)
     agent_mask = np.zeros(a_max, np.float32)
@@ -215,12 +217,12 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
 
     # --- current state ------------------------------------------------------------------------
     frames = world.history[vehicle_id]
-    yaw_rate = (frames[-1][3] - frames[-2][3]) / cfg.dt if len(frames) > 1 else 0.0
+    yaw_rate = (frames[-1][3] - frames[-2][3]) / cfg.episode.dt if len(frames) > 1 else 0.0
     current = np.array([ego.speed, ego.action["acceleration"], ego.action["steering"], yaw_rate], np.float32)
 
     # --- map ----------------------------------------------------------------------------------
-    p_max, k = cfg.max_polylines, cfg.polyline_points
-    near = polylines.near(origin, cfg.map_radius, p_max)
+    p_max, k = obs_cfg.max_polylines, obs_cfg.polyline_points
+    near = polylines.near(origin, obs_cfg.map_radius, p_max)
     route = set(ego.route)
     map_arr = np.zeros((p_max, k, MAP_CHANNELS), np.float32)
     map_mask = np.zeros(p_max, np.float32)

@@ -59,7 +59,8 @@ class RiftMultiAgentEnv(MultiAgentEnv):
 
     Args:
         config: RLlib's ``env_config`` (an ``EnvContext`` or a dict): ``scenario``, ``render_mode`` and
-            any :class:`rift_env.EnvConfig` field (``observation_layout`` defaults to ``"box"``).
+            any keyword of :class:`rift_env.RiftParallelEnv`: config fields, flat or by section, and
+            the policies (``observation_layout`` defaults to ``"box"``).
 
     Raises:
         ValueError: for ``agent_ids="slots"`` (RLlib handles agents that come and go itself, and a slot

@@ -260,8 +260,8 @@ class MetricsRecorder:
             self._begin(sim, self._episode, after_step=False)
 
     def _begin(self, sim: RiftSimulation, ep: _Episode, after_step: bool) -> None:
-        world, cfg = sim.world, sim.world.config
-        ep.dt, ep.blocked_speed, ep.blocked_duration_s = cfg.dt, cfg.blocked_speed, cfg.blocked_duration_s
+        world, episode = sim.world, sim.world.config.episode
+        ep.dt, ep.blocked_speed, ep.blocked_duration_s = episode.dt, episode.blocked_speed, episode.blocked_duration_s
         av = world.vehicles.get(AV_ID)
         ep.route_length = float(av.route_remaining()) if av is not None else float("nan")
         ep.route_remaining = ep.route_length

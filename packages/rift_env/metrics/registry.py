@@ -46,13 +46,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from rift_env.config import EnvConfig
+from rift_env.config import ActionConfig
 from rift_env.metrics.driving import COMFORT_BOUNDS, ComfortBounds, infraction_penalty
 from rift_env.metrics.interaction import TTC_CAP
 from rift_env.metrics.recorder import HARSH_ACCELERATION, INTERACTION_RADIUS, EpisodeRecord, MetricsRecorder
 from rift_env.metrics.statistics import MAX_SAMPLES, MIN_SAMPLES, Statistic, shapiro_w, wasserstein
 
-ACCELERATION_LIMIT = EnvConfig.max_acceleration
+ACCELERATION_LIMIT = ActionConfig.max_acceleration
 """[m/s2] The default |a_long| bound of CBVs (the env's ``max_acceleration``), the A-Lim threshold."""
 INTERACTION_CONVENTIONS = ("frame-min", "cbv-pairs")
 """Values of :attr:`MetricOptions.interaction`."""
@@ -77,7 +77,7 @@ class MetricOptions:
     harsh_acceleration: float = HARSH_ACCELERATION
     """[m/s2] HA threshold on ``|a_long|`` (HA-BV needs records made with the same threshold)."""
     acceleration_limit: float = ACCELERATION_LIMIT
-    """[m/s2] A-Lim: the CBVs' acceleration bound (``EnvConfig.max_acceleration``, default 5); a sample
+    """[m/s2] A-Lim: the CBVs' acceleration bound (``ActionConfig.max_acceleration``, default 5); a sample
     with ``|a_long|`` within 1e-6 of it is at the limit."""
     comfort: ComfortBounds = COMFORT_BOUNDS
     """UCR bounds (Bench2Drive)."""

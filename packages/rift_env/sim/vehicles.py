@@ -42,6 +42,23 @@ STOP_MARGIN = 1.0  # [m] distance kept before a stop point
 MERGE_MAX_BRAKING_IMPOSED = 3.0  # [m/s2] a mandatory lane change needs the new follower (and the vehicle
 # itself, behind its new leader) to brake no harder than this
 LANE_END_MARGIN = 3.0  # [m] a vehicle that could not leave an ending lane stops this far before its end
+SPEED_LOOKAHEAD = 80.0  # [m] the desired speed anticipates the slower lanes of the route starting within this
+# distance ahead (braking towards each at CURVE_DECELERATION)
+STOP_BRAKING_ONSET = 0.5  # a stop point is braked for explicitly once stopping before it (STOP_MARGIN short)
+# at constant deceleration takes more than this fraction of the comfortable braking (-COMFORT_ACC_MIN) ...
+STOP_BRAKING_FACTOR = 1.2  # ... and then at least this many times that constant deceleration
+STOP_MIN_ROOM = 0.1  # [m] the room left before a stop point is taken as at least this in that deceleration
+MOBIL_LANE_END_DISTANCE = 30.0  # [m] no discretionary (MOBIL) lane change this close to the lane's end ...
+MOBIL_LANE_START_DISTANCE = 15.0  # [m] ... nor this close to its start ...
+MOBIL_MIN_SPEED = 1.0  # [m/s] ... nor below this speed
+ALONGSIDE_LENGTHS = 1.5  # a vehicle on a side lane within this many vehicle lengths (along the lane) is
+# alongside: it blocks a lane change into that lane
+LANE_CHANGE_TIMER_PHASE = 0.37  # [s] per vehicle id: the MOBIL decision timers start staggered, at
+# (vehicle_id * LANE_CHANGE_TIMER_PHASE) mod LANE_CHANGE_DELAY, so that vehicles do not all decide in one step
+IDM_TIME_HEADWAY = float(IDMVehicle.TIME_WANTED)  # [s] highway-env's IDM desired time gap
+IDM_DELTA = float(IDMVehicle.DELTA)  # highway-env's IDM acceleration exponent
+IDM_DELTA_RANGE = (float(IDMVehicle.DELTA_RANGE[0]), float(IDMVehicle.DELTA_RANGE[1]))  # highway-env's range of
+# the IDM acceleration exponent of randomised drivers (IDMVehicle.randomize_behavior)
 
 
 @dataclass(frozen=True)
@@ -50,12 +67,12 @@ class DriverParams:
 
     speed_factor: float = 1.0
     """Desired speed as a factor of the lane speed limit."""
-    time_headway: float = 1.5
-    """IDM desired time gap [s]."""
+    time_headway: float = IDM_TIME_HEADWAY
+    """IDM desired time gap [s] (default highway-env's ``IDMVehicle.TIME_WANTED``)."""
     politeness: float = 0.0
     """MOBIL politeness in [0, 1]."""
-    delta: float = 4.0
-    """IDM acceleration exponent."""
+    delta: float = IDM_DELTA
+    """IDM acceleration exponent (default highway-env's ``IDMVehicle.DELTA``)."""
 
 
 def idm_acceleration(speed: float, desired_speed: float, gap: float | None, closing_speed: float,
@@ -109,7 +126,7 @@ class RouteVehicle(IDMVehicle):
         self.target_lane_index = route[0]
         self.target_speed = params.speed_factor * lane.speed_limit
         self.enable_lane_change = role == "bv"
-        self.timer = (vehicle_id * 0.37) % self.LANE_CHANGE_DELAY
+        self.timer = (vehicle_id * LANE_CHANGE_TIMER_PHASE) % self.LANE_CHANGE_DELAY
         self.TIME_WANTED = params.time_headway
         self.POLITENESS = params.politeness
         self.DELTA = params.delta
@@ -192,7 +209,8 @@ class RouteVehicle(IDMVehicle):
         if not utils.do_every(self.LANE_CHANGE_DELAY, self.timer):
             return
         self.timer = 0
-        if self.lane.length - self.s < 30.0 or self.s < 15.0 or abs(self.speed) < 1.0:
+        if (self.lane.length - self.s < MOBIL_LANE_END_DISTANCE or self.s < MOBIL_LANE_START_DISTANCE
+                or abs(self.speed) < MOBIL_MIN_SPEED):
             return
         for side in self._road_graph.side_lanes(self.lane_index):
             if len(self.rebuild_route(side)) < len(self.route):
@@ -253,11 +271,11 @@ class RouteVehicle(IDMVehicle):
         return True
 
     def _lane_blocked(self, lane_index: LaneIndex) -> bool:
-        """Whether a vehicle on ``lane_index`` is alongside (within a car length and a half)."""
+        """Whether a vehicle on ``lane_index`` is alongside (within ``ALONGSIDE_LENGTHS`` car lengths)."""
         front, rear = self.road.neighbour_vehicles(self, lane_index)
         lane = self._road_graph.lanes[lane_index]
         s = lane.local_coordinates(self.position)[0]
-        return any(v is not None and abs(lane.local_coordinates(v.position)[0] - s) < 1.5 * self.LENGTH
+        return any(v is not None and abs(lane.local_coordinates(v.position)[0] - s) < ALONGSIDE_LENGTHS * self.LENGTH
                    for v in (front, rear))
 
     def _mobil(self, side: LaneIndex) -> bool:
@@ -276,7 +294,7 @@ class RouteVehicle(IDMVehicle):
         v0 = self.params.speed_factor * self.lane.speed_limit
         ahead = self.lane.length - self.s
         for idx in self.route[1:]:
-            if ahead > 80.0:
+            if ahead > SPEED_LOOKAHEAD:
                 break
             limit = self.params.speed_factor * graph.lanes[idx].speed_limit
             v0 = min(v0, float(np.sqrt(limit ** 2 + 2.0 * CURVE_DECELERATION * max(ahead, 0.0))))
@@ -302,10 +320,10 @@ class RouteVehicle(IDMVehicle):
             virtual_gap = stop_distance - STOP_MARGIN + self.DISTANCE_WANTED
             acc = min(acc, idm_acceleration(self.speed, v0, virtual_gap, self.speed, **kw))
             # IDM brakes softly on a close stop point; make sure the vehicle stops before it.
-            room = max(stop_distance - STOP_MARGIN, 0.1)
+            room = max(stop_distance - STOP_MARGIN, STOP_MIN_ROOM)
             required = self.speed ** 2 / (2.0 * room)
-            if required > 0.5 * -self.COMFORT_ACC_MIN:
-                acc = min(acc, -1.2 * required)
+            if required > STOP_BRAKING_ONSET * -self.COMFORT_ACC_MIN:
+                acc = min(acc, -STOP_BRAKING_FACTOR * required)
         acc = float(np.clip(acc, -self.ACC_MAX, self.ACC_MAX))
         return max(acc, -max(self.speed, 0.0) / STOP_HORIZON)  # brake to a stop, never reverse
 

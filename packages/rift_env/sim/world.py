@@ -14,9 +14,9 @@ CBVs and their selection data, episode end). One :meth:`World.advance` is one ``
    ``num_vehicles`` are on the road;
 5. every ``cbv_selection_interval`` steps after the warm-up, new CBVs are selected (SPEC section 4);
 6. the scenario ends at the time limit, when the AV reaches its goal, collides (unless
-   ``config.end_on_av_collision`` is False: it then drives on) or is blocked.
+   ``config.episode.end_on_av_collision`` is False: it then drives on) or is blocked.
 
-With ``config.traffic_backend == "compiled"`` the same step runs on the array core
+With ``config.traffic.traffic_backend == "compiled"`` the same step runs on the array core
 (:class:`rift_env.sim.core.stepper.TrafficCore`, built from the world at its first step after a reset
 or a hand-built change) and the world mirrors the arrays into its read API after every step: the
 vehicle objects (position, heading, speed, action, lane, route, role, ...), ``history``, ``cbvs``,
@@ -34,7 +34,7 @@ import numpy as np
 from highway_env.road.road import LaneIndex
 
 from rift_env.cbv.selection import CBVCandidate, CBVSelection, interaction_point_arrays, select_cbvs
-from rift_env.config import EnvConfig
+from rift_env.config import EnvConfig, TrafficConfig
 from rift_env.scenario.base import Scenario
 from rift_env.sim.junction import JunctionManager
 from rift_env.sim.kinematics import bicycle_step
@@ -50,16 +50,27 @@ AV_GOAL_TOLERANCE = 3.0  # [m] the AV is at its goal this close to its route's e
 CBV_ROUTE_END_TOLERANCE = 2.0  # [m] a CBV this close to its route's end is released
 ROUTE_EXTENSION = 60.0  # [m] BV routes are extended when they have less than this left
 TRAIL_LENGTH = 30  # executed positions kept per CBV, for rendering
+MIN_SPAWN_RANGE = 0.5  # [m] initial BVs are drawn at least this far along their lane (see
+# TrafficConfig.initial_spawn_end_margin)
+
+
+def draw_driver_params(rng: np.random.Generator, traffic: TrafficConfig) -> DriverParams:
+    """A new BV's driver: each parameter drawn uniformly from its range of ``traffic``, in this order."""
+    return DriverParams(speed_factor=float(rng.uniform(*traffic.bv_speed_factor)),
+                        time_headway=float(rng.uniform(*traffic.bv_time_headway)),
+                        politeness=float(rng.uniform(*traffic.bv_politeness)),
+                        delta=float(rng.uniform(*traffic.bv_acceleration_exponent)))
 
 
 def scenario_end(cfg: EnvConfig, blocked_s: float, av_speed: float, av_remaining: float,
                  step_count: int) -> tuple[float, str | None]:
     """The end rule after a step (no collision): the AV's updated blocked time [s] and the end reason
     ("av_goal", "av_blocked", "time_limit"), or None while the scenario goes on."""
-    blocked_s = blocked_s + cfg.dt if abs(av_speed) < cfg.blocked_speed else 0.0
+    episode = cfg.episode
+    blocked_s = blocked_s + episode.dt if abs(av_speed) < episode.blocked_speed else 0.0
     if av_remaining < AV_GOAL_TOLERANCE:
         return blocked_s, "av_goal"
-    if blocked_s > cfg.blocked_duration_s + 1e-9:
+    if blocked_s > episode.blocked_duration_s + 1e-9:
         return blocked_s, "av_blocked"
     if step_count >= cfg.episode_steps:
         return blocked_s, "time_limit"
@@ -134,7 +145,7 @@ class World:
     @property
     def time_s(self) -> float:
         """Simulated time [s]."""
-        return self.step_count * self.config.dt
+        return self.step_count * self.config.episode.dt
 
     @property
     def av(self) -> RouteVehicle:
@@ -156,8 +167,8 @@ class World:
 
     @property
     def compiled(self) -> bool:
-        """Whether the traffic steps on the array core (``config.traffic_backend == "compiled"``)."""
-        return self.config.traffic_backend == "compiled"
+        """Whether the traffic steps on the array core (``config.traffic.traffic_backend == "compiled"``)."""
+        return self.config.traffic.traffic_backend == "compiled"
 
     def invalidate_core(self) -> None:
         """Rebuild the compiled traffic from the vehicle objects at the next step (after a change made by
@@ -212,22 +223,15 @@ class World:
         self._core = None
         return vehicle
 
-    def _driver_params(self) -> DriverParams:
-        cfg = self.config
-        return DriverParams(speed_factor=float(self.rng.uniform(*cfg.bv_speed_factor)),
-                            time_headway=float(self.rng.uniform(*cfg.bv_time_headway)),
-                            politeness=float(self.rng.uniform(*cfg.bv_politeness)),
-                            delta=float(self.rng.uniform(3.5, 4.5)))
-
     def _add_vehicle(self, route: list[LaneIndex], s: float, speed: float, role: str,
                      params: DriverParams) -> RouteVehicle | None:
-        if self._next_id >= self.config.max_vehicle_ids:
+        if self._next_id >= self.config.traffic.max_vehicle_ids:
             return None
         vehicle = RouteVehicle(self.road, route, s, speed, vehicle_id=self._next_id, role=role, params=params)
         self._next_id += 1
         self.road.vehicles.append(vehicle)
         self.vehicles[vehicle.vehicle_id] = vehicle
-        self.history[vehicle.vehicle_id] = deque(maxlen=self.config.history_frames)
+        self.history[vehicle.vehicle_id] = deque(maxlen=self.config.observation.history_frames)
         self._record(vehicle)
         return vehicle
 
@@ -238,39 +242,43 @@ class World:
             vehicle.set_goal(plan.goal, self.scenario.goal_lanes(plan.goal))
 
     def _spawn_initial_bvs(self, lanes: tuple[LaneIndex, ...]) -> None:
-        """Spread ``num_vehicles`` BVs over ``lanes``, proportionally to lane length."""
-        cfg = self.config
+        """Spread ``num_vehicles`` BVs over ``lanes``, proportionally to lane length, by rejection sampling
+        (the ``initial_*`` fields of :class:`~rift_env.config.TrafficConfig`)."""
+        traffic = self.config.traffic
         weights = np.array([self.graph.lengths[idx] for idx in lanes])
         weights /= weights.sum()
-        min_gap = 0.6 * cfg.spawn_min_gap
+        min_gap = traffic.initial_spawn_gap_factor * traffic.spawn_min_gap
         radius = self.scenario.spawn_radius
-        for _ in range(cfg.num_vehicles):
-            for _attempt in range(30):
+        for _ in range(traffic.num_vehicles):
+            for _attempt in range(traffic.initial_spawn_attempts):
                 lane = lanes[int(self.rng.choice(len(lanes), p=weights))]
-                s = float(self.rng.uniform(0.0, max(self.graph.lengths[lane] - 10.0, 0.5)))
+                s = float(self.rng.uniform(0.0, max(self.graph.lengths[lane] - traffic.initial_spawn_end_margin,
+                                                    MIN_SPAWN_RANGE)))
                 position = self.graph.lanes[lane].position(s, 0.0)
                 gaps = [np.linalg.norm(v.position - position) for v in self.vehicles.values()]
                 av_gap = np.linalg.norm(self.av.position - position)
                 near_av = radius is None or av_gap <= radius
-                if (not gaps or min(gaps) >= min_gap) and av_gap >= 15.0 and near_av:
-                    params = self._driver_params()
-                    speed = params.speed_factor * self.graph.lanes[lane].speed_limit * float(self.rng.uniform(0.6, 1.0))
+                if (not gaps or min(gaps) >= min_gap) and av_gap >= traffic.initial_spawn_av_clearance and near_av:
+                    params = draw_driver_params(self.rng, traffic)
+                    speed = params.speed_factor * self.graph.lanes[lane].speed_limit * float(
+                        self.rng.uniform(*traffic.initial_speed_factor))
                     self._add_bv(lane, s, speed, params)
                     break
 
     def _spawn_at_entrance(self) -> None:
         """One new BV at a free entrance (seeded choice), if the road holds fewer than ``num_vehicles``."""
+        traffic = self.config.traffic
         background = sum(1 for v in self.vehicles.values() if v.role != "av")
-        if background >= self.config.num_vehicles:
+        if background >= traffic.num_vehicles:
             return
         entrances = self.scenario.entrance_lanes
-        taken = {v.lane_index for v in self.road.vehicles if v.s < self.config.spawn_min_gap}
+        taken = {v.lane_index for v in self.road.vehicles if v.s < traffic.spawn_min_gap}
         free = [lane for lane in entrances if lane not in taken]
         if not free:
             return
         lane = free[int(self.rng.integers(len(free)))]
-        params = self._driver_params()
-        speed = 0.8 * params.speed_factor * self.graph.lanes[lane].speed_limit
+        params = draw_driver_params(self.rng, traffic)
+        speed = traffic.entrance_speed_factor * params.speed_factor * self.graph.lanes[lane].speed_limit
         self._add_bv(lane, 0.0, speed, params)
 
     # --- stepping --------------------------------------------------------------------------------
@@ -298,7 +306,7 @@ class World:
             raise ValueError(f"no control given for CBV(s) {missing}")
         if self.compiled:
             return self._advance_compiled(cbv_controls, av_control)
-        cfg, dt = self.config, self.config.dt
+        cfg, dt = self.config, self.config.episode.dt
         road = self.road
         road.refresh_index()
         self.av_external = av_control is not None
@@ -327,8 +335,8 @@ class World:
         self._maintain_traffic(events)
         road.refresh_index()
         self._check_end(events)
-        if (self.step_count % cfg.cbv_selection_interval == 0 and self.time_s >= cfg.cbv_warmup_s - 1e-9
-                and len(self.cbvs) < cfg.max_cbvs and not self.scenario_over):
+        if (self.step_count % cfg.cbv.cbv_selection_interval == 0 and self.time_s >= cfg.cbv.cbv_warmup_s - 1e-9
+                and len(self.cbvs) < cfg.cbv.max_cbvs and not self.scenario_over):
             events.new_cbvs = self.select_new_cbvs()
         events.scenario_over, events.end_reason = self.scenario_over, self.end_reason
         return events
@@ -350,7 +358,7 @@ class World:
             v.heading, v.speed = float(h[k]), float(s[k])
             v.on_state_update()
             if v.route[-1][:2] != state.goal_road:
-                v.route = self.graph.extend_route(v.route, v.s, self.config.cbv_route_length, self.rng)
+                v.route = self.graph.extend_route(v.route, v.s, self.config.cbv.cbv_route_length, self.rng)
                 state.goal_road = v.route[-1][:2]
             state.trail.append(v.position.copy())
 
@@ -458,7 +466,7 @@ class World:
             if goal >= 0:
                 vehicle.set_goal(indices[goal], self.scenario.goal_lanes(indices[goal]))
             self.vehicles[vid] = vehicle
-            self.history[vid] = deque(maxlen=self.config.history_frames)
+            self.history[vid] = deque(maxlen=self.config.observation.history_frames)
         self.step_count = step = core.step_count
         vehicles, history, route_keys = self.vehicles, self.history, self._route_keys
         road_vehicles = []
@@ -532,7 +540,7 @@ class World:
     def _handle_collisions(self, events: StepEvents) -> None:
         crashed = {i for pair in events.collisions for i in pair}
         if AV_ID in crashed:
-            if self.config.end_on_av_collision:
+            if self.config.episode.end_on_av_collision:
                 self.scenario_over, self.end_reason = True, "av_collision"
             else:  # the AV drives on; the other vehicle leaves the road below
                 self.av.crashed = False
@@ -579,7 +587,7 @@ class World:
     # --- CBV selection ---------------------------------------------------------------------------
     def cbv_candidates(self) -> list[CBVCandidate]:
         """BVs at ``cbv_distance_range`` from the AV that are not and never were CBVs."""
-        low, high = self.config.cbv_distance_range
+        low, high = self.config.cbv.cbv_distance_range
         av = self.av
         out = []
         for v in self.road.vehicles:
@@ -595,16 +603,16 @@ class World:
         """Run the selection and turn the best candidates into CBVs, up to ``max_cbvs``."""
         self._flush_deferred()
         self._core = None  # the objects change: a compiled traffic is rebuilt from them
-        cfg, av = self.config, self.av
-        room = cfg.max_cbvs - len(self.cbvs)
+        cbv, av = self.config.cbv, self.av
+        room = cbv.max_cbvs - len(self.cbvs)
         candidates = self.cbv_candidates()
         if room <= 0 or not candidates:
             return []
         points = interaction_point_arrays(self.graph, av.route, float(np.clip(av.s, 0.0, av.lane.length)),
-                                    cfg.interaction_horizon, cfg.interaction_spacing)
-        selections = select_cbvs(self.graph, av.position, points, candidates, delta=cfg.delta,
-                                 max_distance=cfg.interaction_max_distance, cone_deg=cfg.interaction_cone_deg,
-                                 route_length=cfg.cbv_route_length, rng=self.rng, limit=room)
+                                          cbv.interaction_horizon, cbv.interaction_spacing)
+        selections = select_cbvs(self.graph, av.position, points, candidates, delta=cbv.delta,
+                                 max_distance=cbv.interaction_max_distance, cone_deg=cbv.interaction_cone_deg,
+                                 route_length=cbv.cbv_route_length, rng=self.rng, limit=room)
         new = []
         for sel in selections:
             v = self.vehicles[sel.vehicle_id]
@@ -654,7 +662,7 @@ class _Deferral:
 
     def __enter__(self) -> World:
         if self.enabled:
-            self.world._deferred = _DeferredMirror(self.world.config.history_frames)
+            self.world._deferred = _DeferredMirror(self.world.config.observation.history_frames)
         return self.world
 
     def __exit__(self, *exc) -> None:

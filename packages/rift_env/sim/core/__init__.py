@@ -22,5 +22,5 @@ The data flows through four stages, one module each:
    AV's controls) that calls the step kernel and does the rare, seeded bookkeeping of
    :class:`~rift_env.sim.world.World` (CBV re-routing, release and deferred removal, vehicles leaving,
    route extension, vehicles entering, CBV selection) with the same random generator, so that it
-   reproduces a world's episode. ``EnvConfig(traffic_backend="compiled")`` makes the world step on it.
+   reproduces a world's episode. ``make_config(traffic_backend="compiled")`` makes the world step on it.
 """

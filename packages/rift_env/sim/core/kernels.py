@@ -104,6 +104,14 @@ ROUTE_PREFERENCE = _vehicles.ROUTE_PREFERENCE
 STOP_MARGIN = _vehicles.STOP_MARGIN
 MERGE_MAX_BRAKING_IMPOSED = _vehicles.MERGE_MAX_BRAKING_IMPOSED
 LANE_END_MARGIN = _vehicles.LANE_END_MARGIN
+SPEED_LOOKAHEAD = _vehicles.SPEED_LOOKAHEAD
+STOP_BRAKING_ONSET = _vehicles.STOP_BRAKING_ONSET
+STOP_BRAKING_FACTOR = _vehicles.STOP_BRAKING_FACTOR
+STOP_MIN_ROOM = _vehicles.STOP_MIN_ROOM
+MOBIL_LANE_END_DISTANCE = _vehicles.MOBIL_LANE_END_DISTANCE
+MOBIL_LANE_START_DISTANCE = _vehicles.MOBIL_LANE_START_DISTANCE
+MOBIL_MIN_SPEED = _vehicles.MOBIL_MIN_SPEED
+ALONGSIDE_LENGTHS = _vehicles.ALONGSIDE_LENGTHS
 LEADER_HORIZON = _traffic.LEADER_HORIZON
 DECISION_BRAKING = _junction.DECISION_BRAKING
 DECISION_MARGIN = _junction.DECISION_MARGIN
@@ -345,7 +353,7 @@ def desired_speed(v, f, i, route, params):
     v0 = factor * params[lane, P_SPEED_LIMIT]
     ahead = params[lane, P_LENGTH] - f[F_S, v]
     for k in range(1, i[I_ROUTE_LEN, v]):
-        if ahead > 80.0:
+        if ahead > SPEED_LOOKAHEAD:
             break
         idx = route[v, k]
         limit = factor * params[idx, P_SPEED_LIMIT]
@@ -382,12 +390,12 @@ def mandatory_lane_change(v, i, road_first, road_index, road_count, succ_ptr, go
 
 @numba.njit(cache=True)
 def lane_blocked(v, lane, f, params, poses, occ_ptr, occ, succ_ptr, succ, pred_ptr, pred):
-    """``RouteVehicle._lane_blocked``: a vehicle on ``lane`` within 1.5 vehicle lengths alongside."""
+    """``RouteVehicle._lane_blocked``: a vehicle on ``lane`` within ``ALONGSIDE_LENGTHS`` vehicle lengths alongside."""
     front, rear, s_front, s_rear, s = neighbours(v, lane, f, params, poses, occ_ptr, occ, succ_ptr, succ,
                                                  pred_ptr, pred)
-    if front >= 0 and abs(s_front - s) < 1.5 * VEHICLE_LENGTH:
+    if front >= 0 and abs(s_front - s) < ALONGSIDE_LENGTHS * VEHICLE_LENGTH:
         return True
-    return rear >= 0 and abs(s_rear - s) < 1.5 * VEHICLE_LENGTH
+    return rear >= 0 and abs(s_rear - s) < ALONGSIDE_LENGTHS * VEHICLE_LENGTH
 
 
 @numba.njit(cache=True)
@@ -459,7 +467,8 @@ def change_lane_policy(v, f, i, route, params, poses, occ_ptr, occ, road, road_f
         return
     f[F_TIMER, v] = 0.0
     s = f[F_S, v]
-    if params[lane, P_LENGTH] - s < 30.0 or s < 15.0 or abs(f[F_SPEED, v]) < 1.0:
+    if (params[lane, P_LENGTH] - s < MOBIL_LANE_END_DISTANCE or s < MOBIL_LANE_START_DISTANCE
+            or abs(f[F_SPEED, v]) < MOBIL_MIN_SPEED):
         return
     for d in (-1, 1):
         j = road_index[lane] + d
@@ -496,10 +505,10 @@ def longitudinal(v, f, i, route, params, poses, occ_ptr, occ, road_first, road_i
     if not math.isnan(stop):
         virtual_gap = stop - STOP_MARGIN + DISTANCE_WANTED
         acc = min(acc, idm(speed, v0, True, virtual_gap, speed, COMFORT_ACC_MAX, b_comf, DISTANCE_WANTED, th, delta))
-        room = max(stop - STOP_MARGIN, 0.1)
+        room = max(stop - STOP_MARGIN, STOP_MIN_ROOM)
         required = speed ** 2 / (2.0 * room)
-        if required > 0.5 * -COMFORT_ACC_MIN:
-            acc = min(acc, -1.2 * required)
+        if required > STOP_BRAKING_ONSET * -COMFORT_ACC_MIN:
+            acc = min(acc, -STOP_BRAKING_FACTOR * required)
     acc = _clip(acc, -ACC_MAX, ACC_MAX)
     return max(acc, -max(speed, 0.0) / STOP_HORIZON)
 

@@ -11,7 +11,7 @@ CBVs from the controls given each step) with one compiled :func:`rift_env.sim.co
    a fork, changed onto a lane that does not reach it) gets a new route from its lane;
 3. crashed BVs leave the road, crashed CBVs are released (``"collision"``) and kept until the next
    step so that their final state can be observed; a crashed AV ends the scenario (with
-   ``config.end_on_av_collision`` False its crash flag is cleared and it drives on);
+   ``config.episode.end_on_av_collision`` False its crash flag is cleared and it drives on);
 4. CBVs at the end of their route are handed back to the rule-based driver (``"route_end"``); a CBV far
    off its lane stays a CBV (its off-road steps count);
 5. BV routes running short are extended (seeded choice at forks), BVs at the end of the road leave;
@@ -22,7 +22,7 @@ CBVs from the controls given each step) with one compiled :func:`rift_env.sim.co
 
 Built with :meth:`TrafficCore.from_world` from a world just reset (or at any step, CBVs included), it
 continues that world's episode: stepping both with the same controls gives the same traffic
-(``tests/rift_env/test_traffic_core.py`` states the tolerances). ``World(traffic_backend="compiled")``
+(``tests/rift_env/test_traffic_core.py`` states the tolerances). A world with ``traffic_backend="compiled"``
 steps its episode on a core and mirrors the arrays into its vehicle objects after every step.
 """
 
@@ -77,15 +77,17 @@ from rift_env.sim.core.state import (
 )
 from rift_env.sim.junction import JunctionManager
 from rift_env.sim.kinematics import MAX_SPEED, MIN_SPEED
-from rift_env.sim.vehicles import DriverParams
+from rift_env.sim.vehicles import LANE_CHANGE_TIMER_PHASE, DriverParams
 from rift_env.sim.world import (
     AV_ID,
     CBV_ROUTE_END_TOLERANCE,
     ROUTE_EXTENSION,
+    draw_driver_params,
     scenario_end,
 )
 
 ROUTE_CAPACITY = 64  # initial route capacity (lanes); grown when a route needs more
+SPARE_CAPACITY = 8  # vehicle columns allocated beyond the road's vehicles; grown when more are needed
 
 
 @dataclass(frozen=True)
@@ -172,7 +174,7 @@ class TrafficCore:
         self.graph = scenario.graph
         self.net = compile_network(scenario)
         self._args = self.net.kernel_args()
-        capacity = capacity or config.num_vehicles + 8
+        capacity = capacity or config.traffic.num_vehicles + SPARE_CAPACITY
         self.state = TrafficState.empty(capacity, ROUTE_CAPACITY)
         self.n = 0
         self.rng = np.random.default_rng(0)
@@ -200,7 +202,8 @@ class TrafficCore:
         """The traffic of ``world`` (a :class:`~rift_env.sim.world.World`) as it is now, CBVs included, with
         its random generator (a copy, or the world's own object with ``copy_rng=False``), junction
         reservations and counters; the world is not changed."""
-        core = cls(world.config, world.scenario, capacity=max(len(world.road.vehicles), world.config.num_vehicles) + 8)
+        core = cls(world.config, world.scenario,
+                   capacity=max(len(world.road.vehicles), world.config.traffic.num_vehicles) + SPARE_CAPACITY)
         ids = core.net.lanes.ids
         for v in world.road.vehicles:
             route = [ids[idx] for idx in v.route]
@@ -246,7 +249,7 @@ class TrafficCore:
     @property
     def time_s(self) -> float:
         """Simulated time [s]."""
-        return self.step_count * self.config.dt
+        return self.step_count * self.config.episode.dt
 
     @property
     def ids(self) -> np.ndarray:
@@ -299,7 +302,7 @@ class TrafficCore:
 
     def advance(self, cbv_controls: Mapping[int, tuple[float, float]] | None = None,
                 av_control: tuple[float, float] | None = None) -> CoreEvents:
-        """One simulation step of ``config.dt`` (see the module docstring).
+        """One simulation step of ``config.episode.dt`` (see the module docstring).
 
         Args:
             cbv_controls: acceleration [m/s2] and steering [rad] of every current CBV (other ids are
@@ -336,7 +339,7 @@ class TrafficCore:
             f[F_ACC, k], f[F_STEER, k] = av
             i[I_EXTERNAL, k] = 1
         speed = f[F_SPEED, :n].copy()
-        pairs, remaining = kernels.step(n, self.step_count, self.config.dt, st.f, st.i, st.route, *self._args)
+        pairs, remaining = kernels.step(n, self.step_count, self.config.episode.dt, st.f, st.i, st.route, *self._args)
         self._limit_recorded_acceleration(speed)
         self.step_count += 1
         if self.cbvs:
@@ -347,9 +350,9 @@ class TrafficCore:
             self._release_cbvs(events)
         self._maintain_traffic(remaining, events)
         self._check_end(events)
-        cfg = self.config
-        if (self.step_count % cfg.cbv_selection_interval == 0 and self.time_s >= cfg.cbv_warmup_s - 1e-9
-                and len(self.cbvs) < cfg.max_cbvs and not self.scenario_over):
+        cbv = self.config.cbv
+        if (self.step_count % cbv.cbv_selection_interval == 0 and self.time_s >= cbv.cbv_warmup_s - 1e-9
+                and len(self.cbvs) < cbv.max_cbvs and not self.scenario_over):
             events.new_cbvs = self.select_new_cbvs()
         events.scenario_over, events.end_reason = self.scenario_over, self.end_reason
         return events
@@ -378,7 +381,7 @@ class TrafficCore:
             if last[:2] == record.goal_road:
                 continue
             route = [lanes.indices[j] for j in st.lane_route(k)]
-            route = self.graph.extend_route(route, float(st.f[F_S, k]), self.config.cbv_route_length, self.rng)
+            route = self.graph.extend_route(route, float(st.f[F_S, k]), self.config.cbv.cbv_route_length, self.rng)
             self._set_route(k, route)
             self.cbvs[vid] = replace(record, goal_road=route[-1][:2])
             events.rerouted.append(vid)
@@ -398,7 +401,7 @@ class TrafficCore:
             events.collisions.append((int(ids[a]), int(ids[b])))
             crashed |= {int(ids[a]), int(ids[b])}
         if AV_ID in crashed:
-            if self.config.end_on_av_collision:
+            if self.config.episode.end_on_av_collision:
                 self.scenario_over, self.end_reason = True, "av_collision"
             else:  # World._handle_collisions: the AV drives on; the other vehicle leaves the road below
                 self.state.i[I_CRASHED, self.column(AV_ID)] = 0
@@ -457,26 +460,23 @@ class TrafficCore:
         self._spawn_at_entrance(events)
 
     def _spawn_at_entrance(self, events: CoreEvents) -> None:
-        cfg, n, st = self.config, self.n, self.state
+        traffic, n, st = self.config.traffic, self.n, self.state
         background = n - int(np.count_nonzero(st.i[I_ROLE, :n] == ROLE_AV))
-        if background >= cfg.num_vehicles:
+        if background >= traffic.num_vehicles:
             return
-        near = st.f[F_S, :n] < cfg.spawn_min_gap
+        near = st.f[F_S, :n] < traffic.spawn_min_gap
         taken = set(st.i[I_LANE, :n][near].tolist())
         free = [lane for lane in self._entrances if lane not in taken]
         if not free:
             return
         rng = self.rng
         lane = free[int(rng.integers(len(free)))]
-        params = DriverParams(speed_factor=float(rng.uniform(*cfg.bv_speed_factor)),
-                              time_headway=float(rng.uniform(*cfg.bv_time_headway)),
-                              politeness=float(rng.uniform(*cfg.bv_politeness)),
-                              delta=float(rng.uniform(3.5, 4.5)))
+        params = draw_driver_params(rng, traffic)
         limit = float(self.net.lanes.params[lane, P_SPEED_LIMIT])
-        speed = 0.8 * params.speed_factor * limit
+        speed = traffic.entrance_speed_factor * params.speed_factor * limit
         index = self.net.lanes.indices[lane]
         plan = self.scenario.bv_plan(index, rng)
-        if self.next_id >= cfg.max_vehicle_ids:
+        if self.next_id >= traffic.max_vehicle_ids:
             return
         self.add_vehicle(plan.lanes, 0.0, speed, "bv", params, goal=plan.goal)
         events.entered.append(self.next_id - 1)
@@ -496,7 +496,7 @@ class TrafficCore:
         f[F_HEADING, k], f[F_SPEED, k] = lane.heading_at(s), speed
         f[F_S, k], f[F_R, k] = float(s), 0.0
         f[F_TARGET_SPEED, k] = params.speed_factor * lane.speed_limit
-        f[F_TIMER, k] = (vid * 0.37) % kernels.LANE_CHANGE_DELAY
+        f[F_TIMER, k] = (vid * LANE_CHANGE_TIMER_PHASE) % kernels.LANE_CHANGE_DELAY
         f[F_STOP, k] = np.nan
         f[F_SPEED_FACTOR, k], f[F_TIME_HEADWAY, k] = params.speed_factor, params.time_headway
         f[F_POLITENESS, k], f[F_DELTA, k] = params.politeness, params.delta
@@ -525,7 +525,7 @@ class TrafficCore:
     def cbv_candidates(self) -> list[CBVCandidate]:
         """``World.cbv_candidates``: BVs at ``cbv_distance_range`` from the AV that are not and never were
         CBVs (nor crashed or leaving), in road order."""
-        low, high = self.config.cbv_distance_range
+        low, high = self.config.cbv.cbv_distance_range
         st, n, lanes = self.state, self.n, self.net.lanes
         f, i = st.f, st.i
         k_av = self.column(AV_ID)
@@ -545,8 +545,8 @@ class TrafficCore:
     def select_new_cbvs(self) -> list[int]:
         """``World.select_new_cbvs``: run the selection and turn the best candidates into CBVs, up to
         ``max_cbvs``; returns their ids."""
-        cfg = self.config
-        room = cfg.max_cbvs - len(self.cbvs)
+        cbv = self.config.cbv
+        room = cbv.max_cbvs - len(self.cbvs)
         candidates = self.cbv_candidates()
         if room <= 0 or not candidates:
             return []
@@ -555,11 +555,11 @@ class TrafficCore:
         av_lane = int(st.i[I_LANE, k_av])
         av_position = np.array([st.f[F_X, k_av], st.f[F_Y, k_av]])
         points = interaction_point_arrays(self.graph, self.route_lanes(AV_ID),
-                                    float(np.clip(st.f[F_S, k_av], 0.0, self._lengths[av_lane])),
-                                    cfg.interaction_horizon, cfg.interaction_spacing)
-        selections = select_cbvs(self.graph, av_position, points, candidates, delta=cfg.delta,
-                                 max_distance=cfg.interaction_max_distance, cone_deg=cfg.interaction_cone_deg,
-                                 route_length=cfg.cbv_route_length, rng=self.rng, limit=room)
+                                          float(np.clip(st.f[F_S, k_av], 0.0, self._lengths[av_lane])),
+                                          cbv.interaction_horizon, cbv.interaction_spacing)
+        selections = select_cbvs(self.graph, av_position, points, candidates, delta=cbv.delta,
+                                 max_distance=cbv.interaction_max_distance, cone_deg=cbv.interaction_cone_deg,
+                                 route_length=cbv.cbv_route_length, rng=self.rng, limit=room)
         new = []
         columns = self.columns()
         for sel in selections:
