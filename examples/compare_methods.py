@@ -46,6 +46,7 @@ from rift_agents.finetune import (
 from rift_agents.methods import ABLATIONS, ADVERSARIAL, BASELINES, VARIANTS
 from rift_agents.scenarios import parse_scenarios
 from rift_agents.update import TrainConfig
+from rift_env.config import EVALUATION_MAX_CBVS
 from rift_env.io import atomic_write_json
 
 
@@ -141,7 +142,7 @@ def run_sb3(args: Args, seed: int, out: Path) -> Evaluation:
 
     protocol = _protocol(args)
     report = evaluate_policy(act, protocol["scenarios"], evaluation_seeds(args.eval_episodes), pairing="cycle",
-                             max_cbvs=2, name="sb3-ppo",
+                             max_cbvs=EVALUATION_MAX_CBVS, name="sb3-ppo",
                              env_overrides={**protocol["env_overrides"], "action_type": "continuous",
                                             "observation_layout": "flat"})
     evaluation = Evaluation(report=report)

@@ -52,6 +52,7 @@ from typing import Any, Literal
 import tyro
 
 import rift_env
+from rift_env.config import EVALUATION_MAX_CBVS
 from rift_env.io import atomic_write_json
 from rift_env.metrics import CONVENTIONS, METRIC_KEYS, METRICS, metric_description
 
@@ -68,7 +69,7 @@ class Args:
     """episode ``i`` runs from seed ``seed_offset + i`` (keep it disjoint from the training seeds)"""
     policy: str = "follow"
     """CBV policy: "rule", "follow", or an importable callable "module:attr" (observation -> action)"""
-    max_cbvs: int = 2
+    max_cbvs: int = EVALUATION_MAX_CBVS
     """at most this many CBVs at a time (2 for evaluation in the paper)"""
     style: str = "normal"
     """reward style of the env, "normal" or "aggressive" (it changes the CBVs' rewards, not the metrics)"""

@@ -44,6 +44,7 @@ from typing import Any, Literal
 
 import tyro
 
+from rift_env.config import EVALUATION_MAX_CBVS
 from rift_env.io import atomic_write_json
 
 CBV_METHODS = ("pretrained", "rule")
@@ -76,7 +77,7 @@ class Args:
     """only the first N routes of each scenario (default: all)"""
     end_on_av_collision: bool = False
     """end an episode at the AV's first collision (the env's default) instead of driving on (the leaderboard's)"""
-    max_cbvs: int = 2
+    max_cbvs: int = EVALUATION_MAX_CBVS
     """CBVs at a time (2 in the paper's evaluation)"""
     workers: int = 2
     """env worker processes (the results do not depend on it)"""

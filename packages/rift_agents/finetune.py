@@ -69,7 +69,7 @@ from rift_agents.planner.model import DEFAULT_PRETRAINED, PlutoPolicy, bundled_c
 from rift_agents.planner.value import ValueHead
 from rift_agents.run_state import CorruptFileError, RunState, canonical_json, load_run_state, save_run_state
 from rift_agents.update import TrainConfig, trainable_parameters, update
-from rift_env.config import REWARD_STYLES
+from rift_env.config import EVALUATION_MAX_CBVS, REWARD_STYLES
 from rift_env.io import atomic_path, atomic_write_json
 from rift_env.metrics import PAPER, EpisodeRecord, MetricOptions
 from rift_env.validation import check_choice, check_int
@@ -226,7 +226,7 @@ def load_evaluation(path: str | Path) -> Evaluation:
     return read_evaluation(path)[0]
 
 
-def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers: int = 1, max_cbvs: int = 2,
+def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers: int = 1, max_cbvs: int = EVALUATION_MAX_CBVS,
              env_overrides: dict | None = None, horizon: int = FORWARD.horizon, pool: Pool | None = None,
              scenarios: tuple[str, ...] = ("intersection",), bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
              options: MetricOptions = PAPER, backend: BackendConfig | None = None,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Mapping
 from typing import Any
 
 
@@ -82,3 +83,33 @@ def store_field(obj: Any, name: str, value: Any) -> None:
     object.__setattr__(obj, name, value)
 
 
+
+
+class FrozenDict(dict):
+    """A dict that refuses changes: the mapping fields of frozen configs (keyword overrides).
+
+    It is a ``dict`` for every reader (``json``, ``dataclasses.asdict``, ``**`` unpacking) and pickles
+    and copies as one; every mutating method raises ``TypeError``.
+    """
+
+    def _refuse(self, *args: Any, **kwargs: Any) -> None:
+        raise TypeError(f"this mapping is part of a frozen config and cannot be changed: {dict(self)!r}")
+
+    __setitem__ = __delitem__ = __ior__ = clear = pop = popitem = setdefault = update = _refuse  # type: ignore[assignment]
+
+    def __reduce__(self) -> tuple[type, tuple[dict]]:
+        return type(self), (dict(self),)
+
+
+def frozen_mapping(name: str, value: Any) -> FrozenDict:
+    """``value`` (a mapping with string keys) as a :class:`FrozenDict`, for a frozen config's field ``name``.
+
+    Raises:
+        ValueError: for a value that is not a mapping or a key that is not a string.
+    """
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{name} must be a mapping of keyword overrides, got {value!r}")
+    bad = [k for k in value if not isinstance(k, str)]
+    if bad:
+        raise ValueError(f"{name} must have string keys, got {bad!r}")
+    return value if isinstance(value, FrozenDict) else FrozenDict(value)

@@ -347,3 +347,22 @@ def test_mixed_names_the_five_builtin_scenarios():
 
     assert CollectConfig(scenarios=("mixed",)).scenarios == BUILTIN_SCENARIOS
     assert CollectConfig(scenarios=["merge", "town"]).scenarios == ("merge", "town")
+
+
+def test_the_env_overrides_of_a_frozen_config_cannot_change():
+    import copy
+    import pickle
+
+    overrides = {"num_vehicles": 10}
+    cfg = CollectConfig(env_overrides=overrides)
+    overrides["num_vehicles"] = 99  # the caller's dict is copied
+    assert cfg.env_overrides == {"num_vehicles": 10}
+    for change in (lambda m: m.__setitem__("dt", 0.2), lambda m: m.update(dt=0.2), lambda m: m.pop("num_vehicles"),
+                   lambda m: m.clear()):
+        with pytest.raises(TypeError, match="frozen config"):
+            change(cfg.env_overrides)
+    runner = cfg.runner_config(False)
+    assert pickle.loads(pickle.dumps(runner)) == runner and copy.deepcopy(cfg) == cfg  # to worker processes
+    assert dataclasses.asdict(cfg)["env_overrides"] == {"num_vehicles": 10}
+    with pytest.raises(ValueError, match="env_overrides"):
+        CollectConfig(env_overrides=[("num_vehicles", 10)])

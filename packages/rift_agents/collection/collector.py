@@ -20,7 +20,7 @@ filled up), the mean decoder state of the state after it (the value bootstrap ``
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -44,8 +44,8 @@ from rift_agents.scenarios import BUILTIN_SCENARIOS, MIXED, check_scenarios
 from rift_agents.targets.advantages import group_advantages
 from rift_agents.targets.returns import successor_index
 from rift_agents.targets.teacher import path_speed
-from rift_env.config import REWARD_STYLES
-from rift_env.validation import check_choice, check_int, check_range
+from rift_env.config import REWARD_STYLES, TRAINING_MAX_CBVS
+from rift_env.validation import FrozenDict, check_choice, check_int, check_range, frozen_mapping
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class CollectConfig:
     """Forward-simulation steps (4 s)."""
     gamma: float = FORWARD.gamma
     """Discount of the forward-simulation returns."""
-    max_cbvs: int = 3
+    max_cbvs: int = TRAINING_MAX_CBVS
     """CBVs at a time (3 for training, 2 for evaluation)."""
     reward_style: str = "normal"
     """Driving style of the reward model."""
@@ -79,7 +79,7 @@ class CollectConfig:
     """Record every step as the AV sees it (the ``av_*`` fields of :class:`Transitions`), which the
     adversarial methods need (:attr:`rift_agents.methods.MethodConfig.adversarial`); the fine-tuning
     run sets it for them. False: the fields keep their empty defaults (about 2 ms less per env step)."""
-    env_overrides: dict[str, Any] = field(default_factory=dict)
+    env_overrides: Mapping[str, Any] = field(default_factory=FrozenDict)
     """Further :class:`rift_env.EnvConfig` overrides for every scenario (e.g. ``av_policy``); not the
     scenario itself (``scenarios``)."""
     concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS
@@ -91,6 +91,7 @@ class CollectConfig:
     field existed; the results then depend on ``workers``)."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "env_overrides", frozen_mapping("env_overrides", self.env_overrides))
         names = BUILTIN_SCENARIOS if tuple(self.scenarios) == (MIXED,) else self.scenarios
         object.__setattr__(self, "scenarios", check_scenarios(names, "CollectConfig.scenarios"))
         check_int("horizon", self.horizon, 0)

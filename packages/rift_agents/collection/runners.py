@@ -20,6 +20,7 @@ Nothing on the env side needs torch.
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -29,11 +30,12 @@ import rift_env
 from rift_agents.scenarios import check_scenarios, scenario_of
 from rift_env.av_context import AVContext, av_scene, distance_to, features, smallest_gap, touching
 from rift_env.metrics import EpisodeRecord, MetricsRecorder
-from rift_env.sim.forward import ForwardConfig
+from rift_env.sim.forward import DEFAULT_FORWARD
+from rift_env.validation import FrozenDict, frozen_mapping
 
-FORWARD = ForwardConfig()
-"""The forward simulation's defaults (:class:`rift_env.sim.forward.ForwardConfig`), the one source of the
-horizon and discount that collection uses."""
+FORWARD = DEFAULT_FORWARD
+"""The forward simulation's defaults (:data:`rift_env.sim.forward.DEFAULT_FORWARD`), the horizon and
+discount of collection."""
 
 DEFAULT_CONCURRENT_SCENARIOS = 16
 """Scenarios that a collection or an evaluation runs at once by default, stepped in lock step
@@ -75,7 +77,7 @@ class RunnerConfig:
             adversarial methods' rewards; about 2 ms per env step); False: ``AgentStep.av`` is None.
     """
 
-    env: dict[str, Any] = field(default_factory=dict)
+    env: Mapping[str, Any] = field(default_factory=FrozenDict)
     horizon: int = FORWARD.horizon
     gamma: float = FORWARD.gamma
     teacher_speed: float | None = None
@@ -86,6 +88,7 @@ class RunnerConfig:
     record_teacher: bool = True
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "env", frozen_mapping("env", self.env))
         for name in ("record_av_context", "record_teacher"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")

@@ -53,6 +53,7 @@ from rift_agents.evaluation.reports import (
     report_of,
 )
 from rift_agents.planner.model import PlutoPolicy
+from rift_env.config import EVALUATION_MAX_CBVS
 from rift_env.metrics import PAPER, EpisodeRecord, MetricOptions, MetricsRecorder
 
 EVAL_SEED_OFFSET = 1_000_000
@@ -239,7 +240,7 @@ def policy_name(policy: Any) -> str:
 def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: Iterable[int] | None = None, *,
              episodes: Sequence[Episode] | None = None,
              episode_overrides: Mapping[Episode, Mapping[str, Any]] | None = None, workers: int = 1,
-             av_policy: Any = None, max_cbvs: int = 2, reward_style: str = "normal",
+             av_policy: Any = None, max_cbvs: int = EVALUATION_MAX_CBVS, reward_style: str = "normal",
              env_overrides: Mapping[str, Any] | None = None, pairing: Literal["cross", "cycle"] = "cross",
              horizon: int = 0, options: MetricOptions = PAPER, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
              pool=None, keep_transitions: bool = False, name: str | None = None,

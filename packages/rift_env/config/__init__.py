@@ -32,7 +32,7 @@ from rift_env.config.action import (
     TRAJECTORY_POSITION_BOUND,
     ActionConfig,
 )
-from rift_env.config.cbv import CBVConfig
+from rift_env.config.cbv import EVALUATION_MAX_CBVS, TRAINING_MAX_CBVS, CBVConfig
 from rift_env.config.env import AGENT_IDS, FLAT_FIELDS, EnvConfig
 from rift_env.config.episode import EpisodeConfig
 from rift_env.config.feasibility import cbv_selection_problems, check_cbv_selection, first_selection_step
@@ -46,7 +46,7 @@ from rift_env.errors import UnknownFieldError
 from rift_env.scenario import SCENARIOS
 from rift_env.scenario.intersection import IntersectionConfig
 
-__all__ = ["ACTION_TYPES", "AGENT_IDS", "AV_ACTION_TYPES", "ENV_KEYWORDS", "FIELD_SECTIONS", "FLAT_FIELDS",
+__all__ = ["EVALUATION_MAX_CBVS", "TRAINING_MAX_CBVS", "ACTION_TYPES", "AGENT_IDS", "AV_ACTION_TYPES", "ENV_KEYWORDS", "FIELD_SECTIONS", "FLAT_FIELDS",
            "MAX_TRAJECTORY_LENGTH", "OBSERVATION_LAYOUTS", "POLICY_FIELDS", "REWARD_STYLES", "SCENARIOS", "SECTIONS",
            "TRAFFIC_BACKENDS", "TRAJECTORY_CHANNELS", "TRAJECTORY_POSITION_BOUND",
            "ActionConfig", "CBVConfig", "EnvConfig", "EpisodeConfig", "IntersectionConfig", "ObservationConfig",

@@ -7,6 +7,11 @@ from dataclasses import dataclass
 
 from rift_env.validation import check_int, check_interval, check_range, store_field
 
+EVALUATION_MAX_CBVS = 2
+"""CBVs at a time in evaluation (the paper's setting, and the environments' default)."""
+TRAINING_MAX_CBVS = 3
+"""CBVs at a time in the collection of fine-tuning (the paper's setting)."""
+
 
 @dataclass(frozen=True)
 class CBVConfig:
@@ -16,8 +21,9 @@ class CBVConfig:
     scenes want none); the environments refuse them (:func:`rift_env.config.cbv_selection_problems`).
     """
 
-    max_cbvs: int = 2
-    """At most this many CBVs at a time (2 for evaluation, 3 for training)."""
+    max_cbvs: int = EVALUATION_MAX_CBVS
+    """At most this many CBVs at a time (:data:`EVALUATION_MAX_CBVS` for evaluation,
+    :data:`TRAINING_MAX_CBVS` for training)."""
     cbv_selection_interval: int = 2
     """Selection runs every this many steps."""
     cbv_warmup_s: float = 1.0

@@ -32,7 +32,13 @@ from rift_env.road.geometry import lane_positions
 from rift_env.road.lane_graph import LaneGraph
 from rift_env.road.reference_lines import ReferenceLines, reference_lines
 from rift_env.scenario import Scenario, ScenarioConfig, build_scenario
-from rift_env.sim.forward import ForwardConfig, RolloutResult, SceneSnapshot, forward_simulate
+from rift_env.sim.forward import (
+    DEFAULT_FORWARD,
+    ForwardConfig,
+    RolloutResult,
+    SceneSnapshot,
+    forward_simulate,
+)
 from rift_env.sim.geometry import wrap_angle
 from rift_env.sim.tracking import TrackingGains, TrackingState
 from rift_env.sim.world import AV_ID, StepEvents, World
@@ -425,8 +431,9 @@ class RiftSimulation:
                              ego_size=np.array([ego.LENGTH, ego.WIDTH]), ego_yaw_rate=self.yaw_rate(vehicle_id),
                              tracking=tracking, neighbours=neighbours, neighbour_size=sizes, dt=self.config.episode.dt)
 
-    def forward_simulate(self, vehicle_id: int, trajectories, horizon: int = 40, gamma: float = 0.98,
-                         inflation: float = 1.1, line_of=None, agent: str = "the vehicle") -> RolloutResult:
+    def forward_simulate(self, vehicle_id: int, trajectories, horizon: int = DEFAULT_FORWARD.horizon,
+                         gamma: float = DEFAULT_FORWARD.gamma,
+                         inflation: float = DEFAULT_FORWARD.inflation, line_of=None, agent: str = "the vehicle") -> RolloutResult:
         """Roll out vehicle-frame candidate trajectories ``(G, T, 2 | 6)`` of a vehicle (SPEC section 7)."""
         cfg, v = self.config, self.world.vehicle(vehicle_id)
         try:

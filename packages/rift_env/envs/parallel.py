@@ -18,7 +18,7 @@ from rift_env.envs.actions import action_space
 from rift_env.envs.core import AGENT_PREFIX, RiftSimulation, agent_name, check_seed, vehicle_of
 from rift_env.features.observation import observation_space
 from rift_env.render.renderer import RenderingMixin
-from rift_env.sim.forward import RolloutResult
+from rift_env.sim.forward import DEFAULT_FORWARD, RolloutResult
 
 RENDER_MODES = ("human", "rgb_array")
 MAX_CYCLES_REASON = "max_cycles"
@@ -373,8 +373,9 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         self.agents = [] if over else list(self.possible_agents)
         return obs, rewards, terms, truncs, infos
 
-    def forward_simulate(self, agent: str, trajectories, horizon: int = 40, gamma: float = 0.98,
-                         inflation: float = 1.1, line_of=None) -> RolloutResult:
+    def forward_simulate(self, agent: str, trajectories, horizon: int = DEFAULT_FORWARD.horizon,
+                         gamma: float = DEFAULT_FORWARD.gamma,
+                         inflation: float = DEFAULT_FORWARD.inflation, line_of=None) -> RolloutResult:
         """Roll out candidate trajectories of an acting agent without changing the simulation (SPEC 7).
 
         Args:

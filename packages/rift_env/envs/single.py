@@ -13,7 +13,7 @@ from rift_env.envs.core import RiftSimulation, check_seed
 from rift_env.features.observation import observation_space
 from rift_env.policies import ReferenceLineFollower
 from rift_env.render.renderer import RenderingMixin
-from rift_env.sim.forward import RolloutResult
+from rift_env.sim.forward import DEFAULT_FORWARD, RolloutResult
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -94,7 +94,8 @@ class RiftGymEnv(RenderingMixin, gym.Env):  # type: ignore[misc]  # (render: see
         self._renderer = None
         self._cycles = 0
 
-    def forward_simulate(self, trajectories, horizon: int = 40, gamma: float = 0.98, inflation: float = 1.1,
+    def forward_simulate(self, trajectories, horizon: int = DEFAULT_FORWARD.horizon,
+                         gamma: float = DEFAULT_FORWARD.gamma, inflation: float = DEFAULT_FORWARD.inflation,
                          line_of=None) -> RolloutResult:
         """Roll out candidate trajectories ``(G, T, 2 | 6)`` (the agent's frame) of the agent's CBV without
         changing the simulation; see :meth:`rift_env.RiftParallelEnv.forward_simulate`."""

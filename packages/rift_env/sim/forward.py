@@ -55,6 +55,13 @@ class ForwardConfig:
             raise ValueError(f"neighbour_radius must be > 0, got {self.neighbour_radius!r}")
 
 
+
+
+DEFAULT_FORWARD = ForwardConfig()
+"""The defaults (horizon 40 steps, gamma 0.98, inflation 1.1, 60 m): the one source of those numbers for
+the environments' ``forward_simulate`` methods and the collection of ``rift_agents``."""
+
+
 @dataclass(frozen=True)
 class SceneSnapshot:
     """The part of the scene a rollout needs, copied out of the live world.
