@@ -29,7 +29,9 @@ def test_train_av_sb3_trains_evaluates_and_writes_the_curve(tmp_path):
     for name in ("trained", "random"):
         row = saved[name]
         assert row["episodes"] == 2 and sum(row["end_reasons"].values()) == 2
-        assert 0.0 <= row["success_rate"] <= 1.0 and 0.0 <= row["route_completion"] <= 100.0
+        # the success rate is the share of episodes that ended at the goal, from the end reasons
+        assert row["success_rate"] == pytest.approx(row["end_reasons"].get("goal", 0) / row["episodes"])
+        assert row["driving_score"] <= row["route_completion"] + 1e-9  # the penalties are factors <= 1
         assert np.isfinite(row["return"])
     assert result["curve"] == saved["curve"]
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,5 +1,7 @@
 """CBV selection (SPEC section 4) on hand-built scenes, release rules and the selection rate."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -249,7 +251,7 @@ def test_a_cbv_far_off_its_lane_stays_a_cbv_and_its_off_road_steps_count(backend
 
 
 def test_the_cone_test_of_many_candidates_is_the_scalar_rule_point_by_point():
-    from rift_env.cbv.selection import _in_cone, _points_in_cones
+    from rift_env.cbv.selection import in_cone, points_in_cones
 
     rng = np.random.default_rng(3)
     points = rng.uniform(-100.0, 100.0, (40, 2))
@@ -262,10 +264,20 @@ def test_the_cone_test_of_many_candidates_is_the_scalar_rule_point_by_point():
     edge = np.radians(75.0)
     points[1] = origins[1] + 50.0 * np.array([np.cos(headings[1] + edge), np.sin(headings[1] + edge)])
     points[2] = origins[2]
-    got = _points_in_cones(points, origins, directions, 90.0, cos_cone)
-    want = [[n for n in range(len(points)) if _in_cone(points[n] - origins[c], directions[c], 90.0, cos_cone)]
+    got = points_in_cones(points, origins, directions, 90.0, cos_cone)
+    want = [[n for n in range(len(points)) if in_cone(points[n] - origins[c], directions[c], 90.0, cos_cone)]
             for c in range(len(origins))]
-    assert got == want and any(got) and _points_in_cones(points, origins[:0], directions[:0], 90.0, cos_cone) == []
+    assert got == want and any(got) and points_in_cones(points, origins[:0], directions[:0], 90.0, cos_cone) == []
+    # the rule itself, from angles instead of the cosine (SPEC section 4): 0 < distance <= 90 m and at
+    # most 75 degrees off the heading; points within 1e-6 of a bound are left to the exact test above
+    for c in range(len(origins)):
+        for n in range(3, len(points)):
+            rel = points[n] - origins[c]
+            dist = math.hypot(*rel)
+            off = abs((math.atan2(rel[1], rel[0]) - headings[c] + math.pi) % (2 * math.pi) - math.pi)
+            if abs(dist - 90.0) > 1e-6 and abs(math.degrees(off) - 75.0) > 1e-6:
+                assert (n in got[c]) == (dist <= 90.0 and math.degrees(off) <= 75.0), (c, n)
+    assert 2 not in got[2]  # a point on the candidate itself never counts
 
 
 def test_the_interaction_point_arrays_are_the_points(scenario):

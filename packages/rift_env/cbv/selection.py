@@ -167,9 +167,9 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
         points = InteractionPoints.of(list(points))
     point_s, point_d = points.s, points.av_distance
     directions = np.array([[np.cos(c.heading), np.sin(c.heading)] for c in candidates], dtype=np.float64)
-    in_cone = _points_in_cones(points.positions, np.array([c.position for c in candidates], dtype=np.float64),
-                               directions, max_distance, cos_cone)
-    for cand, kept in zip(candidates, in_cone, strict=True):
+    kept_points = points_in_cones(points.positions, np.array([c.position for c in candidates], dtype=np.float64),
+                                  directions, max_distance, cos_cone)
+    for cand, kept in zip(candidates, kept_points, strict=True):
         best: tuple[float, InteractionPoint, float, LaneIndex] | None = None
         if kept:
             starts = [cand.lane] + graph.side_lanes(cand.lane)
@@ -198,17 +198,17 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
     return selections
 
 
-def _in_cone(rel: np.ndarray, direction: np.ndarray, max_distance: float, cos_cone: float) -> bool:
+def in_cone(rel: np.ndarray, direction: np.ndarray, max_distance: float, cos_cone: float) -> bool:
     """Whether a point at ``rel`` ``(2,)`` from a candidate counts: within ``max_distance``, not on it,
     inside the cone of its heading ``direction``."""
     dist = float(np.linalg.norm(rel))
     return not (dist > max_distance or dist < 1e-9 or float(rel @ direction) < cos_cone * dist)
 
 
-def _points_in_cones(points: np.ndarray, origins: np.ndarray, directions: np.ndarray, max_distance: float,
+def points_in_cones(points: np.ndarray, origins: np.ndarray, directions: np.ndarray, max_distance: float,
                      cos_cone: float) -> list[list[int]]:
     """For each origin ``(C, 2)`` with heading ``directions`` ``(C, 2)``, the indices of the points
-    ``(M, 2)`` that pass :func:`_in_cone`: decided by one vectorised pass over every (origin, point),
+    ``(M, 2)`` that pass :func:`in_cone`: decided by one vectorised pass over every (origin, point),
     except within 1e-6 m of a bound, where the scalar test itself decides (so that rounding differences
     of the vectorised arithmetic never change the outcome)."""
     if len(origins) == 0:
@@ -225,6 +225,6 @@ def _points_in_cones(points: np.ndarray, origins: np.ndarray, directions: np.nda
             out.append([int(n) for n in np.flatnonzero(inside[c])])
             continue
         out.append([int(n) for n in np.flatnonzero(inside[c] | undecided[c])
-                    if inside[c, n] or _in_cone(rel[c, n], directions[c], max_distance, cos_cone)])
+                    if inside[c, n] or in_cone(rel[c, n], directions[c], max_distance, cos_cone)])
     return out
 
