@@ -186,22 +186,27 @@ def _record(args: Args, source: Path, name: str) -> None:
 
 def run_all(args: Args) -> None:
     root = Path(args.output_dir)
-    styles = {"normal", "aggressive"} if any("aggressive" in m for m in methods_of(args)) else {"normal"}
     pluto = PlutoPolicy.from_pretrained(args.pretrained)
     protocol = _protocol(args)
     before: dict[str, Evaluation] = {}
-    for style in sorted(styles):
-        path = root / "pluto" / f"eval_{style}.json"
-        ev = _load_eval(path)
-        if ev is None:
-            ev = evaluate(pluto, args.eval_episodes, style, args.workers, **protocol)
-            _save_eval(path, ev, with_data=True)
-        recorded = record_dir(args) / "pluto" / f"eval_{style}.json"
-        if not recorded.exists():
-            recorded.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(recorded, {**ev.to_dict(), "recorded_with": code_version()}, indent=2,
-                              default=float)  # as in a run's results.json
-        before[style] = ev
+
+    def evaluation_before(style: str) -> Evaluation:
+        """The pre-trained planner's evaluation of ``style``, computed when a run first needs it (a run
+        already recorded needs none) and kept in ``<output_dir>/pluto`` with its transitions."""
+        if style not in before:
+            path = root / "pluto" / f"eval_{style}.json"
+            ev = _load_eval(path)
+            if ev is None:
+                ev = evaluate(pluto, args.eval_episodes, style, args.workers, **protocol)
+                _save_eval(path, ev, with_data=True)
+            recorded = record_dir(args) / "pluto" / f"eval_{style}.json"
+            if not recorded.exists():
+                recorded.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_json(recorded, {**ev.to_dict(), "recorded_with": code_version()}, indent=2,
+                                  default=float)  # as in a run's results.json
+            before[style] = ev
+        return before[style]
+
     for seed in args.seeds:
         for method in methods_of(args):
             out = root / method / f"seed{seed}"
@@ -219,8 +224,7 @@ def run_all(args: Args) -> None:
                                      traffic_backend=args.traffic_backend,
                                      output_dir=str(out), logdir=str(out / "tensorboard"), pretrained=args.pretrained,
                                      resume=True, progress=False)
-                style = cfg.method_config().reward_style
-                results = finetune(cfg, before=before[style])
+                results = finetune(cfg, before=evaluation_before(cfg.method_config().reward_style))
                 print(f"{method} seed {seed}: executed return {results['before']['mean_executed_return']:.3f} -> "
                       f"{results['after']['mean_executed_return']:.3f}, paired "
                       f"{results['after'].get('paired_return', {}).get('after', float('nan')):.3f} "

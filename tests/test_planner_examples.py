@@ -112,3 +112,22 @@ def test_algorithm1_fine_tunes_the_scoring_head_only():
     assert any(not torch.equal(a, b) for a, b in zip(policy.scorer.state_dict().values(),
                                                      pretrained.scorer.state_dict().values(), strict=True))
     assert metrics == {}  # no evaluation asked for
+
+
+def test_compare_methods_skips_recorded_runs_without_evaluating(tmp_path, monkeypatch):
+    """A run whose small result file is in the record folder is not run again, and the pre-trained
+    planner is evaluated only for a run that needs it (here: none)."""
+    compare = load_example("compare_methods")
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("nothing should be evaluated or fine-tuned")
+
+    monkeypatch.setattr(compare, "evaluate", refuse)
+    monkeypatch.setattr(compare, "finetune", refuse)
+    record = tmp_path / "record"
+    for method in ("rift", "rift-aggressive"):
+        (record / method).mkdir(parents=True)
+        (record / method / "seed0.json").write_text("{}")
+    compare.run_all(compare.Args(seeds=(0,), methods=("rift", "rift-aggressive"), sb3_timesteps=0,
+                                 output_dir=str(tmp_path / "runs"), record_dir=str(record)))
+    assert not (tmp_path / "runs" / "pluto").exists()
