@@ -72,3 +72,18 @@ def test_a_checkpoint_file_drives_the_cbvs_and_names_the_record(tmp_path):
     PlutoPolicy.from_pretrained("intersection").save(tmp_path / "p.pt")
     loaded = evaluate_av.cbv_policy("pretrained", str(tmp_path / "p.pt"))
     assert loaded.config == PlutoPolicy.from_pretrained("intersection").config
+
+
+def test_a_planner_av_runs_in_worker_processes_beside_planner_cbvs(tmp_path):
+    """The planner AV (a torch module) travels to the env workers by value, next to the CBV planner of
+    the main process, and drives as it does in one process."""
+    evaluate_av = load_example("evaluate_av")
+
+    def run(workers: int) -> dict:
+        argv = ["--av", "rift_agents.avs:PlannerAV", "--cbv-method", "pretrained", "--scenarios", "intersection",
+                "--routes-per-scenario", "1", "--workers", str(workers), "--resamples", "100", "--quiet",
+                "--traffic-backend", "compiled", "--reference-dir", str(tmp_path / f"reference{workers}")]
+        return evaluate_av.main(evaluate_av.parse_args(argv))
+
+    two, one = run(2), run(1)
+    assert two["routes"] == 1 and two["av"]["DS"] == one["av"]["DS"] and two["av"]["RC"] == one["av"]["RC"]

@@ -20,6 +20,7 @@ Nothing on the env side needs torch.
 from __future__ import annotations
 
 import multiprocessing as mp
+import pickle
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, cast
@@ -292,15 +293,23 @@ def hosted_by(runners: int, workers: int) -> list[list[int]]:
     return [list(range(w, runners, workers)) for w in range(workers)]
 
 
-def _serve(conn, config: RunnerConfig, seeds: dict[int, list[int | EpisodeJob]]) -> None:
-    host = RunnerHost(config, seeds)
+def _by_value(config: RunnerConfig) -> bytes:
+    """``config`` pickled by value (plain :mod:`pickle`): tensors of a policy in its env settings (e.g. a
+    planner ``av_policy``) travel as bytes, not as the shared-memory handles that torch's
+    multiprocessing reductions would send, which some sandboxes refuse (``unable to resize file``)."""
+    return pickle.dumps(config)
+
+
+def _serve(conn, config: bytes, seeds: dict[int, list[int | EpisodeJob]]) -> None:
+    host = RunnerHost(pickle.loads(config), seeds)  # sent by this package's pool (_by_value)
     try:
         while True:
             command, payload = conn.recv()
             if command == "close":
                 break
             if command == "configure":
-                host.configure(*payload)
+                config, runner_seeds = payload
+                host.configure(pickle.loads(config), runner_seeds)
                 conn.send(None)
             else:
                 conn.send(host.call(command, payload))
@@ -334,7 +343,7 @@ class RunnerPool:
             self._pipes, self._procs = [], []
             for members in hosted_by(len(seeds), workers):
                 parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_serve, args=(child, config, {r: list(seeds[r]) for r in members}),
+                proc = ctx.Process(target=_serve, args=(child, _by_value(config), {r: list(seeds[r]) for r in members}),
                                    daemon=True)
                 proc.start()
                 child.close()
@@ -351,7 +360,7 @@ class RunnerPool:
             self._host.configure(config, {r: list(s) for r, s in enumerate(seeds)})
             return
         for pipe, members in zip(self._pipes, hosted_by(len(seeds), self.workers), strict=True):
-            pipe.send(("configure", (config, {r: list(seeds[r]) for r in members})))
+            pipe.send(("configure", (_by_value(config), {r: list(seeds[r]) for r in members})))
         for pipe in self._pipes:
             pipe.recv()
 
