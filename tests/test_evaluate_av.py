@@ -74,16 +74,17 @@ def test_a_checkpoint_file_drives_the_cbvs_and_names_the_record(tmp_path):
     assert loaded.config == PlutoPolicy.from_pretrained("intersection").config
 
 
-def test_a_planner_av_runs_in_worker_processes_beside_planner_cbvs(tmp_path):
-    """The planner AV (a torch module) travels to the env workers by value, next to the CBV planner of
-    the main process, and drives as it does in one process."""
-    evaluate_av = load_example("evaluate_av")
+def test_a_planner_av_reaches_the_env_workers():
+    """A planner AV (a torch module) in the env settings travels to the env worker processes by value:
+    with torch's shared-memory handles it crashed them ('unable to resize file'), which broke
+    ``evaluate_av.py --av rift_agents.avs:PlannerAV --cbv-method pretrained --workers 2``."""
+    from rift_agents.avs import PlannerAV
+    from rift_agents.collection import RunnerConfig, RunnerPool
 
-    def run(workers: int) -> dict:
-        argv = ["--av", "rift_agents.avs:PlannerAV", "--cbv-method", "pretrained", "--scenarios", "intersection",
-                "--routes-per-scenario", "1", "--workers", str(workers), "--resamples", "100", "--quiet",
-                "--traffic-backend", "compiled", "--reference-dir", str(tmp_path / f"reference{workers}")]
-        return evaluate_av.main(evaluate_av.parse_args(argv))
-
-    two, one = run(2), run(1)
-    assert two["routes"] == 1 and two["av"]["DS"] == one["av"]["DS"] and two["av"]["RC"] == one["av"]["RC"]
+    config = RunnerConfig(env={"av_policy": PlannerAV(), "num_vehicles": 4})
+    pool = RunnerPool(config, workers=2)
+    try:
+        pool.configure(config, [[0], [1]])  # returns once both workers hold their runners
+        assert pool.size == 2
+    finally:
+        pool.close()

@@ -20,10 +20,10 @@ Nothing on the env side needs torch.
 from __future__ import annotations
 
 import multiprocessing as mp
-import pickle
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, cast
+from multiprocessing.reduction import ForkingPickler
+from typing import Any, ClassVar, cast
 
 import numpy as np
 
@@ -293,15 +293,27 @@ def hosted_by(runners: int, workers: int) -> list[list[int]]:
     return [list(range(w, runners, workers)) for w in range(workers)]
 
 
+class _ByValuePickler(ForkingPickler):
+    """The pickler of multiprocessing's pipes without the reducers that torch registers on it: tensors
+    travel by value, not as shared-memory handles."""
+
+    _extra_reducers: ClassVar[dict] = {}
+
+
 def _by_value(config: RunnerConfig) -> bytes:
-    """``config`` pickled by value (plain :mod:`pickle`): tensors of a policy in its env settings (e.g. a
-    planner ``av_policy``) travel as bytes, not as the shared-memory handles that torch's
-    multiprocessing reductions would send, which some sandboxes refuse (``unable to resize file``)."""
-    return pickle.dumps(config)
+    """``config`` as a message for a worker of this pool, by value: the tensors of a policy in its env
+    settings (e.g. a planner ``av_policy``) travel as bytes, not as the shared-memory handles that
+    torch's multiprocessing reductions would send, which some sandboxes refuse (``unable to resize
+    file``). Only this pool's own messages are read back (:func:`_from_pool`), never a file."""
+    return bytes(_ByValuePickler.dumps(config))
+
+
+def _from_pool(message: bytes) -> RunnerConfig:
+    return ForkingPickler.loads(message)
 
 
 def _serve(conn, config: bytes, seeds: dict[int, list[int | EpisodeJob]]) -> None:
-    host = RunnerHost(pickle.loads(config), seeds)  # sent by this package's pool (_by_value)
+    host = RunnerHost(_from_pool(config), seeds)
     try:
         while True:
             command, payload = conn.recv()
@@ -309,7 +321,7 @@ def _serve(conn, config: bytes, seeds: dict[int, list[int | EpisodeJob]]) -> Non
                 break
             if command == "configure":
                 config, runner_seeds = payload
-                host.configure(pickle.loads(config), runner_seeds)
+                host.configure(_from_pool(config), runner_seeds)
                 conn.send(None)
             else:
                 conn.send(host.call(command, payload))
