@@ -45,7 +45,7 @@ from rift_agents.targets.advantages import group_advantages
 from rift_agents.targets.returns import successor_index
 from rift_agents.targets.teacher import path_speed
 from rift_env.config import REWARD_STYLES, TRAINING_MAX_CBVS
-from rift_env.validation import FrozenDict, check_choice, check_int, check_range, frozen_mapping
+from rift_env.validation import FrozenDict, check_choice, check_int, check_range, frozen_mapping, store_field
 
 
 @dataclass(frozen=True)
@@ -91,9 +91,9 @@ class CollectConfig:
     field existed; the results then depend on ``workers``)."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "env_overrides", frozen_mapping("env_overrides", self.env_overrides))
+        store_field(self, "env_overrides", frozen_mapping("env_overrides", self.env_overrides))
         names = BUILTIN_SCENARIOS if tuple(self.scenarios) == (MIXED,) else self.scenarios
-        object.__setattr__(self, "scenarios", check_scenarios(names, "CollectConfig.scenarios"))
+        store_field(self, "scenarios", check_scenarios(names, "CollectConfig.scenarios"))
         check_int("horizon", self.horizon, 0)
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_int("max_cbvs", self.max_cbvs, 1, 16)

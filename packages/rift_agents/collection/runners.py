@@ -32,7 +32,7 @@ from rift_agents.scenarios import check_scenarios, scenario_of
 from rift_env.av_context import AVContext, av_scene, distance_to, features, smallest_gap, touching
 from rift_env.metrics import EpisodeRecord, MetricsRecorder
 from rift_env.sim.forward import DEFAULT_FORWARD
-from rift_env.validation import FrozenDict, frozen_mapping
+from rift_env.validation import FrozenDict, frozen_mapping, store_field
 
 FORWARD = DEFAULT_FORWARD
 """The forward simulation's defaults (:data:`rift_env.sim.forward.DEFAULT_FORWARD`), the horizon and
@@ -89,11 +89,11 @@ class RunnerConfig:
     record_teacher: bool = True
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "env", frozen_mapping("env", self.env))
+        store_field(self, "env", frozen_mapping("env", self.env))
         for name in ("record_av_context", "record_teacher"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        object.__setattr__(self, "scenarios", check_scenarios(self.scenarios, "RunnerConfig.scenarios"))
+        store_field(self, "scenarios", check_scenarios(self.scenarios, "RunnerConfig.scenarios"))
         if isinstance(self.exploration_seed, bool) or not isinstance(self.exploration_seed, int) \
                 or self.exploration_seed < 0:
             raise ValueError(f"exploration_seed must be an int >= 0, got {self.exploration_seed!r}")
