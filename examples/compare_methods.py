@@ -184,6 +184,19 @@ def _record(args: Args, source: Path, name: str) -> None:
     atomic_write_json(target, results, indent=2)
 
 
+PLANNER_SUFFIX = ".planner.pt"
+"""A recorded run's fine-tuned planner: ``<record_dir>/<method>/seed<k>.planner.pt``."""
+
+
+def record_planner(checkpoint: Path, target: Path, pretrained: str) -> None:
+    """Record a run's fine-tuned planner as its changes to the bundled planner ``pretrained`` it started
+    from (:meth:`rift_agents.PlutoPolicy.save` with ``base``: about 20 kB for a scoring head), so that a later
+    session can drive CBVs with it (``examples/evaluate_av.py --cbv-checkpoint <target>``, Table 2)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    policy = PlutoPolicy.load(checkpoint)
+    policy.save(target, extra=policy.checkpoint_extra, base=pretrained)
+
+
 def run_all(args: Args) -> None:
     root = Path(args.output_dir)
     pluto = PlutoPolicy.from_pretrained(args.pretrained)
@@ -231,6 +244,9 @@ def run_all(args: Args) -> None:
                       f"({(time.time() - start) / 60:.1f} min)", flush=True)
             if (out / "results.json").exists() and not recorded.exists():
                 _record(args, out / "results.json", f"{method}/seed{seed}.json")
+            planner = record_dir(args) / method / f"seed{seed}{PLANNER_SUFFIX}"
+            if (out / f"{method}.pt").exists() and not planner.exists():
+                record_planner(out / f"{method}.pt", planner, args.pretrained)
         if args.sb3_timesteps > 0 and not (record_dir(args) / "sb3-ppo" / f"seed{seed}.json").exists():
             out = root / "sb3-ppo" / f"seed{seed}"
             evaluation = _load_eval(out / "eval.json") or run_sb3(args, seed, out)

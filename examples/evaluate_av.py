@@ -36,6 +36,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import resource
 import time
 from dataclasses import dataclass
@@ -63,10 +64,11 @@ class Args:
     """the planner of ``--cbv-method pretrained``: a bundled one, "scenarios" (the default, all five
     scenarios) or "intersection" (the Intersection-only planner, with which the tables of
     docs/av_testing.md were measured), or the path of a planner checkpoint (``*.pt``, e.g. a fine-tuned
-    one: ``outputs/protocol/rift/seed0/rift.pt``; checked against its checksum)"""
+    one: ``outputs/protocol/rift/seed0/rift.pt``, or a recorded run's
+    ``docs/data/protocol/rift/seed0.planner.pt``; checked against its checksum)"""
     cbv_name: str | None = None
     """the CBV method's name in ``--record-dir`` (default: "rule", the bundled planner's "pretrained", or
-    a checkpoint file's parent folders, e.g. "rift-seed0")"""
+    "<method>-seed<k>" for a checkpoint ``<method>/seed<k>/<method>.pt`` or ``<method>/seed<k>.planner.pt``)"""
     record_dir: str | None = None
     """where to record the run's small result file for Table 2 (``<record_dir>/<cbv name>/<AV>.json``:
     the summary and the per-route totals of the AV and of the reference AV, no records;
@@ -159,6 +161,9 @@ def cbv_name(args: Args) -> str:
         return args.cbv_name
     if args.cbv_method == "pretrained" and is_checkpoint_path(args.cbv_checkpoint):
         path = Path(args.cbv_checkpoint).resolve()
+        recorded = re.fullmatch(r"(seed\d+)\.planner\.pt", path.name)
+        if recorded:  # a recorded run's planner: <record_dir>/<method>/seed<k>.planner.pt -> method-seedk
+            return f"{path.parent.name}-{recorded.group(1)}"
         return f"{path.parent.parent.name}-{path.parent.name}"  # <method>/seed<k>/<method>.pt -> method-seedk
     return args.cbv_method
 

@@ -98,6 +98,31 @@ def test_compare_methods_quick_writes_the_report(tmp_path):
         assert f"| {label} | 1 |" in text
     assert "## Verdicts on the paper's claims" in text and "**pending**" in text
     assert (tmp_path / "runs" / "rift" / "seed0" / "rift.pt").exists()
+    from rift_agents import PlutoPolicy
+
+    recorded_planner = PlutoPolicy.load(tmp_path / "record" / "rift" / "seed0.planner.pt")
+    run_planner = PlutoPolicy.load(tmp_path / "runs" / "rift" / "seed0" / "rift.pt")
+    assert all(torch.equal(a, b) for a, b in zip(recorded_planner.state_dict().values(),
+                                                 run_planner.state_dict().values(), strict=True))
+
+
+def test_compare_methods_records_a_run_planner_as_its_changes(tmp_path):
+    from rift_agents import PlutoPolicy
+
+    compare = load_example("compare_methods")
+    policy = PlutoPolicy.from_pretrained("scenarios")
+    with torch.no_grad():
+        policy.scorer.mlp[0].bias.add_(0.1)
+    policy.save(tmp_path / "rift.pt", extra={"round": 6})
+    target = tmp_path / "record" / "rift" / "seed0.planner.pt"
+    compare.record_planner(tmp_path / "rift.pt", target, "scenarios")
+    assert target.stat().st_size < 50_000
+    loaded = PlutoPolicy.load(target)
+    assert loaded.checkpoint_extra == {"round": 6}
+    assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), policy.state_dict().values(),
+                                                 strict=True))
+    evaluate_av = load_example("evaluate_av")
+    assert evaluate_av.cbv_name(evaluate_av.parse_args(["--cbv-checkpoint", str(target)])) == "rift-seed0"
 
 
 def test_algorithm1_fine_tunes_the_scoring_head_only():

@@ -201,6 +201,47 @@ def test_a_checkpoint_without_checksum_loads_with_a_warning(tmp_path):
         PlutoPolicy.load(tmp_path / "new.pt")
 
 
+def _fine_tuned_head() -> PlutoPolicy:
+    policy = PlutoPolicy.from_pretrained("scenarios")
+    with torch.no_grad():
+        policy.scorer.mlp[0].weight.add_(0.01)
+        policy.scorer.mlp[2].bias.sub_(0.5)
+    return policy
+
+
+def test_a_checkpoint_of_changes_to_a_bundled_planner_rebuilds_it_exactly(tmp_path):
+    policy = _fine_tuned_head()
+    policy.save(tmp_path / "head.pt", extra={"method": "rift"}, base="scenarios")
+    stored = torch.load(tmp_path / "head.pt", weights_only=True)
+    assert sorted(stored["state_dict"]) == ["scorer.mlp.0.weight", "scorer.mlp.2.bias"]  # the changed tensors only
+    assert (tmp_path / "head.pt").stat().st_size < BUNDLED.stat().st_size / 20
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        loaded = PlutoPolicy.load(tmp_path / "head.pt")
+    _assert_same_weights(loaded.state_dict(), policy.state_dict())
+    assert loaded.checkpoint_extra == {"method": "rift"} and not loaded.training
+
+
+def test_a_changes_checkpoint_is_refused_when_the_bundled_planner_changed_or_the_file_was_edited(tmp_path, monkeypatch):
+    _fine_tuned_head().save(tmp_path / "head.pt", base="scenarios")
+    data = torch.load(tmp_path / "head.pt", weights_only=True)
+    data["base"]["name"] = "intersection"  # an edit of the header: the checksum covers it
+    torch.save(data, tmp_path / "edited.pt")
+    with pytest.raises(ValueError, match=r"edited\.pt fails its SHA-256 checksum"):
+        PlutoPolicy.load(tmp_path / "edited.pt")
+    other = tmp_path / "checkpoints"  # a release whose bundled planner has other weights
+    other.mkdir()
+    changed = _fine_tuned_head()
+    with torch.no_grad():
+        changed.generator.parameters().__next__().mul_(2.0)
+    changed.save(other / "pluto_scenarios.pt")
+    monkeypatch.setattr("rift_agents.planner.model.bundled_checkpoint", lambda name="scenarios": other / f"pluto_{name}.pt")
+    with pytest.raises(ValueError, match=r"head\.pt holds changes to the bundled planner 'scenarios' as it was"):
+        PlutoPolicy.load(tmp_path / "head.pt")
+    with pytest.raises(ValueError, match="cannot be saved as changes"):
+        PlutoPolicy(SMALL).save(tmp_path / "small.pt", base="scenarios")
+
+
 # --- JSON and tensor codecs --------------------------------------------------------------------------
 def _record(rng: np.random.Generator, n: int) -> EpisodeRecord:
     jerk = rng.normal(size=n)

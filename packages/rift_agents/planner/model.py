@@ -65,9 +65,16 @@ def heading_of(cos_sin: torch.Tensor) -> torch.Tensor:
     return torch.atan2(cos_sin[..., 1], cos_sin[..., 0])
 
 
-def _checkpoint_sha256(config: dict, extra: dict, state_dict: dict[str, torch.Tensor]) -> str:
-    """The checksum of a planner checkpoint (:meth:`PlutoPolicy.save`)."""
-    return tensors_sha256(canonical_json({"config": config, "extra": extra}), state_dict)
+def _checkpoint_sha256(config: dict, extra: dict, state_dict: dict[str, torch.Tensor], base: dict | None = None) -> str:
+    """The checksum of a planner checkpoint (:meth:`PlutoPolicy.save`; ``base``: the bundled planner that
+    a checkpoint of changed tensors only was saved against)."""
+    header = {"config": config, "extra": extra} if base is None else {"config": config, "extra": extra, "base": base}
+    return tensors_sha256(canonical_json(header), state_dict)
+
+
+def _weights_sha256(state_dict: dict[str, torch.Tensor]) -> str:
+    """The checksum of a planner's weights alone (what a checkpoint saved with ``base`` was saved against)."""
+    return tensors_sha256("", state_dict)
 
 
 class Generator(nn.Module):
@@ -235,18 +242,37 @@ class PlutoPolicy(nn.Module):
         return flat[torch.arange(b), index]
 
     # --- checkpoints ------------------------------------------------------------------------------
-    def save(self, path: str | Path, extra: dict | None = None) -> None:
+    def save(self, path: str | Path, extra: dict | None = None, *, base: str | None = None) -> None:
         """Save weights, config and ``extra`` metadata (JSON values) to ``path``, atomically, with a
         SHA-256 checksum over the config and ``extra`` (canonical JSON) and every tensor (name, dtype,
         shape and bytes, in name order) that :meth:`load` verifies.
 
+        Args:
+            path: the file.
+            extra: JSON metadata.
+            base: the name of a bundled planner (:meth:`from_pretrained`) that this one was fine-tuned
+                from: only the tensors that differ from it are saved, with the checksum of its weights
+                (a fine-tuned scoring head: 17 kB instead of 1.9 MB); :meth:`load` rebuilds the planner
+                from the bundled one and refuses it if the bundled weights have changed since.
+
         Raises:
             TypeError: ``extra`` holds values that are not JSON values.
+            ValueError: ``base`` names a planner whose tensors do not have this planner's names and shapes.
         """
         config, extra = self.config.to_dict(), dict(extra or {})
         state_dict = self.state_dict()
+        base_info = None
+        if base is not None:
+            reference = PlutoPolicy.from_pretrained(base).state_dict()
+            if {k: v.shape for k, v in reference.items()} != {k: v.shape for k, v in state_dict.items()}:
+                raise ValueError(f"base={base!r}: the bundled planner's tensors differ from this planner's in "
+                                 "names or shapes, so it cannot be saved as changes to it")
+            base_info = {"name": base, "weights_sha256": _weights_sha256(reference)}
+            state_dict = {k: v for k, v in state_dict.items() if not torch.equal(v, reference[k])}
         checkpoint = {"config": config, "state_dict": state_dict, "extra": extra,
-                      "sha256": _checkpoint_sha256(config, extra, state_dict)}
+                      "sha256": _checkpoint_sha256(config, extra, state_dict, base_info)}
+        if base_info is not None:
+            checkpoint["base"] = base_info
         with atomic_path(path) as temporary:
             torch.save(checkpoint, temporary)
 
@@ -255,14 +281,16 @@ class PlutoPolicy(nn.Module):
         """Build the planner from a checkpoint's own config and load its weights (eval mode).
 
         A checkpoint without a checksum (written before checksums existed) loads with a warning; save
-        it again to add one.
+        it again to add one. A checkpoint saved with ``base`` (only the tensors that differ from a bundled
+        planner) is rebuilt from that bundled planner.
 
         Raises:
             FileNotFoundError: no such file.
             ValueError: (:class:`~rift_agents.run_state.CorruptFileError`) naming the file, when it is not
                 a checkpoint at all (empty, truncated, random bytes, other objects), lacks keys, fails its
                 checksum (corrupted or modified), holds non-finite weights, or weights that do not fit
-                its config.
+                its config, or when it holds changes to a bundled planner that is missing or whose weights
+                changed since.
         """
         data = read_torch_file(path, "planner checkpoint", map_location)
         missing = [k for k in ("config", "state_dict") if not isinstance(data, dict) or k not in data]
@@ -273,11 +301,18 @@ class PlutoPolicy(nn.Module):
                 or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state_dict.items()):
             raise CorruptFileError(f"{path} is not a planner checkpoint: config and extra must be dicts and "
                                    "state_dict a dict of named tensors")
+        base = data.get("base")
+        if base is not None and not (isinstance(base, dict) and isinstance(base.get("name"), str)
+                                     and isinstance(base.get("weights_sha256"), str)):
+            raise CorruptFileError(f"{path} is not a planner checkpoint: its base must name a bundled planner "
+                                   "and the checksum of its weights")
         if "sha256" not in data:
             warnings.warn(f"{path} has no checksum (written by an older version), so its integrity cannot be "
                           "checked; load and save it again to add one", stacklevel=2)
-        elif data["sha256"] != _checkpoint_sha256(config, extra, state_dict):
+        elif data["sha256"] != _checkpoint_sha256(config, extra, state_dict, base):
             raise CorruptFileError(f"{path} fails its SHA-256 checksum: the checkpoint is corrupted or modified")
+        if base is not None:
+            state_dict = _rebase(path, base, state_dict)
         bad = [k for k, v in state_dict.items() if (v.is_floating_point() or v.is_complex())
                and not bool(torch.isfinite(v).all())]
         if bad:
@@ -300,6 +335,23 @@ class PlutoPolicy(nn.Module):
             FileNotFoundError: when no bundled checkpoint has that name (the message lists them).
         """
         return cls.load(bundled_checkpoint(name), map_location)
+
+
+def _rebase(path: str | Path, base: dict, changed: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The full weights of a checkpoint saved as ``changed`` tensors over the bundled planner ``base``."""
+    try:
+        reference = PlutoPolicy.from_pretrained(base["name"]).state_dict()
+    except FileNotFoundError as err:
+        raise CorruptFileError(f"{path} holds changes to the bundled planner {base['name']!r}, which this "
+                               f"installation lacks ({err})") from None
+    if _weights_sha256(reference) != base["weights_sha256"]:
+        raise CorruptFileError(f"{path} holds changes to the bundled planner {base['name']!r} as it was when the "
+                               "file was saved; the bundled weights have changed since, so the planner cannot be "
+                               "rebuilt")
+    unknown = sorted(set(changed) - set(reference))
+    if unknown:
+        raise CorruptFileError(f"{path}: tensors {unknown[:5]} are not in the bundled planner {base['name']!r}")
+    return {**reference, **changed}
 
 
 def bundled_checkpoint(name: str = DEFAULT_PRETRAINED) -> Path:
