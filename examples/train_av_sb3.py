@@ -65,6 +65,9 @@ class Args:
     """import path 'module:attr' of the CBV policy (default: the rule-based ReferenceLineFollower)"""
     compact: bool = True
     """small observation and candidate sizes (COMPACT), for fast training on a CPU"""
+    sizes: dict[str, int] | None = None
+    """overrides of the observation and candidate sizes over COMPACT (or the defaults without
+    --compact), e.g. --sizes history_frames 2 max_agents 6 (rift_env.EnvConfig fields)"""
     normalize: bool = False
     """running normalisation of observations and rewards (Stable-Baselines3's VecNormalize)"""
     max_episode_steps: int | None = None
@@ -129,7 +132,7 @@ def make_env(args: Args) -> gym.Env:
     ids = av_env_ids()
     if args.scenario not in ids:
         raise ValueError(f"--scenario must be one of {sorted(ids)}, got {args.scenario!r}")
-    overrides = COMPACT if args.compact else {}
+    overrides = {**(COMPACT if args.compact else {}), **(args.sizes or {})}
     # "flat": every observation entry is a 1-D box, as Stable-Baselines3's MultiInputPolicy expects.
     env = gym.make(ids[args.scenario], action_type=args.action_type, observation_layout="flat",
                    cbv_policy=args.cbv_policy, max_cycles=args.max_episode_steps,
@@ -333,7 +336,8 @@ def main(args: Args) -> dict:
         d = diff["success"]
         print(f"trained ({name}) - random, reaching the goal: {100 * d['mean']:+.1f} points, 95 % CI "
               f"[{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}] over {d['episodes']} paired seeds")
-    result = {"args": asdict(args), "compact": COMPACT if args.compact else None, "train_s": train_s,
+    result = {"args": asdict(args), "compact": COMPACT if args.compact else None,
+              "sizes": {**(COMPACT if args.compact else {}), **(args.sizes or {})}, "train_s": train_s,
               "torch_threads": args.threads, "curve": log.points, "trained": trained, "trained_stochastic": stochastic,
               "random": random, "trained_minus_random": difference,
               "trained_stochastic_minus_random": difference_stochastic, "model_path": str(model_path)}

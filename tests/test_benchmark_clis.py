@@ -13,7 +13,7 @@ import pytest
 from example_loader import load_example
 
 BENCHMARKS = ("bench_env", "bench_evaluation", "bench_finetune", "bench_forward_sim", "bench_gym", "bench_planner",
-              "bench_traffic", "core_equivalence", "episode_fingerprint", "scenario_table", "soak")
+              "bench_traffic", "bench_worker_start", "core_equivalence", "episode_fingerprint", "scenario_table", "soak")
 EXAMPLES = ("compare_reports", "dual_clip_probe")
 SCRIPTS = [(name, "benchmarks") for name in BENCHMARKS] + [(name, "examples") for name in EXAMPLES]
 REQUIRED = {"compare_reports": ["a.json", "b.json"], "episode_fingerprint": ["record", "out.json"]}

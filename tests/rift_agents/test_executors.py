@@ -78,6 +78,24 @@ def test_the_ray_backend_without_ray_names_the_extra(monkeypatch):
         evaluate(policy, "intersection", [1_000_000], backend=BackendConfig("ray", workers=2))
 
 
+def test_workers_fork_from_a_server_that_imported_the_env_where_the_platform_allows():
+    import multiprocessing as mp
+
+    from rift_agents.collection.runners import WORKER_PRELOAD, worker_context
+
+    ctx = worker_context()
+    expected = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    assert ctx.get_start_method() == expected
+    assert "rift_agents.collection.runners" in WORKER_PRELOAD
+    assert worker_context("spawn").get_start_method() == "spawn"
+    with pytest.raises(ValueError, match="start_method"):
+        worker_context("fork")  # type: ignore[arg-type]
+    if expected == "forkserver":  # the server imports the env once; each worker is forked from it
+        from multiprocessing import forkserver
+
+        assert "rift_agents.collection.runners" in forkserver._forkserver._preload_modules
+
+
 def test_nothing_imports_ray_unless_asked():
     code = ("import sys, rift_env\n"
             "assert 'ray' not in sys.modules and 'torch' not in sys.modules\n"

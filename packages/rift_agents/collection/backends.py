@@ -8,11 +8,12 @@ and :func:`rift_agents.finetune.finetune` use, so none of them knows which backe
 * :meth:`Executor.runner_pool`: stateful :class:`~rift_agents.collection.runners.ScenarioRunner`\ s, as many as
   the collection runs scenarios at once, hosted by ``workers`` workers and stepped in lock step
   (collection and the planner path of evaluation). Local: a :class:`~rift_agents.collection.runners.RunnerPool`
-  (in this process for one worker, else one ``spawn`` process per worker); Ray: one
+  (in this process for one worker, else one process per worker, forked from a server that has
+  imported the env once, :func:`~rift_agents.collection.runners.worker_context`); Ray: one
   :class:`~rift_agents.collection.runners.RunnerHost` actor per worker (:class:`RayRunnerPool`).
 * :meth:`Executor.submit` / :meth:`Executor.map`: stateless picklable tasks (the callable-policy path of
   evaluation: one chunk of episodes per worker). Local: this process for one worker, else a
-  ``spawn`` :class:`concurrent.futures.ProcessPoolExecutor`; Ray: remote tasks.
+  :class:`concurrent.futures.ProcessPoolExecutor` of such processes; Ray: remote tasks.
 
 Determinism: a runner's results depend only on its settings and seeds, and the runners are stepped
 in lock step whatever hosts them, so the same seeds and the same number of runners give bit-identical
@@ -31,13 +32,19 @@ from __future__ import annotations
 
 import abc
 import concurrent.futures
-import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol, cast
 
-from rift_agents.collection.runners import EpisodeJob, RunnerConfig, RunnerHost, RunnerPool, hosted_by
+from rift_agents.collection.runners import (
+    EpisodeJob,
+    RunnerConfig,
+    RunnerHost,
+    RunnerPool,
+    hosted_by,
+    worker_context,
+)
 
 BackendKind = Literal["local", "ray"]
 BACKENDS: tuple[str, ...] = ("local", "ray")
@@ -194,7 +201,8 @@ class Executor(abc.ABC):
 
 
 class LocalExecutor(Executor):
-    """This machine: with one worker everything runs in this process, else in ``spawn`` processes."""
+    """This machine: with one worker everything runs in this process, else in worker processes
+    (:func:`~rift_agents.collection.runners.worker_context`)."""
 
     def __init__(self, config: BackendConfig) -> None:
         self.config = config
@@ -205,12 +213,12 @@ class LocalExecutor(Executor):
         return RunnerPool(config, seeds, self.workers)
 
     def submit(self, fn: Callable, *args) -> Future:
-        """Run ``fn(*args)`` now in this process (one worker), else in the ``spawn`` process pool
+        """Run ``fn(*args)`` now in this process (one worker), else in the process pool
         (see :meth:`Executor.submit`)."""
         if self.workers == 1:
             return _Done(fn, args)
         if self._tasks is None:
-            self._tasks = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+            self._tasks = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=worker_context())
         return self._tasks.submit(fn, *args)
 
     def close(self) -> None:

@@ -10,7 +10,7 @@ the candidates, computes the rule-based teacher's speed (the teacher drives at t
 <rift_agents.collection.collector.collect>` gathers the observations of every runner and calls it once per step.
 
 :class:`RunnerPool` hosts ``R`` runners on ``W`` workers: all in this process (``W = 1``) or in ``W``
-worker processes (``spawn``, one pipe each, runner ``r`` on worker ``r % W``), stepped in lock step.
+worker processes (:func:`worker_context`, one pipe each, runner ``r`` on worker ``r % W``), stepped in lock step.
 What a runner computes depends only on its settings and seeds, so a collection over ``R`` runners is
 the same for any ``W``. A pool can serve many collections (:meth:`RunnerPool.configure`, which may
 also change ``R``), so the processes start once per run.
@@ -22,8 +22,9 @@ from __future__ import annotations
 import multiprocessing as mp
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from multiprocessing.context import ForkServerContext, SpawnContext
 from multiprocessing.reduction import ForkingPickler
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar, Literal, cast
 
 import numpy as np
 
@@ -288,6 +289,31 @@ class RunnerHost:
         return {r: getattr(self.runners[r], command)(*payloads[r]) for r in sorted(payloads)}
 
 
+WORKER_PRELOAD = ("rift_agents.collection.runners",)
+"""What the server of the worker processes imports once (:func:`worker_context`): this module, and with
+it rift_env, highway-env and torch."""
+
+
+def worker_context(start_method: Literal["forkserver", "spawn"] | None = None) -> ForkServerContext | SpawnContext:
+    """How worker processes start: ``forkserver`` where the platform has it (Linux, macOS), else
+    ``spawn`` (Windows).
+
+    A worker forked from the server starts in milliseconds instead of the several seconds a fresh
+    interpreter takes to import :data:`WORKER_PRELOAD`; the server itself starts once per process, on
+    first use. Either way a worker is a clean process: no threads and no state of the caller beyond what
+    ``spawn`` gives (its ``__main__`` module is imported again). One difference from ``spawn``: a worker
+    sees the environment variables of the moment the server started, not those of the moment it starts.
+    ``start_method`` forces one of the two.
+    """
+    if start_method not in (None, "forkserver", "spawn"):
+        raise ValueError(f"start_method must be None, 'forkserver' or 'spawn', got {start_method!r}")
+    if start_method == "spawn" or (start_method is None and "forkserver" not in mp.get_all_start_methods()):
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(WORKER_PRELOAD))  # (no effect once the server runs)
+    return ctx
+
+
 def hosted_by(runners: int, workers: int) -> list[list[int]]:
     """The runner indices of each of ``workers`` workers: runner ``r`` runs on worker ``r % workers``."""
     return [list(range(w, runners, workers)) for w in range(workers)]
@@ -333,7 +359,7 @@ def _serve(conn, config: bytes, seeds: dict[int, list[int | EpisodeJob]]) -> Non
 
 class RunnerPool:
     """Scenario runners hosted by ``workers`` workers: all in this process when ``workers`` is 1, else
-    one ``spawn`` process per worker, runner ``r`` on worker ``r % workers`` (:func:`hosted_by`).
+    one process per worker (:func:`worker_context`), runner ``r`` on worker ``r % workers`` (:func:`hosted_by`).
 
     The number of runners is the number of seed lists (:meth:`configure` may change it); what they
     compute does not depend on ``workers``, only how it is spread over the processes.
@@ -342,16 +368,19 @@ class RunnerPool:
         config: shared runner settings.
         seeds: one seed list per runner (None: no runner until :meth:`configure`).
         workers: worker processes (1: none, everything in this process).
+        start_method: how the worker processes start, "forkserver" or "spawn" (None: :func:`worker_context`'s
+            choice); the results do not depend on it.
     """
 
-    def __init__(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None, workers: int = 1) -> None:
+    def __init__(self, config: RunnerConfig, seeds: list[list[int | EpisodeJob]] | None = None, workers: int = 1,
+                 start_method: Literal["forkserver", "spawn"] | None = None) -> None:
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+        ctx = worker_context(start_method)
         seeds = [] if seeds is None else seeds
         self.workers = workers
         self.size = len(seeds)
         if workers > 1:
-            ctx = mp.get_context("spawn")
             self._pipes, self._procs = [], []
             for members in hosted_by(len(seeds), workers):
                 parent, child = ctx.Pipe()
