@@ -51,9 +51,37 @@ TRUNCATIONS = {
 }
 """How a larger observation entry is cut to the sizes a policy was trained on: the nearest agents
 (rows are sorted by distance), their latest frames (the last columns), the first points of each
-reference line (1 m apart from the vehicle on). Exact for the agents; for the reference lines exact
-unless two lines that part only beyond the shorter length were merged at training sizes
-(``reference_line_merge_distance``), where the larger observation keeps both."""
+reference line (``reference_line_spacing`` apart from the vehicle on; where the policy was trained on
+a spacing ``k`` times the env's, every ``k``-th point first, :func:`line_stride`). Exact for the agents;
+for the reference lines exact at the same spacing unless two lines that part only beyond the shorter
+length were merged at training sizes (``reference_line_merge_distance``), where the larger observation
+keeps both; at ``k`` > 1 exact on straight stretches, and on curves ``k`` chords of one spacing stand
+for one chord of ``k`` spacings (a few centimetres apart on the Intersection's turns)."""
+LINE_ENTRIES = ("reference_lines", "reference_line_points_mask")
+"""The observation entries sampled along the reference lines."""
+
+
+def line_stride(obs: dict[str, np.ndarray], trained_spacing: float) -> int:
+    """How many of the observation's reference-line points make one point at ``trained_spacing`` [m]:
+    the ratio to the env's spacing, read from the observation itself (its lines are sampled equidistant
+    in chord length, so the first two points of a line are one spacing apart); 1 when no line has two
+    points.
+
+    Raises:
+        ValueError: the training spacing is not a whole multiple of the env's.
+    """
+    lines, valid = np.asarray(obs["reference_lines"]), np.asarray(obs["reference_line_points_mask"]) > 0
+    for r in range(lines.shape[0]):
+        if valid[r, :2].all():
+            spacing = float(np.linalg.norm(lines[r, 1, :2] - lines[r, 0, :2]))
+            ratio = trained_spacing / spacing if spacing > 0 else 0.0
+            k = round(ratio)
+            if k < 1 or abs(ratio - k) > 1e-3 * ratio:
+                raise ValueError(f"PPOAV: the policy was trained on reference-line points {trained_spacing} m "
+                                 f"apart, the env's are {spacing:.4g} m apart; build the env with "
+                                 f"reference_line_spacing={trained_spacing} or a whole fraction of it")
+            return k
+    return 1
 
 
 @dataclass(frozen=True)
@@ -177,8 +205,12 @@ class PPOAV:
         """The policy's input: the bundle's entries of the nested ``obs``, cut to the training sizes
         where the env's are larger (:data:`TRUNCATIONS`), flattened and normalised."""
         out = {}
+        stride = (line_stride(obs, float(self.bundle.env_fields.get("reference_line_spacing", 1.0)))
+                  if any(k in LINE_ENTRIES for k in self.bundle.observation_keys) else 1)
         for k in self.bundle.observation_keys:
             x = np.asarray(obs[k], np.float32)
+            if k in LINE_ENTRIES and stride > 1:
+                x = x[:, ::stride]
             shape = cast("tuple[int, ...]", self.nested[k].shape)
             if x.shape != shape and k in TRUNCATIONS and x.ndim == len(shape) \
                     and all(a >= b for a, b in zip(x.shape, shape, strict=True)):

@@ -54,3 +54,20 @@ def test_the_bundled_planner_av_drives(decoding):
     assert BUNDLED_PLANNER_AV.is_file()
     _, moved = drive(av, steps=20)
     assert moved > 1.0
+
+
+def test_reference_lines_trained_at_a_coarser_spacing_are_read_every_kth_point():
+    from rift_agents.avs import line_stride
+
+    fine, coarse = (RiftSimulation(make_config(reference_line_spacing=s, reference_line_points=n))
+                    for s, n in ((1.0, 120), (3.0, 10)))
+    for sim in (fine, coarse):
+        sim.reset_traffic(5)
+    a, b = fine.observe(AV_ID), coarse.observe(AV_ID)
+    assert line_stride(a, 3.0) == 3 and line_stride(a, 1.0) == 1 and line_stride(b, 3.0) == 1
+    with pytest.raises(ValueError, match="reference_line_spacing=2.5"):
+        line_stride(a, 2.5)
+    # the route's own line (line 0), every point; the other lines can differ in which lanes they are
+    # (TRUNCATIONS: lines that part only beyond 30 m are one line at the coarse sizes)
+    assert (a["reference_line_points_mask"][0, ::3][:10] > 0).all() and (b["reference_line_points_mask"][0] > 0).all()
+    np.testing.assert_allclose(a["reference_lines"][0, ::3][:10], b["reference_lines"][0], atol=0.05)
