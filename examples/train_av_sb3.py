@@ -110,6 +110,9 @@ class Args:
     """torch CPU threads"""
     output_dir: str = "runs/train_av_sb3"
     """folder of the saved model"""
+    evaluate_bundle: str | None = None
+    """no training: evaluate this PPO AV bundle (an earlier --export, deterministic, through the same
+    wrappers) and a uniform random policy on the evaluation seeds, paired; --curve writes the result"""
     init_bundle: str | None = None
     """start from a PPO AV bundle's policy and observation statistics (an earlier --export; weights only)"""
     export: str | None = None
@@ -286,7 +289,34 @@ def without_rows(evaluation: dict) -> dict:
     return {k: v for k, v in evaluation.items() if k != "per_episode"}
 
 
+def evaluate_bundle(args: Args) -> dict:
+    """``--evaluate-bundle``: the bundle's deterministic policy and a random one on the same seeds."""
+    from rift_agents.avs import PPOAV
+    from rift_env.sim.world import AV_ID
+
+    env = make_env(args)
+    av = PPOAV(args.evaluate_bundle, horizon=int(env.unwrapped.config.trajectory_length))
+    trained = evaluate(env, lambda obs: av.target_speed_index(env.unwrapped.sim.observe(AV_ID)), args.eval_episodes,
+                       args.eval_seed)
+    env.action_space.seed(args.seed)
+    random = evaluate(env, lambda obs: env.action_space.sample(), args.eval_episodes, args.eval_seed)
+    difference = {key: paired_difference(trained, random, key) for key in ("success", "route_completion", "driving_score")}
+    for name, row in (("bundle (deterministic)", trained), ("random", random)):
+        print(f"{name:>24}: goal {100 * row['success_rate']:.1f}%, route completion {row['route_completion']:.1f}%, "
+              f"driving score {row['driving_score']:.1f}%, ends {row['end_reasons']}")
+    d = difference["success"]
+    print(f"bundle - random, reaching the goal: {100 * d['mean']:+.1f} points, 95 % CI [{100 * d['ci95'][0]:+.1f}, "
+          f"{100 * d['ci95'][1]:+.1f}] over {d['episodes']} paired seeds")
+    result = {"args": asdict(args), "trained": trained, "random": random, "trained_minus_random": difference}
+    if args.curve:
+        atomic_write_json(args.curve, result, indent=1)
+    env.close()
+    return result
+
+
 def main(args: Args) -> dict:
+    if args.evaluate_bundle:
+        return evaluate_bundle(args)
     if args.export and not (args.target_speed_actions and args.action_type == "candidates"):
         raise ValueError("--export needs --target-speed-actions (the PPO AV picks a target speed)")
     torch.set_num_threads(args.threads)

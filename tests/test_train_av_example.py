@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -67,6 +68,11 @@ def test_exported_ppo_av_drives_as_the_trained_model(tmp_path):
     bundle = load_ppo_av(bundle_path)
     assert bundle.observation_keys == tuple(sorted(keys)) and bundle.env_fields["n_lon"] == 8
     assert bundle.record["args"]["action_repeat"] == 2
+    # --evaluate-bundle: no training, the bundle and a random policy on the same seeds, paired
+    evaluated = train_av.main(dataclasses.replace(args, evaluate_bundle=str(bundle_path), export=None,
+                                                  curve=str(tmp_path / "eval.json")))
+    assert evaluated["trained"]["episodes"] == evaluated["random"]["episodes"] == 1
+    assert evaluated["trained_minus_random"]["success"]["episodes"] == 1 and (tmp_path / "eval.json").exists()
 
     model = PPO.load(tmp_path / "run" / "ppo_av_intersection.zip", device="cpu")
     vec = VecNormalize.load(str(tmp_path / "run" / "vecnormalize_av_intersection.pkl"),
