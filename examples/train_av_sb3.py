@@ -131,11 +131,16 @@ def parse_args(argv: list[str] | None = None) -> Args:
     return tyro.cli(Args, args=argv)
 
 
+def env_sizes(args: Args) -> dict[str, int]:
+    """The observation and candidate sizes of the env: COMPACT (with --compact) under --sizes."""
+    return {**(COMPACT if args.compact else {}), **(args.sizes or {})}
+
+
 def make_env(args: Args) -> gym.Env:
     ids = av_env_ids()
     if args.scenario not in ids:
         raise ValueError(f"--scenario must be one of {sorted(ids)}, got {args.scenario!r}")
-    overrides = {**(COMPACT if args.compact else {}), **(args.sizes or {})}
+    overrides = env_sizes(args)
     # "flat": every observation entry is a 1-D box, as Stable-Baselines3's MultiInputPolicy expects.
     env = gym.make(ids[args.scenario], action_type=args.action_type, observation_layout="flat",
                    cbv_policy=args.cbv_policy, max_cycles=args.max_episode_steps,
@@ -289,6 +294,25 @@ def without_rows(evaluation: dict) -> dict:
     return {k: v for k, v in evaluation.items() if k != "per_episode"}
 
 
+DIFFERENCE_KEYS = ("success", "route_completion", "driving_score")
+"""The per-episode quantities whose paired difference to the random policy is reported."""
+
+
+def report_against_random(rows: dict[str, dict], random: dict) -> dict[str, dict]:
+    """Print each evaluation of ``rows`` (name -> :func:`evaluate`'s result) and the random one, and the
+    goal-rate difference of each to the random one; the paired differences (:data:`DIFFERENCE_KEYS`) by name."""
+    for name, row in (*rows.items(), ("random", random)):
+        print(f"{name:>24}: goal {100 * row['success_rate']:.1f}%, route completion {row['route_completion']:.1f}%, "
+              f"driving score {row['driving_score']:.1f}%, return {row['return']:.2f}, ends {row['end_reasons']}")
+    differences = {name: {key: paired_difference(row, random, key) for key in DIFFERENCE_KEYS}
+                   for name, row in rows.items()}
+    for name, diff in differences.items():
+        d = diff["success"]
+        print(f"{name} - random, reaching the goal: {100 * d['mean']:+.1f} points, 95 % CI "
+              f"[{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}] over {d['episodes']} paired seeds")
+    return differences
+
+
 def evaluate_bundle(args: Args) -> dict:
     """``--evaluate-bundle``: the bundle's deterministic policy and a random one on the same seeds."""
     from rift_agents.avs import PPOAV
@@ -300,13 +324,7 @@ def evaluate_bundle(args: Args) -> dict:
                        args.eval_seed)
     env.action_space.seed(args.seed)
     random = evaluate(env, lambda obs: env.action_space.sample(), args.eval_episodes, args.eval_seed)
-    difference = {key: paired_difference(trained, random, key) for key in ("success", "route_completion", "driving_score")}
-    for name, row in (("bundle (deterministic)", trained), ("random", random)):
-        print(f"{name:>24}: goal {100 * row['success_rate']:.1f}%, route completion {row['route_completion']:.1f}%, "
-              f"driving score {row['driving_score']:.1f}%, ends {row['end_reasons']}")
-    d = difference["success"]
-    print(f"bundle - random, reaching the goal: {100 * d['mean']:+.1f} points, 95 % CI [{100 * d['ci95'][0]:+.1f}, "
-          f"{100 * d['ci95'][1]:+.1f}] over {d['episodes']} paired seeds")
+    difference = report_against_random({"bundle (deterministic)": trained}, random)["bundle (deterministic)"]
     result = {"args": asdict(args), "trained": trained, "random": random, "trained_minus_random": difference}
     if args.curve:
         atomic_write_json(args.curve, result, indent=1)
@@ -356,18 +374,11 @@ def main(args: Args) -> dict:
                           args.eval_seed)
     eval_env.action_space.seed(args.seed)
     random = evaluate(eval_env, lambda obs: eval_env.action_space.sample(), args.eval_episodes, args.eval_seed)
-    for name, row in (("trained (deterministic)", trained), ("trained (stochastic)", stochastic), ("random", random)):
-        print(f"{name:>24}: goal {100 * row['success_rate']:.0f}%, route completion {row['route_completion']:.1f}%, "
-              f"driving score {row['driving_score']:.1f}%, return {row['return']:.2f}, ends {row['end_reasons']}")
-    keys = ("success", "route_completion", "driving_score")
-    difference = {key: paired_difference(trained, random, key) for key in keys}
-    difference_stochastic = {key: paired_difference(stochastic, random, key) for key in keys}
-    for name, diff in (("deterministic", difference), ("stochastic", difference_stochastic)):
-        d = diff["success"]
-        print(f"trained ({name}) - random, reaching the goal: {100 * d['mean']:+.1f} points, 95 % CI "
-              f"[{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}] over {d['episodes']} paired seeds")
+    differences = report_against_random({"trained (deterministic)": trained, "trained (stochastic)": stochastic},
+                                        random)
+    difference, difference_stochastic = differences["trained (deterministic)"], differences["trained (stochastic)"]
     result = {"args": asdict(args), "compact": COMPACT if args.compact else None,
-              "sizes": {**(COMPACT if args.compact else {}), **(args.sizes or {})}, "train_s": train_s,
+              "sizes": env_sizes(args), "train_s": train_s,
               "torch_threads": args.threads, "curve": log.points, "trained": trained, "trained_stochastic": stochastic,
               "random": random, "trained_minus_random": difference,
               "trained_stochastic_minus_random": difference_stochastic, "model_path": str(model_path)}
