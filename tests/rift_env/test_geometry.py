@@ -55,6 +55,26 @@ def test_box_overlap_matches_shapely_on_10000_pairs():
     assert shapely.area(shapely.polygons(box_corners(a[0]))) == pytest.approx(a[0, 3] * a[0, 4])
 
 
+def test_the_rollout_collision_kernel_is_the_box_test_on_every_pair():
+    """The forward simulation's collision kernel (with its centre-distance shortcut) decides every
+    (candidate, step) exactly as the box test on each (candidate, neighbour) pair, inflation included."""
+    rng = np.random.default_rng(3)
+    g_count, horizon, n = 12, 15, 7
+    states = np.concatenate([rng.uniform(-8, 8, (g_count, horizon + 1, 2)), rng.uniform(-np.pi, np.pi, (g_count, horizon + 1, 1)),
+                             rng.uniform(0, 10, (g_count, horizon + 1, 1))], axis=2)
+    nb = np.concatenate([rng.uniform(-8, 8, (n, horizon + 1, 2)), rng.uniform(-np.pi, np.pi, (n, horizon + 1, 1)),
+                         rng.uniform(0, 10, (n, horizon + 1, 1))], axis=2)
+    nb_length, nb_width = rng.uniform(3, 6, n), rng.uniform(1.5, 2.5, n)
+    states[0, 1, 2] = nb[0, 1, 2]  # candidate 0 at step 1: end to end with neighbour 0, touching
+    states[0, 1, :2] = nb[0, 1, :2] + (nb_length[0] + 4.5) * 1.1 / 2 * np.array([np.cos(nb[0, 1, 2]), np.sin(nb[0, 1, 2])])
+    got = kernels.rollout_collisions(states, 4.5, 1.8, nb, nb_length, nb_width, 1.1)
+    expected = np.array([[any(not boxes_separated(*states[g, t + 1, :3], 4.5 * 1.1, 1.8 * 1.1, *nb[j, t + 1, :3],
+                                                  nb_length[j] * 1.1, nb_width[j] * 1.1) for j in range(n))
+                          for t in range(horizon)] for g in range(g_count)])
+    assert 0.05 < expected.mean() < 0.95
+    np.testing.assert_array_equal(got, expected)
+
+
 @pytest.mark.parametrize("other", [
     (5.0, 0.0, 0.0, 5.0, 2.0),  # end to end
     (0.0, 2.0, 0.0, 5.0, 2.0),  # side by side

@@ -66,8 +66,15 @@ def vehicle_of(agent: str) -> int:
 
 
 @lru_cache(maxsize=16)
+@lru_cache(maxsize=16)
 def _drivable(name: str, config: ScenarioConfig) -> DrivableArea:
-    return DrivableArea.build(build_scenario(name, config).graph)
+    """The drivable area of a scenario's road, built once per (scenario, settings) and shared by the envs
+    of this process (its arrays read-only)."""
+    area = DrivableArea.build(build_scenario(name, config).graph)
+    for value in vars(area).values():
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    return area
 
 
 @lru_cache(maxsize=16)
