@@ -132,3 +132,24 @@ def test_drivable_area_agrees_with_highway_env_on_lane(scenario, drivable):
     print(f"agreement with highway-env on_lane: {agreement:.4f}")
     assert agreement >= 0.995
     np.testing.assert_array_equal(drivable.is_drivable(pts), drivable.exact(pts))
+
+
+def test_a_prepared_rollout_run_later_gives_the_result_of_the_moment_it_was_prepared():
+    """PendingRollout copies the scene: run after the env stepped on (or reset), it equals the forward
+    simulation computed at the time, array for array."""
+    env, obs = lattice_env(seed=6)
+    agent = env.agents[0]
+    cands = obs[agent]["candidates"]
+    now = env.forward_simulate(agent, cands, horizon=40)
+    pending = env.prepare_rollout(agent, cands, horizon=40)
+    for _ in range(5):
+        if not env.agents:
+            break
+        env.step({a: 0 for a in env.agents})
+    env.reset(seed=7)
+    later = pending.run()
+    for name in ("states", "neighbour_states", "collision", "offroad", "rewards", "returns", "first_collision",
+                 "reference_line"):
+        np.testing.assert_array_equal(getattr(later, name), getattr(now, name), err_msg=name)
+    with pytest.raises(ValueError, match="not driving a CBV"):
+        env.prepare_rollout("cbv_no_such", cands)

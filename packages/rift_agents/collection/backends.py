@@ -151,6 +151,9 @@ class Pool(Protocol):
     def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
         """Run ``command(*payload)`` on the runners named in ``payloads``; the results by runner index."""
 
+    def submit(self, command: str, payloads: dict[int, tuple]) -> Future:
+        """:meth:`call` without waiting: its ``result()`` gives what :meth:`call` returns."""
+
     def close(self) -> None:
         """Stop the workers (idempotent)."""
 
@@ -246,6 +249,19 @@ def _ray_host_class(ray):
     return _RAY_HOST
 
 
+class _RayReply:
+    """The results of a command on a Ray pool's actors (:meth:`RayRunnerPool.submit`)."""
+
+    def __init__(self, ray, refs: list) -> None:
+        self._ray, self._refs = ray, refs
+
+    def result(self) -> dict[int, Any]:
+        results: dict[int, Any] = {}
+        for part in self._ray.get(self._refs):
+            results.update(part)
+        return {r: results[r] for r in sorted(results)}
+
+
 class RayRunnerPool:
     """Scenario runners hosted by ``workers`` :class:`~rift_agents.collection.runners.RunnerHost` actors (one CPU
     each, runner ``r`` on actor ``r % workers``), stepped in lock step like a
@@ -268,13 +284,13 @@ class RayRunnerPool:
 
     def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
         """Run ``command(*payload)`` on the runners named in ``payloads``, in parallel across actors."""
+        return self.submit(command, payloads).result()
+
+    def submit(self, command: str, payloads: dict[int, tuple]) -> _RayReply:
+        """:meth:`call` without waiting (an actor runs its calls in the order they were made)."""
         parts = [(a, {r: payloads[r] for r in members if r in payloads})
                  for a, members in zip(self._actors, hosted_by(self.size, self.workers), strict=True)]
-        refs = [a.call.remote(command, part) for a, part in parts if part]
-        results: dict[int, Any] = {}
-        for part in self._ray.get(refs):
-            results.update(part)
-        return {r: results[r] for r in sorted(results)}
+        return _RayReply(self._ray, [a.call.remote(command, part) for a, part in parts if part])
 
     def close(self) -> None:
         """Kill the actors (idempotent; actors already gone are skipped)."""

@@ -199,7 +199,10 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
 
     ``R`` runners (:attr:`CollectConfig.concurrent_scenarios`; one per worker where it is None) run
     scenarios at once, runner ``r`` taking ``seeds[r::R]`` in order; ``workers > 1`` spreads them over
-    that many processes (runner ``r`` on worker ``r % workers``), with the same results. With
+    that many processes (runner ``r`` on worker ``r % workers``), with the same results. With a forward
+    simulation (``config.horizon > 0``) the workers run a step's rollouts while this process plans the
+    next step (deferred rollouts, :meth:`ScenarioRunner.step <rift_agents.collection.runners.ScenarioRunner.step>`),
+    which changes when the returns are computed, not what they are. With
     ``workers = 1`` everything runs in this process. ``backend`` runs the runners elsewhere (e.g. on
     Ray actors, :mod:`rift_agents.collection.backends`) with the same results.
 
@@ -268,6 +271,16 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
     pooled: list[torch.Tensor] = []
     after: dict[int, torch.Tensor] = {}  # row -> mean decoder state of the state after it (truncated lives)
     last_keys: dict[tuple[int, str], int] = {}
+    defer = config.horizon > 0  # the workers forward-simulate a step while the planner plans the next
+    deferred: tuple[Any, list[tuple[int, str]], int] | None = None  # the last step's rollouts, keys, block
+
+    def fill(reply, keys: list[tuple[int, str]], block: int) -> None:
+        """The returns of a step whose rollouts were deferred, and their advantages, into its block."""
+        done = reply.result()
+        returns = torch.as_tensor(np.stack([done[r][a] for r, a in keys]), dtype=torch.float32)
+        store["returns"][block] = returns
+        store["advantages"][block] = group_advantages(returns, store["candidate_mask"][block])
+
     n = 0
     try:
         live = {r: o for r, o in pool.call("next_scenario", {r: () for r in range(runners)}).items() if o is not None}
@@ -297,17 +310,24 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
                 plans[r][a] = Plan(candidates=candidates[i], executed=int(greedy[i]),
                                    line_of=_line_of(live[r][a]["reference_lines_mask"], lines, modes),
                                    probabilities=None if probabilities is None else probabilities[i])
-            results = pool.call("step", {r: (p,) for r, p in plans.items()})
+            if deferred is not None:  # computed by the workers while this process planned
+                fill(*deferred)
+                deferred = None
+            results = pool.call("step", {r: (p, defer) for r, p in plans.items()})
             by_key = {(r, s.agent): s for r, (agent_steps, _) in results.items() for s in agent_steps}
             rows = [by_key[k] for k in keys]
             executed = torch.tensor([s.executed for s in rows], dtype=torch.long)
             scenario_rows.extend(s.scenario for s in rows)
-            returns = torch.as_tensor(np.stack([s.returns for s in rows]), dtype=torch.float32)
             store["hidden"].append(out.hidden)
             store["candidate_mask"].append(out.candidate_mask)
             store["old_logits"].append(out.logits)
-            store["returns"].append(returns)
-            store["advantages"].append(group_advantages(returns, out.candidate_mask))
+            if defer:  # filled in by fill() when the rollouts arrive
+                store["returns"].append(None)
+                store["advantages"].append(None)
+            else:
+                returns = torch.as_tensor(np.stack([s.returns for s in rows]), dtype=torch.float32)
+                store["returns"].append(returns)
+                store["advantages"].append(group_advantages(returns, out.candidate_mask))
             store["executed"].append(executed)
             store["behaviour_logp"].append(logp.gather(1, executed[:, None]).squeeze(1) if sample
                                            else torch.zeros(b))
@@ -342,6 +362,11 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
                     if o is not None:
                         live[r] = o
                         episode_of[r] += 1
+            if defer:  # the workers run them now, while this process plans the next step
+                deferred = (pool.submit("rollouts", {r: () for r in plans}), keys, len(store["returns"]) - 1)
+        if deferred is not None:
+            fill(*deferred)
+            deferred = None
         if n < steps and not whole_episodes:
             raise ValueError(f"{len(seeds)} seeds gave only {n} of {steps} CBV steps; pass more seeds")
         records = [rec for recs in pool.call("episode_records", {r: () for r in range(runners)}).values()

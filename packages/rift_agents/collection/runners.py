@@ -12,7 +12,10 @@ the candidates, computes the rule-based teacher's speed (the teacher drives at t
 :class:`RunnerPool` hosts ``R`` runners on ``W`` workers: all in this process (``W = 1``) or in ``W``
 worker processes (:func:`worker_context`, one pipe each, runner ``r`` on worker ``r % W``), stepped in lock step.
 What a runner computes depends only on its settings and seeds, so a collection over ``R`` runners is
-the same for any ``W``. A pool can serve many collections (:meth:`RunnerPool.configure`, which may
+the same for any ``W``. A step may defer its forward simulations (``step(plans, defer_rollouts=True)``:
+their inputs are copied out of the scene before the step, :class:`rift_env.sim.forward.PendingRollout`),
+and :meth:`RunnerPool.submit` sends a command without waiting, so that the workers run them
+(``rollouts``) while the main process plans the next step, with the same results. A pool can serve many collections (:meth:`RunnerPool.configure`, which may
 also change ``R``), so the processes start once per run.
 Nothing on the env side needs torch.
 """
@@ -20,6 +23,7 @@ Nothing on the env side needs torch.
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from multiprocessing.context import ForkServerContext, SpawnContext
@@ -32,7 +36,7 @@ import rift_env
 from rift_agents.scenarios import check_scenarios, scenario_of
 from rift_env.av_context import AVContext, av_scene, distance_to, features, smallest_gap, touching
 from rift_env.metrics import EpisodeRecord, MetricsRecorder
-from rift_env.sim.forward import DEFAULT_FORWARD
+from rift_env.sim.forward import DEFAULT_FORWARD, PendingRollout
 from rift_env.validation import FrozenDict, frozen_mapping, store_field
 
 FORWARD = DEFAULT_FORWARD
@@ -136,8 +140,10 @@ class AgentStep:
     agent: str
     scenario: str
     """The scenario the step ran on."""
-    returns: np.ndarray
-    """``(G,)`` forward-simulation returns (zeros without forward simulation)."""
+    returns: np.ndarray | None
+    """``(G,)`` forward-simulation returns (zeros without forward simulation); None for a step that
+    deferred its rollouts (:meth:`ScenarioRunner.step` with ``defer_rollouts``: :meth:`ScenarioRunner.rollouts`
+    gives them)."""
     teacher_speed: float
     """Mean speed of the teacher's plan over the forward-simulation horizon [m/s]."""
     reward: float
@@ -175,6 +181,8 @@ class ScenarioRunner:
         self.scenario: str | None = None
         self.records: list[tuple[int, str, EpisodeRecord]] = []
         self.obs: dict[str, dict] = {}
+        self.pending: dict[str, PendingRollout] = {}
+        """The rollouts that the last step deferred, by agent (:meth:`rollouts` runs them)."""
 
     def _use(self, scenario: str, extra: tuple[tuple[str, Any], ...] = ()) -> None:
         """Make the env of ``scenario`` with the settings ``extra`` (built on first use), its recorder
@@ -213,26 +221,42 @@ class ScenarioRunner:
                 return {a: self.obs[a] for a in self.env.agents}
         return None
 
-    def step(self, plans: dict[str, Plan]) -> tuple[list[AgentStep], dict[str, dict] | None]:
+    def step(self, plans: dict[str, Plan], defer_rollouts: bool = False
+             ) -> tuple[list[AgentStep], dict[str, dict] | None]:
         """Forward-simulate every plan's candidates, execute the chosen ones (drawn, in sorted agent order,
         for plans with probabilities) and step the env.
+
+        With ``defer_rollouts`` the forward simulations are only prepared (their inputs copied out of the
+        scene before the step): the steps' ``returns`` are None, and :meth:`rollouts` runs them later with
+        the same results (a worker runs them while the planner of the main process works). They must be
+        fetched before the next step.
 
         Returns:
             One :class:`AgentStep` per planned CBV, and the next observations of the acting CBVs
             (None when the scenario is over).
+
+        Raises:
+            RuntimeError: when the rollouts that the previous step deferred were not fetched.
         """
         cfg = self.config
         assert cfg is not None  # set by configure()
-        returns, teacher, actions, executed = {}, {}, {}, {}
+        if self.pending:
+            raise RuntimeError(f"the rollouts deferred by the previous step ({sorted(self.pending)}) were not "
+                               "fetched; call rollouts() before the next step")
+        returns: dict[str, np.ndarray | None] = {}
+        teacher, actions, executed = {}, {}, {}
         for agent in sorted(plans):
             plan = plans[agent]
             executed[agent] = (plan.executed if plan.probabilities is None
                                else sample_index(plan.probabilities, float(self.rng.random())))
         for agent, plan in plans.items():
             if cfg.horizon > 0:
-                rollout = self.env.forward_simulate(agent, plan.candidates, horizon=cfg.horizon, gamma=cfg.gamma,
-                                                    line_of=plan.line_of)
-                returns[agent] = np.asarray(rollout.returns, dtype=np.float32)
+                rollout = self.env.prepare_rollout(agent, plan.candidates, horizon=cfg.horizon, gamma=cfg.gamma,
+                                                   line_of=plan.line_of)
+                if defer_rollouts:
+                    self.pending[agent], returns[agent] = rollout, None
+                else:
+                    returns[agent] = _returns(rollout)
                 teacher[agent] = (self.env.rule_based_plan(agent, cfg.horizon, self.teacher_speed).mean_speed
                                   if cfg.record_teacher else float("nan"))
             else:
@@ -264,9 +288,21 @@ class ScenarioRunner:
             return steps, None
         return steps, {a: obs[a] for a in self.env.agents}
 
+    def rollouts(self) -> dict[str, np.ndarray]:
+        """Run the forward simulations that the last step deferred: their ``(G,)`` returns by agent (empty
+        when it deferred none)."""
+        done = {agent: _returns(rollout) for agent, rollout in self.pending.items()}
+        self.pending = {}
+        return done
+
     def episode_records(self) -> list[tuple[int, str, EpisodeRecord]]:
         """``(seed, scenario, record)`` of every finished scenario (with ``record_metrics``)."""
         return list(self.records)
+
+
+def _returns(rollout: PendingRollout) -> np.ndarray:
+    """The ``(G,)`` forward-simulation returns of a prepared rollout, as collection stores them."""
+    return np.asarray(rollout.run().returns, dtype=np.float32)
 
 
 class RunnerHost:
@@ -357,6 +393,23 @@ def _serve(conn, config: bytes, seeds: dict[int, list[int | EpisodeJob]]) -> Non
         conn.close()
 
 
+class Reply:
+    """The results of a command sent to a pool's runners (:meth:`RunnerPool.submit`): ``result()`` waits
+    for them."""
+
+    def __init__(self, pool: RunnerPool | None = None, workers: tuple[int, ...] = (),
+                 value: dict[int, Any] | None = None) -> None:
+        self.pool, self.workers, self.value = pool, workers, value
+        self.done = pool is None
+
+    def result(self) -> dict[int, Any]:
+        """The results by runner index (waiting for the workers)."""
+        if self.done:
+            return cast(dict, self.value)
+        assert self.pool is not None
+        return self.pool._read(self)
+
+
 class RunnerPool:
     """Scenario runners hosted by ``workers`` workers: all in this process when ``workers`` is 1, else
     one process per worker (:func:`worker_context`), runner ``r`` on worker ``r % workers`` (:func:`hosted_by`).
@@ -380,6 +433,7 @@ class RunnerPool:
         seeds = [] if seeds is None else seeds
         self.workers = workers
         self.size = len(seeds)
+        self._unread: deque[Reply] = deque()  # commands sent whose replies are not read yet, in order
         if workers > 1:
             self._pipes, self._procs = [], []
             for members in hosted_by(len(seeds), workers):
@@ -400,6 +454,8 @@ class RunnerPool:
         if self.workers == 1:
             self._host.configure(config, {r: list(s) for r, s in enumerate(seeds)})
             return
+        if self._unread:  # the replies of earlier commands come first
+            self._read(self._unread[-1])
         for pipe, members in zip(self._pipes, hosted_by(len(seeds), self.workers), strict=True):
             pipe.send(("configure", (_by_value(config), {r: list(seeds[r]) for r in members})))
         for pipe in self._pipes:
@@ -408,8 +464,15 @@ class RunnerPool:
     def call(self, command: str, payloads: dict[int, tuple]) -> dict[int, Any]:
         """Run ``command(*payload)`` on the runners named in ``payloads`` (in parallel across processes);
         the results by runner index."""
+        return self.submit(command, payloads).result()
+
+    def submit(self, command: str, payloads: dict[int, tuple]) -> Reply:
+        """:meth:`call` without waiting: the workers start on it now, and this process may go on with
+        other work; the :class:`Reply`'s ``result()`` waits for the results (in this process, with one
+        worker, they are computed now). Replies are read in the order the commands were sent, so later
+        calls may be made before ``result()``."""
         if self.workers == 1:
-            return self._host.call(command, payloads)
+            return Reply(value=self._host.call(command, payloads))
         unknown = [r for r in payloads if not 0 <= r < self.size]
         if unknown:
             raise ValueError(f"no runner {unknown} in a pool of {self.size}")
@@ -418,10 +481,19 @@ class RunnerPool:
         parts = {w: part for w, part in parts.items() if part}
         for w, part in parts.items():
             self._pipes[w].send((command, part))
-        results: dict[int, Any] = {}
-        for w in parts:
-            results.update(self._pipes[w].recv())
-        return {r: results[r] for r in sorted(results)}
+        reply = Reply(pool=self, workers=tuple(parts))
+        self._unread.append(reply)
+        return reply
+
+    def _read(self, reply: Reply) -> dict[int, Any]:
+        """Read the replies of the commands sent up to ``reply``, in order; ``reply``'s results."""
+        while not reply.done:
+            first = self._unread.popleft()
+            results: dict[int, Any] = {}
+            for w in first.workers:
+                results.update(self._pipes[w].recv())
+            first.value, first.done = {r: results[r] for r in sorted(results)}, True
+        return cast(dict, reply.value)
 
     def close(self) -> None:
         """Stop the worker processes, if any (one that has not exited within 10 s is terminated)."""

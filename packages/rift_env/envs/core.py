@@ -35,9 +35,9 @@ from rift_env.scenario import Scenario, ScenarioConfig, build_scenario
 from rift_env.sim.forward import (
     DEFAULT_FORWARD,
     ForwardConfig,
+    PendingRollout,
     RolloutResult,
     SceneSnapshot,
-    forward_simulate,
 )
 from rift_env.sim.geometry import wrap_angle
 from rift_env.sim.tracking import TrackingGains, TrackingState
@@ -442,6 +442,13 @@ class RiftSimulation:
                          gamma: float = DEFAULT_FORWARD.gamma,
                          inflation: float = DEFAULT_FORWARD.inflation, line_of=None, agent: str = "the vehicle") -> RolloutResult:
         """Roll out vehicle-frame candidate trajectories ``(G, T, 2 | 6)`` of a vehicle (SPEC section 7)."""
+        return self.prepare_rollout(vehicle_id, trajectories, horizon, gamma, inflation, line_of, agent).run()
+
+    def prepare_rollout(self, vehicle_id: int, trajectories, horizon: int = DEFAULT_FORWARD.horizon,
+                        gamma: float = DEFAULT_FORWARD.gamma, inflation: float = DEFAULT_FORWARD.inflation,
+                        line_of=None, agent: str = "the vehicle") -> PendingRollout:
+        """:meth:`forward_simulate`'s inputs, checked and copied out of the scene as it is now, to run later
+        (:meth:`PendingRollout.run <rift_env.sim.forward.PendingRollout.run>`: the same result)."""
         cfg, v = self.config, self.world.vehicle(vehicle_id)
         try:
             arr = np.asarray(trajectories, dtype=np.float64)
@@ -462,8 +469,9 @@ class RiftSimulation:
         if line_of is not None:
             line_of = validate_line_of(agent, line_of, local.shape[0], lines.mask)
         world_traj = trajectory_to_world(local, v.position, v.heading)
-        return forward_simulate(self.snapshot(vehicle_id), world_traj, lines.points, lines.point_mask, lines.mask,
-                                self.drivable, self.reward_model, forward, self.gains, line_of=line_of)
+        return PendingRollout(self.snapshot(vehicle_id), world_traj, lines.points.copy(), lines.point_mask.copy(),
+                              lines.mask.copy(), self.drivable, self.reward_model, forward, self.gains,
+                              line_of=None if line_of is None else np.array(line_of))
 
     def rule_based_plan(self, vehicle_id: int, horizon: int = 40, target_speed: float | None = None):
         """What the BVs' rule-based driver would do in the vehicle's place on its route over ``horizon``

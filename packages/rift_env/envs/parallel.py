@@ -18,7 +18,7 @@ from rift_env.envs.actions import action_space
 from rift_env.envs.core import AGENT_PREFIX, RiftSimulation, agent_name, check_seed, vehicle_of
 from rift_env.features.observation import observation_space
 from rift_env.render.renderer import RenderingMixin
-from rift_env.sim.forward import DEFAULT_FORWARD, RolloutResult
+from rift_env.sim.forward import DEFAULT_FORWARD, PendingRollout, RolloutResult
 
 RENDER_MODES = ("human", "rgb_array")
 MAX_CYCLES_REASON = "max_cycles"
@@ -373,6 +373,17 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         self.agents = [] if over else list(self.possible_agents)
         return obs, rewards, terms, truncs, infos
 
+    def _driver_of(self, agent: str) -> int:
+        """The vehicle id of the CBV that ``agent`` drives.
+
+        Raises:
+            ValueError: naming the agents that drive CBVs, when ``agent`` drives none.
+        """
+        drivers = self._drivers() if self.agents else {}
+        if agent not in drivers:
+            raise ValueError(f"{agent!r} is not driving a CBV; agents driving CBVs: {sorted(drivers)}")
+        return drivers[agent]
+
     def forward_simulate(self, agent: str, trajectories, horizon: int = DEFAULT_FORWARD.horizon,
                          gamma: float = DEFAULT_FORWARD.gamma,
                          inflation: float = DEFAULT_FORWARD.inflation, line_of=None) -> RolloutResult:
@@ -390,11 +401,17 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         Returns:
             A :class:`~rift_env.sim.forward.RolloutResult` (world frame).
         """
-        drivers = self._drivers() if self.agents else {}
-        if agent not in drivers:
-            raise ValueError(f"{agent!r} is not driving a CBV; agents driving CBVs: {sorted(drivers)}")
-        return self.sim.forward_simulate(drivers[agent], trajectories, horizon=horizon, gamma=gamma,
-                                         inflation=inflation, line_of=line_of, agent=agent)
+        return self.prepare_rollout(agent, trajectories, horizon, gamma, inflation, line_of).run()
+
+    def prepare_rollout(self, agent: str, trajectories, horizon: int = DEFAULT_FORWARD.horizon,
+                        gamma: float = DEFAULT_FORWARD.gamma, inflation: float = DEFAULT_FORWARD.inflation,
+                        line_of=None) -> PendingRollout:
+        """:meth:`forward_simulate` of the scene as it is now, to run later: the inputs are checked and
+        copied now, and :meth:`PendingRollout.run <rift_env.sim.forward.PendingRollout.run>` (after any
+        number of env steps, or in another process) gives the result that :meth:`forward_simulate` gives
+        now. Same arguments and errors."""
+        return self.sim.prepare_rollout(self._driver_of(agent), trajectories, horizon=horizon, gamma=gamma,
+                                        inflation=inflation, line_of=line_of, agent=agent)
 
     def rule_based_plan(self, agent: str, horizon: int = 40, target_speed: float | None = None):
         """What the rule-based driver of the BVs would do over ``horizon`` steps in the place of an acting
@@ -409,10 +426,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         Returns:
             A :class:`~rift_env.policies.RuleBasedPlan` (speeds, distances, ``mean_speed``).
         """
-        drivers = self._drivers() if self.agents else {}
-        if agent not in drivers:
-            raise ValueError(f"{agent!r} is not driving a CBV; agents driving CBVs: {sorted(drivers)}")
-        return self.sim.rule_based_plan(drivers[agent], horizon, target_speed)
+        return self.sim.rule_based_plan(self._driver_of(agent), horizon, target_speed)
 
     @property
     def unwrapped(self) -> RiftParallelEnv:

@@ -13,7 +13,9 @@
 * rewards from the state-wise reward model and discounted returns ``R = sum_t gamma^t r_t`` that stop
   after the first collision step (inclusive).
 
-Nothing here touches a live simulation: inputs are arrays, outputs are a :class:`RolloutResult`.
+Nothing here touches a live simulation: inputs are arrays, outputs are a :class:`RolloutResult`. A
+:class:`PendingRollout` holds all the inputs of one call, copied out of the world, so that the rollout of
+a scene can run later (after the world has stepped on, in a worker's idle time) with the same result.
 """
 
 from __future__ import annotations
@@ -207,3 +209,28 @@ def forward_simulate(snapshot: SceneSnapshot, trajectories: np.ndarray, lines: n
                          returns=discounted_returns(rewards, collision, config.gamma), first_collision=first,
                          reference_line=line_of)
 
+
+
+@dataclass(frozen=True)
+class PendingRollout:
+    """The inputs of one :func:`forward_simulate` call, taken from the scene as it was
+    (:meth:`rift_env.envs.core.RiftSimulation.prepare_rollout`): :meth:`run` gives the result the call
+    would have given then, whatever the world has done since. The arrays are the caller's copies; the
+    drivable area, reward model and gains are the env's (immutable) ones."""
+
+    snapshot: SceneSnapshot
+    trajectories: np.ndarray
+    """``(G, T, 2 | 6)`` world-frame candidates."""
+    lines: np.ndarray
+    line_valid: np.ndarray
+    line_mask: np.ndarray
+    drivable: DrivableArea
+    reward_model: RewardModel
+    config: ForwardConfig
+    gains: TrackingGains
+    line_of: np.ndarray | None = None
+
+    def run(self) -> RolloutResult:
+        """The forward simulation of these inputs."""
+        return forward_simulate(self.snapshot, self.trajectories, self.lines, self.line_valid, self.line_mask,
+                                self.drivable, self.reward_model, self.config, self.gains, line_of=self.line_of)
