@@ -9,6 +9,8 @@ For each repeat, interleaved so that machine load hits the columns alike:
   Simulated seconds are world steps x ``dt`` (a step may fast-forward to the next CBV).
 * **RIFT reset**: the median of ``--resets`` timed ``env.reset(seed=s)`` calls (build the scenario and
   advance it to the first CBV), after one untimed reset.
+* **gym.make**: the median of 10 timed ``gym.make`` calls of each env, after one untimed call (which
+  builds what a process builds once per road network).
 * **highway-env**: ``gymnasium.make("intersection-v0")`` with its default configuration (1 decision
   per simulated second, 15 Hz simulation, its own traffic), seeded action-space samples, the same
   counts; simulated seconds are steps / ``policy_frequency``.
@@ -91,15 +93,34 @@ def time_gym_env(env, steps: int, resets: int, seed: int, simulated_s) -> dict[s
     return {"steps_per_s": done / total, "sim_s_per_s": simulated / total, "reset_ms": 1e3 * float(np.median(times))}
 
 
+def time_make(make, count: int = 10) -> float:
+    """The median of ``count`` timed ``make()`` calls [ms], after one untimed call (which builds what a
+    process builds once per road network)."""
+    make().close()
+    times = []
+    for _ in range(count):
+        t = time.perf_counter()
+        env = make()
+        times.append(time.perf_counter() - t)
+        env.close()
+    return 1e3 * float(np.median(times))
+
+
 def time_rift(backend: str, steps: int, resets: int, seed: int) -> dict[str, float]:
-    """:func:`time_gym_env` of the RIFT Gymnasium env on ``backend`` (simulated time: world steps x dt)."""
+    """:func:`time_gym_env` of the RIFT Gymnasium env on ``backend`` (simulated time: world steps x dt),
+    and the median time of its ``gym.make`` (``make_ms``)."""
     import gymnasium as gym
 
     import rift_env  # noqa: F401  (registers the envs)
 
-    env = gym.make("RIFT-Intersection-v0", num_vehicles=20, action_type="continuous", traffic_backend=backend)
+    def make():
+        return gym.make("RIFT-Intersection-v0", num_vehicles=20, action_type="continuous", traffic_backend=backend)
+
+    made = time_make(make)
+    env = make()
     sim = env.unwrapped.sim
-    return time_gym_env(env, steps, resets, seed, lambda: sim.world.step_count * sim.config.episode.dt)
+    return {**time_gym_env(env, steps, resets, seed, lambda: sim.world.step_count * sim.config.episode.dt),
+            "make_ms": made}
 
 
 def time_highway_env(steps: int, resets: int, seed: int) -> dict[str, float]:
@@ -110,10 +131,14 @@ def time_highway_env(steps: int, resets: int, seed: int) -> dict[str, float]:
     import gymnasium as gym
     import highway_env  # noqa: F401
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        env = gym.make("intersection-v0")
-    return time_gym_env(env, steps, resets, seed, lambda: env.unwrapped.time)
+    def make():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return gym.make("intersection-v0")
+
+    made = time_make(make)
+    env = make()
+    return {**time_gym_env(env, steps, resets, seed, lambda: env.unwrapped.time), "make_ms": made}
 
 
 def _baseline(tree: str, backend: str, steps: int, resets: int, seed: int) -> dict[str, float]:
@@ -149,18 +174,19 @@ def main(args: Args) -> int:
     med = {name: {k: float(np.median([run[k] for run in runs])) for k in runs[0]} for name, runs in columns.items()}
     hw = med["highway-env"]["sim_s_per_s"]
     print()
-    print("| env | steps/s | simulated s per wall s | / highway-env | reset median [ms] |")
-    print("|---|---:|---:|---:|---:|")
+    print("| env | steps/s | simulated s per wall s | / highway-env | reset median [ms] | gym.make median [ms] |")
+    print("|---|---:|---:|---:|---:|---:|")
     for name, m in med.items():
         print(f"| {name} | {m['steps_per_s']:,.1f} | {m['sim_s_per_s']:.1f} | {m['sim_s_per_s'] / hw:.2f} "
-              f"| {m['reset_ms']:.1f} |")
+              f"| {m['reset_ms']:.1f} | {m.get('make_ms', float('nan')):.1f} |")
     if args.baseline_tree:
         print()
-        print("| backend | step: this tree / baseline | reset: baseline / this tree |")
-        print("|---|---:|---:|")
+        print("| backend | step: this tree / baseline | reset: baseline / this tree | gym.make: baseline / this tree |")
+        print("|---|---:|---:|---:|")
         for backend in BACKENDS:
             now, base = med[f"RIFT {backend}"], med[f"baseline {backend}"]
-            print(f"| {backend} | {now['sim_s_per_s'] / base['sim_s_per_s']:.2f} | {base['reset_ms'] / now['reset_ms']:.2f} |")
+            print(f"| {backend} | {now['sim_s_per_s'] / base['sim_s_per_s']:.2f} | {base['reset_ms'] / now['reset_ms']:.2f} "
+                  f"| {base['make_ms'] / now['make_ms']:.2f} |")
     print(f"\nload at the end {os.getloadavg()[0]:.2f}")
     return 0
 

@@ -88,3 +88,30 @@ def test_map_segments_route_flags_and_reference_lines(env_and_obs):
     valid = obs["reference_line_points_mask"][0] > 0
     steps = np.linalg.norm(np.diff(lines[0, valid, :2], axis=0), axis=1)
     np.testing.assert_allclose(steps, 1.0, atol=1e-4)  # float32 of 1 m spacing
+
+
+def test_each_env_gets_its_own_observation_space_built_once():
+    """The spaces are built once per setting and copied: equal, with generators of their own (seeding
+    one changes no other's samples), bounds read-only; every layout and the slots' flag included."""
+    import gymnasium as gym
+
+    from rift_env.features.observation import agent_nested_space, observation_space
+
+    for overrides in ({}, {"observation_layout": "flat"}, {"observation_layout": "box", "agent_ids": "slots"},
+                      {"action_type": "candidates"}):
+        a, b = rift_env.parallel_env(**overrides), rift_env.parallel_env(**overrides)
+        sa, sb = a.observation_space("cbv_1"), b.observation_space("cbv_1")
+        assert sa == sb and sa is not sb
+        sa.seed(1)
+        first = sa.sample()
+        sa.seed(1)
+        sb.seed(2)
+        sb.sample()
+        again = sa.sample()
+        for key in (first if isinstance(first, dict) else {"": None}):
+            left, right = (first[key], again[key]) if key else (first, again)
+            np.testing.assert_array_equal(left, right)
+        boxes = sa.spaces.values() if isinstance(sa, gym.spaces.Dict) else [sa]
+        assert all(not box.low.flags.writeable and not box.high.flags.writeable for box in boxes)
+    cfg = rift_env.parallel_env().config
+    assert observation_space(cfg) == observation_space(cfg) and agent_nested_space(cfg) is not agent_nested_space(cfg)

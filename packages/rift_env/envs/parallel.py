@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, cast
@@ -16,7 +15,7 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 from rift_env.config import EnvConfig, PolicyArgument, make_config
 from rift_env.envs.actions import action_space
 from rift_env.envs.core import AGENT_PREFIX, RiftSimulation, agent_name, check_seed, vehicle_of
-from rift_env.features.observation import observation_space
+from rift_env.features.observation import observation_space, space_copy
 from rift_env.render.renderer import RenderingMixin
 from rift_env.sim.forward import DEFAULT_FORWARD, PendingRollout, RolloutResult
 
@@ -39,15 +38,6 @@ def max_cbv_vehicle_id(cfg: EnvConfig) -> int:
 def slot_name(slot: int) -> str:
     """The agent name of a slot (``agent_ids="slots"``), e.g. ``cbv_0``."""
     return f"{AGENT_PREFIX}{slot}"
-
-
-def _space_copy(space: spaces.Space) -> spaces.Space:
-    """A space equal to ``space`` with its own random generator, sharing the (read-only) bounds."""
-    if isinstance(space, spaces.Dict):
-        return spaces.Dict({k: _space_copy(s) for k, s in space.spaces.items()})
-    out = copy.copy(space)
-    out._np_random = None  # type: ignore[assignment]  # gymnasium seeds a generator of None on first use
-    return out
 
 
 def _derived_seed(*entropy: int) -> int:
@@ -191,7 +181,7 @@ class RiftParallelEnv(RenderingMixin, ParallelEnv):
         space = self._obs_spaces.get(agent)
         if space is None:
             self._check_agent(agent)
-            space = self._obs_spaces[agent] = _space_copy(self._observation_space)
+            space = self._obs_spaces[agent] = space_copy(self._observation_space)
         return space
 
     def action_space(self, agent: str) -> spaces.Space:

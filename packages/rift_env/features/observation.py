@@ -30,8 +30,10 @@ key                        shape                  content
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from functools import lru_cache
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -57,30 +59,63 @@ def flatten_layout(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: v.reshape(-1) for k, v in arrays.items()}
 
 
+def space_copy(space: spaces.Space) -> spaces.Space:
+    """A space equal to ``space`` with its own random generator (unseeded), sharing the bounds arrays
+    (read-only in the spaces of this module)."""
+    if isinstance(space, spaces.Dict):
+        return spaces.Dict({k: space_copy(s) for k, s in space.spaces.items()})
+    out = copy.copy(space)
+    out._np_random = None  # type: ignore[assignment]  # gymnasium seeds a generator of None on first use
+    return out
+
+
+def _space_key(cfg: EnvConfig) -> tuple:
+    """The settings an agent's observation space depends on."""
+    return (cfg.observation, cfg.action.action_type, cfg.num_candidates, cfg.action.trajectory_length, cfg.agent_ids)
+
+
+@lru_cache(maxsize=64)
+def _spaces_of(key: tuple) -> tuple[spaces.Dict, spaces.Space]:
+    """The nested space and the layout's space of the settings ``key`` (:func:`_space_key`), built once:
+    gymnasium's ``Box`` formats its bounds into strings when it is made, which took most of an env's
+    construction. Their bounds are made read-only; callers get :func:`space_copy` copies."""
+    observation, action_type, num_candidates, trajectory_length, agent_ids = key
+    nested = _nested_space(observation)
+    if action_type == "candidates":
+        nested = spaces.Dict({**nested.spaces,
+                              "candidates": spaces.Box(-CANDIDATE_BOUND, CANDIDATE_BOUND,
+                                                       (num_candidates, trajectory_length, 2), np.float32),
+                              "candidates_mask": spaces.Box(0.0, 1.0, (num_candidates,), np.float32)})
+    if agent_ids == "slots":
+        nested = with_active(nested)
+    laid_out = layout_space(observation.observation_layout, nested)
+    for space in (*nested.spaces.values(), *(laid_out.spaces.values() if isinstance(laid_out, spaces.Dict) else [laid_out])):
+        for bound in (space.low, space.high):
+            bound.setflags(write=False)
+    return nested, laid_out
+
+
 def agent_nested_space(cfg: EnvConfig) -> spaces.Dict:
     """An agent's observation space in the "nested" layout: :func:`nested_observation_space`, with
     ``action_type="candidates"`` also ``candidates`` ``(G, T, 2)`` (x, y of each candidate in the CBV
-    frame) and ``candidates_mask`` ``(G,)``, and with ``agent_ids="slots"`` the ``active`` flag."""
-    nested = nested_observation_space(cfg)
-    if cfg.action.action_type == "candidates":
-        g, t = cfg.num_candidates, cfg.action.trajectory_length
-        nested = spaces.Dict({**nested.spaces,
-                              "candidates": spaces.Box(-CANDIDATE_BOUND, CANDIDATE_BOUND, (g, t, 2), np.float32),
-                              "candidates_mask": spaces.Box(0.0, 1.0, (g,), np.float32)})
-    if cfg.agent_ids == "slots":
-        nested = with_active(nested)
-    return nested
+    frame) and ``candidates_mask`` ``(G,)``, and with ``agent_ids="slots"`` the ``active`` flag. A new
+    space object on every call (bounds shared, read-only)."""
+    return cast(spaces.Dict, space_copy(_spaces_of(_space_key(cfg))[0]))
 
 
 def observation_space(cfg: EnvConfig) -> spaces.Space:
     """An agent's observation space for a config, in its ``observation_layout``
-    (:mod:`rift_env.features.layout`)."""
-    return layout_space(cfg.observation.observation_layout, agent_nested_space(cfg))
+    (:mod:`rift_env.features.layout`). A new space object on every call, with its own random generator
+    (bounds shared, read-only)."""
+    return space_copy(_spaces_of(_space_key(cfg))[1])
 
 
 def nested_observation_space(cfg: EnvConfig) -> spaces.Dict:
     """The observation space in the "nested" layout of SPEC section 5."""
-    obs = cfg.observation
+    return _nested_space(cfg.observation)
+
+
+def _nested_space(obs) -> spaces.Dict:
     a, t, p, k = obs.max_agents, obs.history_frames, obs.max_polylines, obs.polyline_points
     r, n = obs.max_reference_lines, obs.reference_line_points
     f32 = np.float32
