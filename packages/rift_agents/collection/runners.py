@@ -15,8 +15,9 @@ What a runner computes depends only on its settings and seeds, so a collection o
 the same for any ``W``. A step may defer its forward simulations (``step(plans, defer_rollouts=True)``:
 their inputs are copied out of the scene before the step, :class:`rift_env.sim.forward.PendingRollout`),
 and :meth:`RunnerPool.submit` sends a command without waiting, so that the workers run them
-(``rollouts``) while the main process plans the next step, with the same results. A pool can serve many collections (:meth:`RunnerPool.configure`, which may
-also change ``R``), so the processes start once per run.
+(``rollouts``) while the main process plans the next step, with the same results. A pool can serve
+many collections (:meth:`RunnerPool.configure`, which may also change ``R``), so the processes start
+once per run.
 Nothing on the env side needs torch.
 """
 
