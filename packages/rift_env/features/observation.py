@@ -89,9 +89,10 @@ def _spaces_of(key: tuple) -> tuple[spaces.Dict, spaces.Space]:
     if agent_ids == "slots":
         nested = with_active(nested)
     laid_out = layout_space(observation.observation_layout, nested)
-    for space in (*nested.spaces.values(), *(laid_out.spaces.values() if isinstance(laid_out, spaces.Dict) else [laid_out])):
-        for bound in (space.low, space.high):
-            bound.setflags(write=False)
+    parts = [*nested.spaces.values(), *(laid_out.spaces.values() if isinstance(laid_out, spaces.Dict) else [laid_out])]
+    for box in cast("list[spaces.Box]", parts):
+        box.low.setflags(write=False)
+        box.high.setflags(write=False)
     return nested, laid_out
 
 
