@@ -285,17 +285,23 @@ def _json(value: Any) -> Any:
     return value
 
 
-def record(args: Args, routes, report, reference, summary: dict[str, Any]) -> Path:
-    """Write the run's small result file for Table 2 into ``--record-dir`` (atomically); its path."""
+def current_commit() -> str | None:
+    """The git commit of this checkout (None outside git)."""
     import subprocess
 
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, text=True,
+                              capture_output=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def record(args: Args, routes, report, reference, summary: dict[str, Any], commit: str | None = None) -> Path:
+    """Write the run's small result file for Table 2 into ``--record-dir`` (atomically); its path.
+    ``commit``: the code that ran (taken when the run started; default: the checkout's commit now)."""
     from rift_agents.evaluation import EpisodeTotals
 
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, text=True,
-                                capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = None
+    commit = current_commit() if commit is None else commit
     path = Path(args.record_dir) / cbv_name(args) / f"{av_name(args.av)}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(path, _json({
@@ -313,6 +319,7 @@ def main(args: Args) -> dict[str, Any]:
     from rift_agents.evaluation import paired_difference
 
     torch.set_num_threads(args.threads)
+    commit = current_commit()  # the code imported now, whatever the checkout holds when the run ends
     routes = select_routes(args)
     policy = cbv_policy(args.cbv_method, args.cbv_checkpoint)
     report, wall = run(args, args.av, routes, policy)
@@ -348,7 +355,7 @@ def main(args: Args) -> dict[str, Any]:
         if report.skipped:
             print(f"WARNING: routes without any CBV step: {summary['skipped']}")
     if args.record_dir is not None:
-        record(args, routes, report, reference, summary)
+        record(args, routes, report, reference, summary, commit)
     if args.output is not None:
         path = Path(args.output)
         path.parent.mkdir(parents=True, exist_ok=True)
