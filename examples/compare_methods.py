@@ -171,16 +171,16 @@ def code_version() -> dict:
     return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
 
 
-def _record(args: Args, source: Path, name: str) -> None:
+def _record(args: Args, source: Path, name: str, version: dict) -> None:
     """Copy a finished run's results file into the record folder (atomically) with the code version
-    that ran it (``recorded_with``), to be committed; the report and episode totals of the evaluation
+    that ran it (``recorded_with``: ``version``, taken when the comparison started), to be committed; the report and episode totals of the evaluation
     before are left out (they are the pre-trained planner's, recorded once in ``pluto/``)."""
     target = record_dir(args) / name
     target.parent.mkdir(parents=True, exist_ok=True)
     results = json.loads(source.read_text())
     for bulky in ("report", "episode_totals"):  # the pre-trained planner's: in pluto/eval_<style>.json
         results.get("before", {}).pop(bulky, None)
-    results["recorded_with"] = code_version()
+    results["recorded_with"] = version
     atomic_write_json(target, results, indent=2)
 
 
@@ -199,6 +199,7 @@ def record_planner(checkpoint: Path, target: Path, pretrained: str) -> None:
 
 def run_all(args: Args) -> None:
     root = Path(args.output_dir)
+    version = code_version()  # of the code imported now, whatever the checkout holds when a run ends
     pluto = PlutoPolicy.from_pretrained(args.pretrained)
     protocol = _protocol(args)
     before: dict[str, Evaluation] = {}
@@ -215,7 +216,7 @@ def run_all(args: Args) -> None:
             recorded = record_dir(args) / "pluto" / f"eval_{style}.json"
             if not recorded.exists():
                 recorded.parent.mkdir(parents=True, exist_ok=True)
-                atomic_write_json(recorded, {**ev.to_dict(), "recorded_with": code_version()}, indent=2,
+                atomic_write_json(recorded, {**ev.to_dict(), "recorded_with": version}, indent=2,
                                   default=float)  # as in a run's results.json
             before[style] = ev
         return before[style]
@@ -243,7 +244,7 @@ def run_all(args: Args) -> None:
                       f"{results['after'].get('paired_return', {}).get('after', float('nan')):.3f} "
                       f"({(time.time() - start) / 60:.1f} min)", flush=True)
             if (out / "results.json").exists() and not recorded.exists():
-                _record(args, out / "results.json", f"{method}/seed{seed}.json")
+                _record(args, out / "results.json", f"{method}/seed{seed}.json", version)
             planner = record_dir(args) / method / f"seed{seed}{PLANNER_SUFFIX}"
             if (out / f"{method}.pt").exists() and not planner.exists():
                 record_planner(out / f"{method}.pt", planner, args.pretrained)
@@ -255,7 +256,7 @@ def run_all(args: Args) -> None:
             atomic_write_json(target, {"method": "sb3-ppo", "seed": seed, "after": {
                 "report": evaluation.report.to_dict(records=False),
                 "episode_totals": EpisodeTotals.of(evaluation.report).to_dict()},
-                "recorded_with": code_version()}, indent=2)
+                "recorded_with": version}, indent=2)
             print(f"sb3-ppo seed {seed} done", flush=True)
 
 
