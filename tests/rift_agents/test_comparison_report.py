@@ -26,6 +26,7 @@ from rift_agents.evaluation.comparison_report import (
     av_claim_result,
     av_difference,
     av_table,
+    claims_table,
     delta_totals,
     difference,
     estimate,
@@ -220,3 +221,13 @@ def test_table_2_rows_and_the_claim(av_records, records):
     text = results_markdown(records[0], BOOTSTRAP, av_records=loaded)
     assert "## Table 2: the AVs under each CBV method" in text and "| RIFT-Pluto | 2 |" in text
     assert "RIFT traffic gives the reference AV the highest DS" in text
+
+
+def test_the_av_claim_names_the_missing_av_cells(av_records):
+    """A learned AV recorded under RIFT's CBVs only: the claim waits for that AV's cell of the other method."""
+    loaded, _ = av_records
+    partial = {m: dict(by_av) for m, by_av in loaded.items()}
+    partial["rift"]["mypkg:OtherAV"] = partial["rift"]["rift_env.avs:IDMOnlyAV"]
+    result = av_claim_result(partial, BOOTSTRAP)
+    assert result.verdict == "pending" and result.missing == ("pluto with OtherAV",)
+    assert "waiting for the AV cells pluto with OtherAV" in "\n".join(claims_table([result]))

@@ -346,7 +346,8 @@ def claims_table(results: Sequence[ClaimResult]) -> list[str]:
         counts = "–" if r.verdict == "pending" else \
             f"{r.outcomes.count('as claimed')} / {r.outcomes.count('opposite')} / {r.outcomes.count('not significant')}"
         if r.verdict == "pending":
-            evidence = "waiting for runs of " + ", ".join(r.missing)
+            cells = r.claim.key == "rift-av-testing" and r.outcomes  # runs are there, AV cells are not
+            evidence = ("waiting for the AV cells " if cells else "waiting for runs of ") + ", ".join(r.missing)
         else:
             evidence = "; ".join(f"{t.metric} {t.a} - {t.b}: {cell(d, t.metric)}"
                                  for t, d in zip(r.claim.predictions, r.differences, strict=True)
@@ -562,7 +563,10 @@ def av_claim_result(av_records: Mapping[str, Mapping[str, Sequence[AVRun]]],
         return ClaimResult(claim, (), (), "pending", ("rift",) if "rift" not in av_records else ("another method",))
     diffs = tuple(av_difference(av_records, p, bootstrap) for p in predictions)
     outs = tuple(None if d is None else outcome(p, d) for p, d in zip(predictions, diffs, strict=True))
-    return ClaimResult(claim, diffs, outs, verdict(claim, outs))
+    missing = tuple(dict.fromkeys(f"{m} with {p.av.rpartition(':')[2]}" for p, d in zip(predictions, diffs, strict=True)
+                                  if d is None and p.av is not None for m in (p.a, p.b)
+                                  if p.av not in av_records.get(m, {})))
+    return ClaimResult(claim, diffs, outs, verdict(claim, outs), missing)
 
 
 def judge_all(records: Records, av_records: Mapping[str, Mapping[str, Sequence[AVRun]]],
