@@ -254,7 +254,9 @@ class ClaimResult:
     outcomes: tuple[Outcome | None, ...]
     verdict: Verdict
     missing: tuple[str, ...] = ()
-    """methods the claim needs that have no run yet"""
+    """what the claim needs that is not recorded yet (methods without a run, or AV cells)"""
+    waiting_for: str = "runs of"
+    """how the report names ``missing``"""
 
 
 def judge(records: Records, claims: Sequence[Claim] = CLAIMS,
@@ -346,8 +348,7 @@ def claims_table(results: Sequence[ClaimResult]) -> list[str]:
         counts = "–" if r.verdict == "pending" else \
             f"{r.outcomes.count('as claimed')} / {r.outcomes.count('opposite')} / {r.outcomes.count('not significant')}"
         if r.verdict == "pending":
-            cells = r.claim.key == "rift-av-testing" and r.outcomes  # runs are there, AV cells are not
-            evidence = ("waiting for the AV cells " if cells else "waiting for runs of ") + ", ".join(r.missing)
+            evidence = f"waiting for {r.waiting_for} " + ", ".join(r.missing)
         else:
             evidence = "; ".join(f"{t.metric} {t.a} - {t.b}: {cell(d, t.metric)}"
                                  for t, d in zip(r.claim.predictions, r.differences, strict=True)
@@ -566,7 +567,7 @@ def av_claim_result(av_records: Mapping[str, Mapping[str, Sequence[AVRun]]],
     missing = tuple(dict.fromkeys(f"{m} with {p.av.rpartition(':')[2]}" for p, d in zip(predictions, diffs, strict=True)
                                   if d is None and p.av is not None for m in (p.a, p.b)
                                   if p.av not in av_records.get(m, {})))
-    return ClaimResult(claim, diffs, outs, verdict(claim, outs), missing)
+    return ClaimResult(claim, diffs, outs, verdict(claim, outs), missing, waiting_for="the AV cells")
 
 
 def judge_all(records: Records, av_records: Mapping[str, Mapping[str, Sequence[AVRun]]],
