@@ -111,8 +111,8 @@ class Args:
     output_dir: str = "runs/train_av_sb3"
     """folder of the saved model"""
     evaluate_bundle: str | None = None
-    """no training: evaluate this PPO AV bundle (an earlier --export, deterministic, through the same
-    wrappers) and a uniform random policy on the evaluation seeds, paired; --curve writes the result"""
+    """no training: evaluate this PPO AV bundle (an earlier --export, deterministic and stochastic, through
+    the same wrappers) and a uniform random policy on the evaluation seeds, paired; --curve writes the result"""
     init_bundle: str | None = None
     """start from a PPO AV bundle's policy and observation statistics (an earlier --export; weights only)"""
     export: str | None = None
@@ -314,18 +314,25 @@ def report_against_random(rows: dict[str, dict], random: dict) -> dict[str, dict
 
 
 def evaluate_bundle(args: Args) -> dict:
-    """``--evaluate-bundle``: the bundle's deterministic policy and a random one on the same seeds."""
+    """``--evaluate-bundle``: the bundle's deterministic and stochastic policies and a random one on the
+    same seeds (the stochastic one draws its actions from a generator seeded with ``--seed``)."""
     from rift_agents.avs import PPOAV
     from rift_env.sim.world import AV_ID
 
     env = make_env(args)
-    av = PPOAV(args.evaluate_bundle, horizon=int(env.unwrapped.config.trajectory_length))
-    trained = evaluate(env, lambda obs: av.target_speed_index(env.unwrapped.sim.observe(AV_ID)), args.eval_episodes,
-                       args.eval_seed)
+    horizon = int(env.unwrapped.config.trajectory_length)
+    rows = {}
+    for name, av in (("bundle (deterministic)", PPOAV(args.evaluate_bundle, horizon=horizon)),
+                     ("bundle (stochastic)", PPOAV(args.evaluate_bundle, horizon=horizon, sample=True, seed=args.seed))):
+        rows[name] = evaluate(env, lambda obs, av=av: av.target_speed_index(env.unwrapped.sim.observe(AV_ID)),
+                              args.eval_episodes, args.eval_seed)
     env.action_space.seed(args.seed)
     random = evaluate(env, lambda obs: env.action_space.sample(), args.eval_episodes, args.eval_seed)
-    difference = report_against_random({"bundle (deterministic)": trained}, random)["bundle (deterministic)"]
-    result = {"args": asdict(args), "trained": trained, "random": random, "trained_minus_random": difference}
+    differences = report_against_random(rows, random)
+    result = {"args": asdict(args), "trained": rows["bundle (deterministic)"],
+              "trained_stochastic": rows["bundle (stochastic)"], "random": random,
+              "trained_minus_random": differences["bundle (deterministic)"],
+              "trained_stochastic_minus_random": differences["bundle (stochastic)"]}
     if args.curve:
         atomic_write_json(args.curve, result, indent=1)
     env.close()

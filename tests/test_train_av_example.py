@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from example_loader import load_example
 
 
@@ -71,7 +72,8 @@ def test_exported_ppo_av_drives_as_the_trained_model(tmp_path):
     # --evaluate-bundle: no training, the bundle and a random policy on the same seeds, paired
     evaluated = train_av.main(dataclasses.replace(args, evaluate_bundle=str(bundle_path), export=None,
                                                   curve=str(tmp_path / "eval.json")))
-    assert evaluated["trained"]["episodes"] == evaluated["random"]["episodes"] == 1
+    assert evaluated["trained"]["episodes"] == evaluated["trained_stochastic"]["episodes"] == 1
+    assert evaluated["random"]["episodes"] == 1 and evaluated["trained_stochastic_minus_random"]["success"]["episodes"] == 1
     assert evaluated["trained_minus_random"]["success"]["episodes"] == 1 and (tmp_path / "eval.json").exists()
 
     model = PPO.load(tmp_path / "run" / "ppo_av_intersection.zip", device="cpu")
@@ -85,6 +87,10 @@ def test_exported_ppo_av_drives_as_the_trained_model(tmp_path):
         expected = int(model.predict(vec.normalize_obs(obs), deterministic=True)[0])
         nested = sim.observe(AV_ID)
         assert av.target_speed_index(nested) == expected
+        tensor, _ = model.policy.obs_to_tensor(vec.normalize_obs(obs))
+        with torch.no_grad():  # the distribution the stochastic policy draws from is the model's
+            probs = model.policy.get_distribution(tensor).distribution.probs.reshape(-1).numpy()
+        assert np.allclose(av.action_probabilities(nested), probs, atol=1e-5)
         assert np.allclose(av(nested), nested_candidates(sim)[expected], atol=1e-5)
         obs, *_ = env.step(expected)
 

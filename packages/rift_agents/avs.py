@@ -187,13 +187,20 @@ class PPOAV:
     Args:
         path: a bundle (:func:`save_ppo_av`); None: :data:`BUNDLED_PPO_AV`.
         horizon: points of the returned trajectory (the env's ``trajectory_length``).
+        sample: draw each target speed from the policy's distribution (PPO's stochastic policy, as it
+            collected its training episodes) instead of taking the most probable one.
+        seed: seed of the generator the draws come from (``sample=True``); the same seed and the same
+            observations give the same actions.
 
     Raises:
         ValueError: at a call, when an observation entry the policy reads has another shape than at
             training (the message names the EnvConfig fields to set).
     """
 
-    def __init__(self, path: str | Path | None = None, horizon: int = 80) -> None:
+    def __init__(self, path: str | Path | None = None, horizon: int = 80, sample: bool = False,
+                 seed: int | None = None) -> None:
+        self.sample = sample
+        self.rng = np.random.default_rng(seed)
         self.bundle = load_ppo_av(BUNDLED_PPO_AV if path is None else path)
         self.policy = build_policy(self.bundle)
         self.nested = nested_observation_space(make_config(**self.bundle.env_fields))
@@ -228,11 +235,20 @@ class PPOAV:
             out[k] = x
         return out
 
-    def target_speed_index(self, obs: dict[str, np.ndarray]) -> int:
-        """The deterministic (most probable) target-speed action for ``obs``."""
+    def action_probabilities(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The policy's probability of each target-speed action for ``obs``, shape ``(n_lon,)``."""
+        tensor, _ = self.policy.obs_to_tensor(self.features(obs))
         with torch.no_grad():
-            action, _ = self.policy.predict(self.features(obs), deterministic=True)
-        return int(np.asarray(action).reshape(-1)[0])
+            probs = self.policy.get_distribution(tensor).distribution.probs
+        return probs.reshape(-1).double().numpy()
+
+    def target_speed_index(self, obs: dict[str, np.ndarray]) -> int:
+        """The target-speed action for ``obs``: the most probable one, or with ``sample=True`` one drawn
+        from :meth:`action_probabilities`."""
+        probs = self.action_probabilities(obs)
+        if self.sample:
+            return int(self.rng.choice(len(probs), p=probs / probs.sum()))
+        return int(np.argmax(probs))
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The trajectory ``(horizon, 2)`` in the AV's frame: the lattice candidate of reference line 0 at

@@ -39,6 +39,27 @@ def test_the_bundled_ppo_av_is_weights_only_and_drives_on_default_sizes():
     assert 0 <= av.target_speed_index(sim.observe(AV_ID)) < bundle.env_fields["n_lon"]
 
 
+def test_the_ppo_av_samples_from_the_policy_distribution_reproducibly():
+    from scipy.stats import chisquare
+
+    sim, _ = drive(PPOAV(), steps=10)
+    obs = sim.observe(AV_ID)
+    greedy = PPOAV()
+    probs = greedy.action_probabilities(obs)
+    assert probs.shape == (greedy.bundle.env_fields["n_lon"],) and abs(probs.sum() - 1.0) < 1e-6
+    with torch.no_grad():  # SB3's own deterministic action is the most probable one
+        sb3_action, _ = greedy.policy.predict(greedy.features(obs), deterministic=True)
+    assert greedy.target_speed_index(obs) == int(np.asarray(sb3_action).reshape(-1)[0]) == int(np.argmax(probs))
+    draws = [PPOAV(sample=True, seed=3) for _ in range(2)]
+    first = [draws[0].target_speed_index(obs) for _ in range(4000)]
+    assert first[:50] == [draws[1].target_speed_index(obs) for _ in range(50)]  # same seed, same actions
+    counts = np.bincount(first, minlength=len(probs))
+    support = probs > 1e-3
+    assert counts[~support].sum() <= 2
+    expected = probs[support] / probs[support].sum() * counts[support].sum()
+    assert chisquare(counts[support], expected).pvalue > 1e-3
+
+
 def test_a_file_of_another_format_is_refused(tmp_path):
     path = tmp_path / "other.pt"
     torch.save({"format": "something else"}, path)
