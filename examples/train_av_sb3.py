@@ -11,8 +11,10 @@ statistics are then saved next to the model and applied, frozen, in the evaluati
 
 The learning curve is read from the training episodes (the stochastic policy, as PPO collects them):
 at the end of every rollout, the share of the rollout's finished episodes that reached the goal, their
-mean route completion and return. After training, the deterministic policy and a uniform random policy
-(``action_space.sample()``) drive the same evaluation seeds. ``--curve`` writes all of it as one small
+mean route completion and return. After training, the deterministic and the stochastic policy, a uniform
+random policy (``action_space.sample()``) and, with ``--target-speed-actions``, the hand-written
+gap-acceptance AV (:class:`rift_env.avs.GapAcceptanceAV`, a reference of what the observation allows)
+drive the same evaluation seeds. ``--curve`` writes all of it as one small
 JSON file, ``--plot`` as a PNG.
 
 Usage::
@@ -226,6 +228,33 @@ def paired_difference(a: dict, b: dict, key: str, resamples: int = 10_000, seed:
     return {"mean": float(diff.mean()), "ci95": [float(low), float(high)], "episodes": len(diff)}
 
 
+def gap_acceptance_policy(env: gym.Env):
+    """The hand-written reference of a target-speed AV, ``obs -> action``: :class:`rift_env.avs.GapAcceptanceAV`
+    on the env's own lattice (its speed limit, target speeds and horizon), reading the AV's nested
+    observation; its indices are those of :class:`rift_env.wrappers.TargetSpeedActions`."""
+    from rift_env.avs import GapAcceptanceAV
+    from rift_env.sim.world import AV_ID
+
+    sim, cfg = env.unwrapped.sim, env.unwrapped.config
+    av = GapAcceptanceAV(n_lon=cfg.action.n_lon, speed_limit=sim.scenario.speed_limit,
+                         horizon=cfg.action.trajectory_length, dt=cfg.episode.dt)
+    return lambda obs: av.target_speed_index(sim.observe(AV_ID))
+
+
+def compare_to_references(env: gym.Env, args: Args, evaluations: dict[str, dict]) -> dict:
+    """``evaluations`` (result key -> :func:`evaluate`'s result, e.g. ``"trained"``) beside the references on
+    the same seeds: the uniform random policy (seeded with ``--seed``) and, with ``--target-speed-actions``,
+    the gap-acceptance AV. Printed, and returned with each one's paired difference to the random policy
+    as ``<key>_minus_random``."""
+    env.action_space.seed(args.seed)
+    random = evaluate(env, lambda obs: env.action_space.sample(), args.eval_episodes, args.eval_seed)
+    rows = dict(evaluations)
+    if args.target_speed_actions:
+        rows["gap_acceptance"] = evaluate(env, gap_acceptance_policy(env), args.eval_episodes, args.eval_seed)
+    differences = report_against_random(rows, random)
+    return {**rows, "random": random, **{f"{key}_minus_random": diff for key, diff in differences.items()}}
+
+
 def plot_curve(result: dict, path: Path) -> None:
     import matplotlib
 
@@ -249,6 +278,9 @@ def plot_curve(result: dict, path: Path) -> None:
         ax.plot(steps, values, ".", color="tab:blue", alpha=0.4, label="PPO, training episodes of a rollout")
         ax.plot(steps, smooth(values), "-", color="tab:blue", label=f"PPO, mean over {SMOOTHING} rollouts")
         ax.axhline(scale * result["random"][key], color="grey", ls="--", label="random policy (evaluation)")
+        if "gap_acceptance" in result:
+            ax.axhline(scale * result["gap_acceptance"][key], color="tab:green", ls=":",
+                       label="gap-acceptance AV (evaluation)")
         ax.plot([steps[-1]], [scale * result["trained"][key]], "r*", ms=12, label="PPO deterministic (evaluation)")
         repeat = result["args"].get("action_repeat", 1)
         xlabel = "environment steps" if repeat == 1 else f"decisions ({repeat} simulation steps each)"
@@ -270,7 +302,8 @@ def export_bundle(args: Args, model: PPO, normalizer: VecNormalize | None, env: 
     fields = {name: getattr(cfg, name) for name in EXPORTED_FIELDS}
     keys = tuple(env.observation_space.spaces)
     record = {k: v for k, v in result.items() if k not in ("curve",)}
-    record = {**record, **{k: without_rows(result[k]) for k in ("trained", "trained_stochastic", "random")}}
+    record = {**record, **{k: without_rows(result[k]) for k in ("trained", "trained_stochastic", "random", "gap_acceptance")
+                           if k in result}}
     bundle = bundle_from_sb3(model, normalizer, keys, fields, env.unwrapped.sim.scenario.speed_limit, record)
     save_ppo_av(args.export, bundle)
     print(f"wrote {args.export}")
@@ -314,25 +347,20 @@ def report_against_random(rows: dict[str, dict], random: dict) -> dict[str, dict
 
 
 def evaluate_bundle(args: Args) -> dict:
-    """``--evaluate-bundle``: the bundle's deterministic and stochastic policies and a random one on the
-    same seeds (the stochastic one draws its actions from a generator seeded with ``--seed``)."""
+    """``--evaluate-bundle``: the bundle's deterministic and stochastic policies beside the references
+    (:func:`compare_to_references`) on the same seeds; the stochastic one draws its actions from a
+    generator seeded with ``--seed``."""
     from rift_agents.avs import PPOAV
     from rift_env.sim.world import AV_ID
 
     env = make_env(args)
     horizon = int(env.unwrapped.config.trajectory_length)
     rows = {}
-    for name, av in (("bundle (deterministic)", PPOAV(args.evaluate_bundle, horizon=horizon)),
-                     ("bundle (stochastic)", PPOAV(args.evaluate_bundle, horizon=horizon, sample=True, seed=args.seed))):
-        rows[name] = evaluate(env, lambda obs, av=av: av.target_speed_index(env.unwrapped.sim.observe(AV_ID)),
+    for key, av in (("trained", PPOAV(args.evaluate_bundle, horizon=horizon)),
+                    ("trained_stochastic", PPOAV(args.evaluate_bundle, horizon=horizon, sample=True, seed=args.seed))):
+        rows[key] = evaluate(env, lambda obs, av=av: av.target_speed_index(env.unwrapped.sim.observe(AV_ID)),
                               args.eval_episodes, args.eval_seed)
-    env.action_space.seed(args.seed)
-    random = evaluate(env, lambda obs: env.action_space.sample(), args.eval_episodes, args.eval_seed)
-    differences = report_against_random(rows, random)
-    result = {"args": asdict(args), "trained": rows["bundle (deterministic)"],
-              "trained_stochastic": rows["bundle (stochastic)"], "random": random,
-              "trained_minus_random": differences["bundle (deterministic)"],
-              "trained_stochastic_minus_random": differences["bundle (stochastic)"]}
+    result = {"args": asdict(args), **compare_to_references(env, args, rows)}
     if args.curve:
         atomic_write_json(args.curve, result, indent=1)
     env.close()
@@ -379,16 +407,10 @@ def main(args: Args) -> dict:
     torch.manual_seed(args.seed)
     stochastic = evaluate(eval_env, lambda obs: trained_policy(obs, deterministic=False), args.eval_episodes,
                           args.eval_seed)
-    eval_env.action_space.seed(args.seed)
-    random = evaluate(eval_env, lambda obs: eval_env.action_space.sample(), args.eval_episodes, args.eval_seed)
-    differences = report_against_random({"trained (deterministic)": trained, "trained (stochastic)": stochastic},
-                                        random)
-    difference, difference_stochastic = differences["trained (deterministic)"], differences["trained (stochastic)"]
     result = {"args": asdict(args), "compact": COMPACT if args.compact else None,
-              "sizes": env_sizes(args), "train_s": train_s,
-              "torch_threads": args.threads, "curve": log.points, "trained": trained, "trained_stochastic": stochastic,
-              "random": random, "trained_minus_random": difference,
-              "trained_stochastic_minus_random": difference_stochastic, "model_path": str(model_path)}
+              "sizes": env_sizes(args), "train_s": train_s, "torch_threads": args.threads, "curve": log.points,
+              **compare_to_references(eval_env, args, {"trained": trained, "trained_stochastic": stochastic}),
+              "model_path": str(model_path)}
     if args.export:
         export_bundle(args, model, env if args.normalize else None, eval_env, result)
     eval_env.close()

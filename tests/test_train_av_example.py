@@ -74,6 +74,7 @@ def test_exported_ppo_av_drives_as_the_trained_model(tmp_path):
                                                   curve=str(tmp_path / "eval.json")))
     assert evaluated["trained"]["episodes"] == evaluated["trained_stochastic"]["episodes"] == 1
     assert evaluated["random"]["episodes"] == 1 and evaluated["trained_stochastic_minus_random"]["success"]["episodes"] == 1
+    assert evaluated["gap_acceptance"]["episodes"] == 1  # the hand-written reference of target-speed actions
     assert evaluated["trained_minus_random"]["success"]["episodes"] == 1 and (tmp_path / "eval.json").exists()
 
     model = PPO.load(tmp_path / "run" / "ppo_av_intersection.zip", device="cpu")

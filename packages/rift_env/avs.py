@@ -9,6 +9,9 @@
   route's reference line at the lane's speed limit with IDM car following behind the nearest vehicle
   on that line; it neither yields at junctions nor looks at crossing or merging traffic.
   ``car_following=False`` makes it a constant-velocity AV (it keeps the speed limit whatever is ahead).
+* :class:`GapAcceptanceAV`: a **gap-acceptance AV** that looks at crossing traffic from its observation
+  alone: of the lattice candidates on its route's reference line, it drives the fastest whose next
+  seconds keep a margin from every neighbour's constant-velocity prediction.
 
 This module does not import torch.
 """
@@ -20,6 +23,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from rift_env.candidates import LatticeGenerator
 from rift_env.policies import ReferenceLineFollower
 from rift_env.sim.vehicles import IDM_TIME_HEADWAY
 
@@ -105,7 +109,87 @@ class IDMOnlyAV:
         return follower(obs)
 
 
+@dataclass(frozen=True)
+class GapAcceptanceAV:
+    """The gap-acceptance AV (see the module docstring).
+
+    Each step it builds the lattice candidates of reference line 0 (:class:`~rift_env.candidates.LatticeGenerator`:
+    target speeds ``linspace(0, max_speed_factor * speed_limit, n_lon)``, from the AV's speed at the
+    lattice's rates) and predicts every observed neighbour at constant velocity (its current position
+    and velocity in the AV's frame). A candidate is accepted when, at each step of its first
+    ``look_ahead_s`` seconds, its point is more than ``margin`` metres from every neighbour's predicted
+    centre. It drives the fastest accepted candidate among those at most ``cruise_factor`` times the
+    speed limit, and the slowest profile (a stop) when none is accepted.
+
+    Args:
+        margin: centre distance a candidate must keep from every predicted neighbour [m].
+        look_ahead_s: seconds of each candidate that are checked.
+        cruise_factor: the fastest target speed it picks, as a factor of the speed limit.
+        n_lon: target speeds of the lattice.
+        max_speed_factor: the lattice's fastest target speed as a factor of the speed limit.
+        speed_limit: the lattice's speed limit [m/s] (the env's ``scenario.speed_limit`` makes its
+            indices those of the env's candidates); None: the map's speed limit ahead
+            (:func:`speed_limit_ahead`), ``default_speed`` without one.
+        default_speed: speed limit [m/s] when ``speed_limit`` is None and the map shows no lane.
+        horizon: trajectory points (0.1 s apart; the env's ``trajectory_length``).
+        dt: time step [s].
+    """
+
+    margin: float = 4.0
+    look_ahead_s: float = 3.0
+    cruise_factor: float = 1.25
+    n_lon: int = 8
+    max_speed_factor: float = 1.25
+    speed_limit: float | None = None
+    default_speed: float = 10.0
+    horizon: int = 80
+    dt: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("margin", "look_ahead_s", "cruise_factor", "max_speed_factor", "default_speed", "dt"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if not (isinstance(self.n_lon, int) and self.n_lon >= 2):
+            raise ValueError(f"n_lon must be an int >= 2, got {self.n_lon!r}")
+        if self.speed_limit is not None and not self.speed_limit > 0:
+            raise ValueError(f"speed_limit must be > 0 or None, got {self.speed_limit!r}")
+
+    def lattice(self, obs: dict[str, np.ndarray]) -> LatticeGenerator:
+        """The lattice of ``obs``'s speed limit (``speed_limit``, or the map's)."""
+        limit = self.speed_limit if self.speed_limit is not None else speed_limit_ahead(obs)
+        return LatticeGenerator(n_lon=self.n_lon, horizon=self.horizon, dt=self.dt,
+                                speed_limit=float(self.default_speed if limit is None else limit),
+                                max_speed_factor=self.max_speed_factor)
+
+    def target_speed_index(self, obs: dict[str, np.ndarray]) -> int:
+        """The index of the chosen target speed in the lattice's ``target_speeds``."""
+        index, _ = self._choose(obs)
+        return index
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The chosen candidate, ``(horizon, 2)`` in the AV's frame."""
+        _, trajectory = self._choose(obs)
+        return trajectory
+
+    def _choose(self, obs: dict[str, np.ndarray]) -> tuple[int, np.ndarray]:
+        lattice = self.lattice(obs)
+        steps = max(1, min(self.horizon, int(round(self.look_ahead_s / self.dt))))
+        t = self.dt * np.arange(1, steps + 1)
+        current = obs["agent_history"][1:, -1]
+        valid = (obs["agent_mask"][1:] > 0) & (obs["agent_history_mask"][1:, -1] > 0)
+        neighbours = current[valid]
+        predicted = neighbours[:, None, :2] + neighbours[:, None, 4:6] * t[None, :, None]  # (N, steps, 2)
+        allowed = np.flatnonzero(lattice.target_speeds <= self.cruise_factor * lattice.speed_limit + 1e-9)
+        for k in allowed[::-1]:
+            trajectory = lattice.candidate(obs, 0, int(k))
+            gaps = np.linalg.norm(trajectory[None, :steps].astype(np.float64) - predicted, axis=-1)
+            if gaps.size == 0 or float(gaps.min()) > self.margin:
+                return int(k), trajectory
+        return 0, lattice.candidate(obs, 0, 0)
+
+
 ConstantVelocityAV = replace(IDMOnlyAV(), car_following=False)
 """The constant-velocity variant of :class:`IDMOnlyAV` (an instance)."""
 
-__all__ = ["ConstantVelocityAV", "IDMOnlyAV", "RuleBasedAV", "speed_limit_ahead"]
+__all__ = ["ConstantVelocityAV", "GapAcceptanceAV", "IDMOnlyAV", "RuleBasedAV", "speed_limit_ahead"]

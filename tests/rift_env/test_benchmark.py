@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import rift_env
-from rift_env.avs import ConstantVelocityAV, IDMOnlyAV, RuleBasedAV, speed_limit_ahead
+from rift_env.avs import ConstantVelocityAV, GapAcceptanceAV, IDMOnlyAV, RuleBasedAV, speed_limit_ahead
 from rift_env.benchmark import ROUTES_V1, ROUTES_V1_SHA256, BenchmarkRoute, RouteSet, RuleBasedCBVs
 from rift_env.config import Policies, make_config
 from rift_env.envs.core import RiftSimulation
@@ -151,6 +151,54 @@ def test_the_idm_only_av_drives_at_the_speed_limit_and_stops_behind_a_standing_v
     assert events.collisions and speeds.min() > 5.0  # the constant-velocity variant drives into it
 
 
+def _straight_observation(speed: float, neighbours: list[tuple[float, float, float, float]]) -> dict:
+    """The AV at ``speed`` on a straight reference line along its x axis; each neighbour (x, y, vx, vy)."""
+    agents = np.zeros((4, 2, 8), np.float32)
+    agents[0, :, 4] = speed
+    for i, (x, y, vx, vy) in enumerate(neighbours, start=1):
+        agents[i, :] = (x, y, 1.0, 0.0, vx, vy, 5.0, 2.0)
+    mask = np.zeros(4, np.float32)
+    mask[:1 + len(neighbours)] = 1.0
+    lines = np.zeros((2, 60, 4), np.float32)
+    lines[0, :, 0], lines[0, :, 2] = 2.0 * np.arange(60), 1.0
+    return {"current_state": np.array([speed, 0, 0, 0, 0], np.float32), "agent_history": agents,
+            "agent_mask": mask, "agent_history_mask": np.repeat(mask[:, None], 2, axis=1),
+            "reference_lines": lines, "reference_lines_mask": np.array([1, 0], np.float32),
+            "reference_line_points_mask": np.array([[1] * 60, [0] * 60], np.float32)}
+
+
+def test_the_gap_acceptance_av_takes_the_fastest_candidate_that_keeps_the_margin():
+    av = GapAcceptanceAV(speed_limit=13.9, horizon=30)  # target speeds 0, 2.48, ..., 17.375 m/s
+    alone = _straight_observation(10.0, [])
+    assert av.target_speed_index(alone) == 7
+    assert np.array_equal(av(alone), av.lattice(alone).candidate(alone, 0, 7))
+    # A vehicle standing 25 m ahead. From 10 m/s after 3 s (trapezoid, 3 m/s2 down, 2 up): target 4.96 m/s
+    # is at 19.1 m (gap 5.9 m), target 7.45 m/s at 23.4 m (gap 1.6 m): index 2 is the fastest with 4 m.
+    standing = _straight_observation(10.0, [(25.0, 0.0, 0.0, 0.0)])
+    assert av.target_speed_index(standing) == 2
+    assert GapAcceptanceAV(speed_limit=13.9, horizon=30, margin=7.0).target_speed_index(standing) == 1  # 8.1 m
+    # Moving away at 10 m/s from 15 m ahead, it keeps more than 4 m even at the fastest target.
+    assert av.target_speed_index(_straight_observation(10.0, [(15.0, 0.0, 10.0, 0.0)])) == 7
+    # Crossing: a vehicle 20 m to the side coming at 10 m/s is on the line at x = 20 after 2 s; the
+    # fastest targets get there at the same time, a slower one lets it pass.
+    crossing = _straight_observation(10.0, [(20.0, -20.0, 0.0, 10.0)])
+    k = av.target_speed_index(crossing)
+    assert 0 < k < 7
+    assert GapAcceptanceAV(speed_limit=13.9, horizon=30, cruise_factor=1.0).target_speed_index(alone) == 5  # <= limit
+    # Nothing accepted (a vehicle 3 m ahead): the stop profile.
+    assert av.target_speed_index(_straight_observation(5.0, [(3.0, 0.0, 0.0, 0.0)])) == 0
+    for bad in ({"margin": 0.0}, {"look_ahead_s": -1.0}, {"n_lon": 1}, {"speed_limit": 0.0}, {"cruise_factor": np.nan}):
+        with pytest.raises(ValueError):
+            GapAcceptanceAV(**bad)
+
+
+def test_the_gap_acceptance_av_drives_and_stops_behind_a_standing_vehicle():
+    world, speeds, events = _drive(GapAcceptanceAV(), leader_s=70.0, steps=150)
+    assert not events.collisions and speeds.max() > 5.0 and speeds[-1] < 0.5
+    world, speeds, _ = _drive("rift_env.avs:GapAcceptanceAV", steps=60)  # as an import path, alone
+    assert speeds[-1] > 10.0
+
+
 def test_rule_based_cbvs_drive_at_each_scenarios_cruise_speed():
     cbvs = RuleBasedCBVs()
     for name in SCENARIOS:
@@ -164,7 +212,7 @@ def test_rule_based_cbvs_drive_at_each_scenarios_cruise_speed():
 def test_the_benchmark_and_the_avs_import_no_torch():
     code = ("import sys\n"
             "from rift_env.benchmark import ROUTES_V1, RuleBasedCBVs\n"
-            "from rift_env.avs import IDMOnlyAV, RuleBasedAV\n"
+            "from rift_env.avs import GapAcceptanceAV, IDMOnlyAV, RuleBasedAV\n"
             "import rift_env.metrics\n"
             "assert len(ROUTES_V1) == 100 and RuleBasedCBVs().for_scenario('town').target_speed == 10.0\n"
             "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'rift_agents'))\n"
