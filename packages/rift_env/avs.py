@@ -137,7 +137,7 @@ class GapAcceptanceAV:
 
     margin: float = 4.0
     look_ahead_s: float = 3.0
-    cruise_factor: float = 1.25
+    cruise_factor: float = 1.0
     n_lon: int = 8
     max_speed_factor: float = 1.25
     speed_limit: float | None = None

@@ -170,21 +170,22 @@ def _straight_observation(speed: float, neighbours: list[tuple[float, float, flo
 def test_the_gap_acceptance_av_takes_the_fastest_candidate_that_keeps_the_margin():
     av = GapAcceptanceAV(speed_limit=13.9, horizon=30)  # target speeds 0, 2.48, ..., 17.375 m/s
     alone = _straight_observation(10.0, [])
-    assert av.target_speed_index(alone) == 7
-    assert np.array_equal(av(alone), av.lattice(alone).candidate(alone, 0, 7))
+    assert av.target_speed_index(alone) == 5  # 12.4 m/s, the fastest target within the speed limit
+    assert np.array_equal(av(alone), av.lattice(alone).candidate(alone, 0, 5))
     # A vehicle standing 25 m ahead. From 10 m/s after 3 s (trapezoid, 3 m/s2 down, 2 up): target 4.96 m/s
     # is at 19.1 m (gap 5.9 m), target 7.45 m/s at 23.4 m (gap 1.6 m): index 2 is the fastest with 4 m.
     standing = _straight_observation(10.0, [(25.0, 0.0, 0.0, 0.0)])
     assert av.target_speed_index(standing) == 2
     assert GapAcceptanceAV(speed_limit=13.9, horizon=30, margin=7.0).target_speed_index(standing) == 1  # 8.1 m
     # Moving away at 10 m/s from 15 m ahead, it keeps more than 4 m even at the fastest target.
-    assert av.target_speed_index(_straight_observation(10.0, [(15.0, 0.0, 10.0, 0.0)])) == 7
+    fast = GapAcceptanceAV(speed_limit=13.9, horizon=30, cruise_factor=1.25)  # up to 1.25 times the limit
+    assert fast.target_speed_index(alone) == 7
+    assert fast.target_speed_index(_straight_observation(10.0, [(15.0, 0.0, 10.0, 0.0)])) == 7
     # Crossing: a vehicle 20 m to the side coming at 10 m/s is on the line at x = 20 after 2 s; the
     # fastest targets get there at the same time, a slower one lets it pass.
     crossing = _straight_observation(10.0, [(20.0, -20.0, 0.0, 10.0)])
     k = av.target_speed_index(crossing)
-    assert 0 < k < 7
-    assert GapAcceptanceAV(speed_limit=13.9, horizon=30, cruise_factor=1.0).target_speed_index(alone) == 5  # <= limit
+    assert 0 < k < 5
     # Nothing accepted (a vehicle 3 m ahead): the stop profile.
     assert av.target_speed_index(_straight_observation(5.0, [(3.0, 0.0, 0.0, 0.0)])) == 0
     for bad in ({"margin": 0.0}, {"look_ahead_s": -1.0}, {"n_lon": 1}, {"speed_limit": 0.0}, {"cruise_factor": np.nan}):
