@@ -98,6 +98,9 @@ class Args:
     """entropy bonus coefficient"""
     net_arch: tuple[int, ...] = (64, 64)
     """hidden sizes of the policy and of the value MLP (Stable-Baselines3's net_arch)"""
+    encoder: str = "mlp"
+    """features of the observation: mlp (Stable-Baselines3's flattening of every entry) or agent_set
+    (rift_agents.av_encoders.AgentSetEncoder: one MLP shared by the neighbours, max-pooled)"""
     traffic_backend: str = "python"
     """the env's traffic backend: python or compiled (the numba core, the same traffic)"""
     n_envs: int = 1
@@ -379,9 +382,12 @@ def main(args: Args) -> dict:
     env = DummyVecEnv([lambda: make_env(args)] * args.n_envs)
     if args.normalize:
         env = VecNormalize(env, norm_obs=True, norm_reward=True, gamma=args.gamma)
+    from rift_agents.av_encoders import policy_kwargs
+
+    kwargs = policy_kwargs(args.encoder, args.net_arch, {"max_agents": env.get_attr("config")[0].max_agents})
     model = PPO("MultiInputPolicy", env, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
                 learning_rate=args.learning_rate, gamma=args.gamma, ent_coef=args.ent_coef, seed=args.seed,
-                policy_kwargs={"net_arch": list(args.net_arch)}, device="cpu", verbose=args.verbose)
+                policy_kwargs=kwargs, device="cpu", verbose=args.verbose)
     if args.init_bundle:
         start_from(model, env if args.normalize else None, args.init_bundle)
     log = EpisodeLog()

@@ -45,7 +45,8 @@ def test_train_av_sb3_rejects_an_unknown_scenario(tmp_path):
         train_av.make_env(train_av.Args(scenario="nowhere", output_dir=str(tmp_path)))
 
 
-def test_exported_ppo_av_drives_as_the_trained_model(tmp_path):
+@pytest.mark.parametrize("encoder", ["mlp", "agent_set"])
+def test_exported_ppo_av_drives_as_the_trained_model(tmp_path, encoder):
     """The bundle written by --export, read back without pickle, picks the same target speed as the
     Stable-Baselines3 model with its VecNormalize, and drives the AV as av_policy=."""
     pytest.importorskip("stable_baselines3")
@@ -64,9 +65,11 @@ def test_exported_ppo_av_drives_as_the_trained_model(tmp_path):
     args = train_av.parse_args(["--total-timesteps", "64", "--n-steps", "32", "--batch-size", "16", "--n-epochs", "1",
                                 "--eval-episodes", "1", "--max-episode-steps", "12", "--normalize", "--action-repeat",
                                 "2", "--target-speed-actions", "--observation-keys", *keys,
-                                "--output-dir", str(tmp_path / "run"), "--export", str(bundle_path)])
+                                "--output-dir", str(tmp_path / "run"), "--export", str(bundle_path),
+                                "--encoder", encoder])
     train_av.main(args)
     bundle = load_ppo_av(bundle_path)
+    assert bundle.encoder == encoder
     assert bundle.observation_keys == tuple(sorted(keys)) and bundle.env_fields["n_lon"] == 8
     assert bundle.record["args"]["action_repeat"] == 2
     # --evaluate-bundle: no training, the bundle and a random policy on the same seeds, paired

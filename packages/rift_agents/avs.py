@@ -100,6 +100,8 @@ class PPOAVBundle:
         clip_obs: the normalised observation's bound.
         epsilon: added to the variance before its square root.
         record: how it was trained and evaluated (JSON values).
+        encoder: the features extractor, ``"mlp"`` (Stable-Baselines3's flattening) or a name of
+            :data:`rift_agents.av_encoders.ENCODERS`.
     """
 
     state_dict: dict[str, torch.Tensor]
@@ -112,8 +114,13 @@ class PPOAVBundle:
     clip_obs: float = 10.0
     epsilon: float = 1e-8
     record: dict[str, Any] = field(default_factory=dict)
+    encoder: str = "mlp"
 
     def __post_init__(self) -> None:
+        from rift_agents.av_encoders import ENCODERS
+
+        if self.encoder != "mlp" and self.encoder not in ENCODERS:
+            raise ValueError(f"unknown encoder {self.encoder!r}; a bundle's is 'mlp' or one of {sorted(ENCODERS)}")
         if not self.observation_keys:
             raise ValueError("a PPO AV needs at least one observation entry")
         missing = [k for k in LATTICE_FIELDS if k not in self.env_fields]
@@ -135,7 +142,7 @@ def save_ppo_av(path: str | Path, bundle: PPOAVBundle) -> None:
                "net_arch": list(bundle.net_arch), "observation_keys": list(bundle.observation_keys),
                "env_fields": dict(bundle.env_fields), "speed_limit": float(bundle.speed_limit),
                "normalisation": stats, "clip_obs": float(bundle.clip_obs), "epsilon": float(bundle.epsilon),
-               "record": bundle.record}
+               "record": bundle.record, "encoder": bundle.encoder}
     with atomic_path(path) as temporary:
         torch.save(payload, temporary)
 
@@ -156,7 +163,8 @@ def load_ppo_av(path: str | Path) -> PPOAVBundle:
         speed_limit=payload["speed_limit"],
         obs_mean=None if stats is None else {k: v.numpy() for k, v in stats["mean"].items()},
         obs_var=None if stats is None else {k: v.numpy() for k, v in stats["var"].items()},
-        clip_obs=payload["clip_obs"], epsilon=payload["epsilon"], record=payload["record"])
+        clip_obs=payload["clip_obs"], epsilon=payload["epsilon"], record=payload["record"],
+        encoder=payload.get("encoder", "mlp"))  # bundles from before encoders were named flatten
 
 
 def bundle_observation_space(bundle: PPOAVBundle):
@@ -173,8 +181,11 @@ def build_policy(bundle: PPOAVBundle):
     from gymnasium import spaces
     from stable_baselines3.common.policies import MultiInputActorCriticPolicy
 
+    from rift_agents.av_encoders import policy_kwargs
+
     policy = MultiInputActorCriticPolicy(bundle_observation_space(bundle), spaces.Discrete(bundle.env_fields["n_lon"]),
-                                         lr_schedule=lambda _: 0.0, net_arch=list(bundle.net_arch))
+                                         lr_schedule=lambda _: 0.0,
+                                         **policy_kwargs(bundle.encoder, bundle.net_arch, bundle.env_fields))
     policy.load_state_dict(bundle.state_dict)
     policy.set_training_mode(False)
     return policy
@@ -277,7 +288,20 @@ class PlannerAV(PlannerAgent):
 
 def bundle_from_sb3(model, normalizer, observation_keys: tuple[str, ...], env_fields: dict[str, Any],
                     speed_limit: float, record: dict[str, Any]) -> PPOAVBundle:
-    """The bundle of a trained Stable-Baselines3 PPO ``model`` with its ``VecNormalize`` (or None)."""
+    """The bundle of a trained Stable-Baselines3 PPO ``model`` with its ``VecNormalize`` (or None).
+
+    Raises:
+        ValueError: the model's features extractor is neither Stable-Baselines3's ``CombinedExtractor``
+            nor one of :data:`rift_agents.av_encoders.ENCODERS`, or its policy and value MLPs differ.
+    """
+    from stable_baselines3.common.torch_layers import CombinedExtractor
+
+    from rift_agents.av_encoders import ENCODERS
+
+    extractor = type(model.policy.features_extractor)
+    names = [name for name, cls in ENCODERS.items() if cls is extractor]
+    if not names and extractor is not CombinedExtractor:
+        raise ValueError(f"PPOAV cannot rebuild the features extractor {extractor.__name__}")
     net_arch = model.policy.net_arch
     if isinstance(net_arch, dict):
         if net_arch.get("pi") != net_arch.get("vf"):
@@ -292,7 +316,7 @@ def bundle_from_sb3(model, normalizer, observation_keys: tuple[str, ...], env_fi
     return PPOAVBundle(state_dict=dict(model.policy.state_dict()), net_arch=tuple(net_arch),
                        observation_keys=tuple(observation_keys), env_fields=dict(env_fields),
                        speed_limit=float(speed_limit), obs_mean=mean, obs_var=var, clip_obs=clip_obs,
-                       epsilon=epsilon, record=record)
+                       epsilon=epsilon, record=record, encoder=names[0] if names else "mlp")
 
 
 __all__ = ["BUNDLED_PLANNER_AV", "BUNDLED_PPO_AV", "PPOAV", "PlannerAV", "PPOAVBundle", "bundle_from_sb3", "build_policy", "load_ppo_av", "save_ppo_av"]
