@@ -221,6 +221,9 @@ def test_table_2_rows_and_the_claim(av_records, records):
     text = results_markdown(records[0], BOOTSTRAP, av_records=loaded)
     assert "## Table 2: the AVs under each CBV method" in text and "| RIFT-Pluto | 2 |" in text
     assert "RIFT traffic gives the reference AV the highest DS" in text
+    # the evidence names the reference AV's metrics and each AV's ΔDS apart
+    evidence = "\n".join(claims_table([result]))
+    assert "DS rift - pluto:" in evidence and "BR rift - pluto:" in evidence and "ΔDS of IDMOnlyAV rift - pluto:" in evidence
 
 
 def test_the_av_claim_names_the_missing_av_cells(av_records):

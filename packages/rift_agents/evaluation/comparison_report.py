@@ -93,6 +93,11 @@ class Prediction:
         if self.expect in ("better", "worse") and METRICS[self.metric].better is None:
             raise ValueError(f"{self.metric} has no better direction: expect 'higher' or 'lower'")
 
+    @property
+    def label(self) -> str:
+        """What is compared, as the evidence names it: the metric, or ``ΔDS of <AV>`` for an AV's ΔDS."""
+        return self.metric if self.av is None else f"ΔDS of {self.av.rpartition(':')[2]}"
+
 
 @dataclass(frozen=True)
 class Claim:
@@ -350,7 +355,7 @@ def claims_table(results: Sequence[ClaimResult]) -> list[str]:
         if r.verdict == "pending":
             evidence = f"waiting for {r.waiting_for} " + ", ".join(r.missing)
         else:
-            evidence = "; ".join(f"{t.metric} {t.a} - {t.b}: {cell(d, t.metric)}"
+            evidence = "; ".join(f"{t.label} {t.a} - {t.b}: {cell(d, t.metric)}"
                                  for t, d in zip(r.claim.predictions, r.differences, strict=True)
                                  if len(r.claim.predictions) <= 8 or (d is not None and d.excludes_zero))
         rows.append(f"| {r.claim.statement} | **{r.verdict}** | {counts} | {evidence or '–'} |")
