@@ -285,6 +285,9 @@ def plot_curve(result: dict, path: Path) -> None:
             ax.axhline(scale * result["gap_acceptance"][key], color="tab:green", ls=":",
                        label="gap-acceptance AV (evaluation)")
         ax.plot([steps[-1]], [scale * result["trained"][key]], "r*", ms=12, label="PPO deterministic (evaluation)")
+        if "trained_stochastic" in result:
+            ax.plot([steps[-1]], [scale * result["trained_stochastic"][key]], "b^", ms=9,
+                    label="PPO stochastic (evaluation)")
         repeat = result["args"].get("action_repeat", 1)
         xlabel = "environment steps" if repeat == 1 else f"decisions ({repeat} simulation steps each)"
         ax.set(xlabel=xlabel, ylabel=label, ylim=(-5, 105))

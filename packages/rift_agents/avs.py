@@ -37,6 +37,10 @@ PPO_AV_FORMAT = "rift-sb3-ppo-av/1"
 """The ``format`` entry of a PPO AV bundle."""
 BUNDLED_PPO_AV = Path(__file__).parent / "checkpoints" / "ppo_av_intersection.pt"
 """The bundled PPO AV (docs/av_zoo.md has its card)."""
+AGENT_SET_PPO_AV = Path(__file__).parent / "checkpoints" / "ppo_av_intersection_agent_set.pt"
+"""A PPO AV with the agent-set encoder (docs/av_training.md): its stochastic policy,
+``PPOAV(AGENT_SET_PPO_AV, sample=True)``, reaches the goal of the AV-training view more often than a
+random one; its deterministic one less often."""
 BUNDLED_PLANNER_AV = Path(__file__).parent / "checkpoints" / "pluto_av_intersection.pt"
 """The bundled planner AV (docs/av_zoo.md has its card)."""
 LATTICE_FIELDS = ("n_lon", "max_reference_lines", "dt")
@@ -319,4 +323,4 @@ def bundle_from_sb3(model, normalizer, observation_keys: tuple[str, ...], env_fi
                        epsilon=epsilon, record=record, encoder=names[0] if names else "mlp")
 
 
-__all__ = ["BUNDLED_PLANNER_AV", "BUNDLED_PPO_AV", "PPOAV", "PlannerAV", "PPOAVBundle", "bundle_from_sb3", "build_policy", "load_ppo_av", "save_ppo_av"]
+__all__ = ["AGENT_SET_PPO_AV", "BUNDLED_PLANNER_AV", "BUNDLED_PPO_AV", "PPOAV", "PlannerAV", "PPOAVBundle", "bundle_from_sb3", "build_policy", "load_ppo_av", "save_ppo_av"]

@@ -60,6 +60,19 @@ def test_the_ppo_av_samples_from_the_policy_distribution_reproducibly():
     assert chisquare(counts[support], expected).pvalue > 1e-3
 
 
+def test_the_agent_set_ppo_av_loads_its_encoder_and_drives():
+    from rift_agents.av_encoders import AgentSetEncoder
+    from rift_agents.avs import AGENT_SET_PPO_AV
+
+    torch.load(AGENT_SET_PPO_AV, weights_only=True)  # no pickled code in the file
+    av = PPOAV(AGENT_SET_PPO_AV, sample=True, seed=0)
+    assert av.bundle.encoder == "agent_set" and isinstance(av.policy.features_extractor, AgentSetEncoder)
+    sim, moved = drive(av)
+    assert moved > 1.0
+    probs = av.action_probabilities(sim.observe(AV_ID))
+    assert probs.shape == (av.bundle.env_fields["n_lon"],) and abs(probs.sum() - 1.0) < 1e-6
+
+
 def test_a_file_of_another_format_is_refused(tmp_path):
     path = tmp_path / "other.pt"
     torch.save({"format": "something else"}, path)
