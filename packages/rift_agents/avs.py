@@ -168,7 +168,7 @@ def load_ppo_av(path: str | Path) -> PPOAVBundle:
         obs_mean=None if stats is None else {k: v.numpy() for k, v in stats["mean"].items()},
         obs_var=None if stats is None else {k: v.numpy() for k, v in stats["var"].items()},
         clip_obs=payload["clip_obs"], epsilon=payload["epsilon"], record=payload["record"],
-        encoder=payload.get("encoder", "mlp"))  # bundles from before encoders were named flatten
+        encoder=payload.get("encoder", "mlp"))  # bundles written before the encoder was recorded: SB3 flattening
 
 
 def bundle_observation_space(bundle: PPOAVBundle):
