@@ -239,10 +239,10 @@ def run_all(args: Args) -> None:
                                      output_dir=str(out), logdir=str(out / "tensorboard"), pretrained=args.pretrained,
                                      resume=True, progress=False)
                 results = finetune(cfg, before=evaluation_before(cfg.method_config().reward_style))
+                paired = results["after"].get("paired_return", {}).get("after")  # none where the generator trains
                 print(f"{method} seed {seed}: executed return {results['before']['mean_executed_return']:.3f} -> "
                       f"{results['after']['mean_executed_return']:.3f}, paired "
-                      f"{results['after'].get('paired_return', {}).get('after', float('nan')):.3f} "
-                      f"({(time.time() - start) / 60:.1f} min)", flush=True)
+                      f"{'n/a' if paired is None else f'{paired:.3f}'} ({(time.time() - start) / 60:.1f} min)", flush=True)
             if (out / "results.json").exists() and not recorded.exists():
                 _record(args, out / "results.json", f"{method}/seed{seed}.json", version)
             planner = record_dir(args) / method / f"seed{seed}{PLANNER_SUFFIX}"
