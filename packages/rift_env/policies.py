@@ -20,6 +20,7 @@ from typing import cast
 
 import numpy as np
 
+from rift_env.sim.core import kernels
 from rift_env.sim.kinematics import VEHICLE_LENGTH
 from rift_env.sim.tracking import TrackingGains
 from rift_env.sim.vehicles import (
@@ -27,13 +28,8 @@ from rift_env.sim.vehicles import (
     IDM_DELTA,
     IDM_TIME_HEADWAY,
     SPEED_LOOKAHEAD,
-    STOP_BRAKING_FACTOR,
-    STOP_BRAKING_ONSET,
     STOP_HORIZON,
-    STOP_MARGIN,
-    STOP_MIN_ROOM,
     RouteVehicle,
-    idm_acceleration,
 )
 
 LEADER_MIN_AHEAD = 0.5
@@ -60,6 +56,27 @@ def interpolate_polyline(points: np.ndarray, s: np.ndarray) -> np.ndarray:
         extra = (s[beyond] - cum[-1])[:, None] * direction
         x[beyond], y[beyond] = (points[-1] + extra).T
     return np.stack([x, y], axis=1)
+
+
+def line_leader(points: np.ndarray, arc_length: np.ndarray, obs: dict[str, np.ndarray],
+                lateral_tolerance: float) -> tuple[float | None, float]:
+    """The nearest observed neighbour on a line ``points`` ``(P, 2)`` (arc lengths ``arc_length``):
+    ``(distance along the line [m], its speed [m/s])``, ``(None, 0.0)`` when none lies within
+    ``lateral_tolerance`` of a point more than ``LEADER_MIN_AHEAD`` along the line. A neighbour is placed
+    at its nearest line point (the first of equals); of equal distances the first neighbour wins."""
+    agents = obs["agent_history"][1:, -1]  # current frame of every neighbour
+    valid = (obs["agent_mask"][1:] > 0) & (obs["agent_history_mask"][1:, -1] > 0)
+    xy_v = agents[valid]
+    if len(xy_v) == 0:
+        return None, 0.0
+    d = np.linalg.norm(points[None, :, :] - xy_v[:, None, :2], axis=2)
+    k = np.argmin(d, axis=1)
+    along = arc_length[k]
+    on_line = (d[np.arange(len(k)), k] < lateral_tolerance) & (along > LEADER_MIN_AHEAD)
+    if not on_line.any():
+        return None, 0.0
+    first = int(np.flatnonzero(on_line)[np.argmin(along[on_line])])
+    return float(along[first]), float(np.hypot(xy_v[first, 4], xy_v[first, 5]))
 
 
 @dataclass
@@ -104,28 +121,13 @@ class ReferenceLineFollower:
             pts = np.array([[0.0, 0.0], [1.0, 0.0]])
         speed = float(obs["current_state"][0])
         cum = _polyline_arclength(pts)
-        gap, leader_speed = None, 0.0
-        agents = obs["agent_history"][1:, -1]  # current frame of every neighbour
-        valid = (obs["agent_mask"][1:] > 0) & (obs["agent_history_mask"][1:, -1] > 0)
-        for xy_v in agents[valid]:
-            d = np.linalg.norm(pts - xy_v[:2], axis=1)
-            k = int(np.argmin(d))
-            if d[k] < self.lateral_tolerance and cum[k] > LEADER_MIN_AHEAD:
-                if gap is None or cum[k] < gap:
-                    gap, leader_speed = float(cum[k]), float(np.hypot(xy_v[4], xy_v[5]))
-        kw = dict(a_max=RouteVehicle.COMFORT_ACC_MAX, b_comf=-RouteVehicle.COMFORT_ACC_MIN,
-                  s0=RouteVehicle.DISTANCE_WANTED, time_headway=self.time_headway, delta=IDM_DELTA)
-        s, v, a_first = 0.0, speed, 0.0
-        positions = np.empty(self.horizon)
-        for t in range(self.horizon):
-            g = None if gap is None else gap + leader_speed * t * self.dt - s
-            a = idm_acceleration(v, self.target_speed, g, v - leader_speed, **kw)
-            a = float(np.clip(a, -self.max_acceleration, self.max_acceleration))
-            a_first = a if t == 0 else a_first
-            v_next = max(v + a * self.dt, 0.0)
-            s += 0.5 * (v + v_next) * self.dt
-            v = v_next
-            positions[t] = s
+        gap, leader_speed = line_leader(pts, cum, obs, self.lateral_tolerance)
+        _, positions, accelerations = kernels.idm_profile(
+            speed, float(self.target_speed), int(self.horizon), float(self.dt), gap is not None,
+            0.0 if gap is None else gap, leader_speed, False, 0.0, RouteVehicle.COMFORT_ACC_MAX,
+            -RouteVehicle.COMFORT_ACC_MIN, RouteVehicle.DISTANCE_WANTED, float(self.time_headway), IDM_DELTA,
+            float(self.max_acceleration), 0.0, 2.0)
+        a_first = float(accelerations[0]) if self.horizon > 0 else 0.0
         traj = interpolate_polyline(pts, positions)
         if self.action_type == "trajectory":
             return traj.astype(np.float32)
@@ -157,25 +159,11 @@ def idm_speed_profile(speed: float, desired_speed: float, horizon: int, dt: floa
     Returns:
         ``(horizon,)`` speeds [m/s] after each step and ``(horizon,)`` distances travelled [m].
     """
-    kw = dict(a_max=a_max, b_comf=b_comf, s0=s0, time_headway=time_headway, delta=delta)
-    v, travelled = max(float(speed), 0.0), 0.0
-    speeds, distances = np.empty(horizon), np.empty(horizon)
-    for t in range(horizon):
-        gap = None if leader_gap is None else leader_gap + leader_speed * t * dt - travelled
-        acc = idm_acceleration(v, desired_speed, gap, v - leader_speed, **kw)
-        if stop_distance is not None:
-            remaining = stop_distance - travelled
-            acc = min(acc, idm_acceleration(v, desired_speed, remaining - STOP_MARGIN + s0, v, **kw))
-            room = max(remaining - STOP_MARGIN, STOP_MIN_ROOM)
-            required = v ** 2 / (2.0 * room)
-            if required > STOP_BRAKING_ONSET * b_comf:
-                acc = min(acc, -STOP_BRAKING_FACTOR * required)
-        acc = float(np.clip(acc, -acc_max, acc_max))
-        acc = max(acc, -v / STOP_HORIZON)
-        v_next = max(v + acc * dt, 0.0)
-        travelled += 0.5 * (v + v_next) * dt
-        v = v_next
-        speeds[t], distances[t] = v, travelled
+    speeds, distances, _ = kernels.idm_profile(
+        max(float(speed), 0.0), float(desired_speed), int(horizon), float(dt), leader_gap is not None,
+        0.0 if leader_gap is None else float(leader_gap), float(leader_speed), stop_distance is not None,
+        0.0 if stop_distance is None else float(stop_distance), float(a_max), float(b_comf), float(s0),
+        float(time_headway), float(delta), float(acc_max), STOP_HORIZON, 2.0)
     return speeds, distances
 
 

@@ -6,7 +6,8 @@ same numbers:
 * :func:`build_occupancy`, :func:`leader`, :func:`neighbours`: ``TrafficRoad.refresh_index``,
   ``TrafficRoad.leader`` (along the route, across lane joints, up to ``LEADER_HORIZON``) and
   ``TrafficRoad.neighbour_vehicles``;
-* :func:`idm`: ``rift_env.sim.vehicles.idm_acceleration``; :func:`he_idm`: highway-env's
+* :func:`idm`: ``rift_env.sim.vehicles.idm_acceleration``; :func:`idm_profile`: its speed profile over a
+  horizon (``rift_env.policies``); :func:`he_idm`: highway-env's
   ``IDMVehicle.acceleration`` (used by MOBIL), with the deciding vehicle's parameters;
 * :func:`mobil`: highway-env's ``IDMVehicle.mobil`` (the free-route branch, as ``RouteVehicle._mobil``
   asks it); :func:`change_lane_policy`, :func:`mandatory_lane_change`, :func:`gap_accepted`,
@@ -147,6 +148,62 @@ def idm(speed, desired_speed, has_gap, gap, closing_speed, a_max, b_comf, s0, ti
         d_star = s0 + speed * time_headway + speed * closing_speed / (2.0 * math.sqrt(a_max * b_comf))
         acc -= a_max * (d_star / not_zero(max(gap, 1e-3))) ** 2
     return acc
+
+
+@numba.njit(cache=True)
+def _idm_pow(speed, desired_speed, has_gap, gap, closing_speed, a_max, b_comf, s0, time_headway, delta, two):
+    """:func:`idm` with its square taken by libm's ``pow(x, two)``, as Python's ``x ** 2`` does."""
+    acc = a_max * (1.0 - math.pow(max(speed, 0.0) / abs(not_zero(desired_speed)), delta))
+    if has_gap:
+        d_star = s0 + speed * time_headway + speed * closing_speed / (2.0 * math.sqrt(a_max * b_comf))
+        acc -= a_max * math.pow(d_star / not_zero(max(gap, 1e-3)), two)
+    return acc
+
+
+@numba.njit(cache=True)
+def idm_profile(speed, desired_speed, horizon, dt, has_leader, leader_gap, leader_speed, has_stop, stop_distance,
+                a_max, b_comf, s0, time_headway, delta, acc_limit, reverse_horizon, two):
+    """A speed profile over ``horizon`` steps of ``dt``: IDM towards ``desired_speed`` behind a leader
+    ``leader_gap`` ahead (centre to centre, when ``has_leader``) that keeps ``leader_speed``, and, when
+    ``has_stop``, IDM on a stop point ``stop_distance`` ahead plus the braking that stops ``STOP_MARGIN``
+    before it; each step's acceleration clipped to ``+-acc_limit``, not below ``-v / reverse_horizon``
+    when ``reverse_horizon > 0``, the speed never below 0 (trapezoidal distances).
+
+    The loops of ``rift_env.policies.idm_speed_profile`` and ``ReferenceLineFollower`` over
+    ``rift_env.sim.vehicles.idm_acceleration``, step for step and float for float. ``two`` is an argument,
+    not a literal, because LLVM turns ``pow(x, 2.0)`` into ``x * x``, which differs from Python's
+    ``x ** 2`` (libm's ``pow``) in the last bit about once in a thousand calls.
+
+    Returns:
+        ``(horizon,)`` speeds after each step [m/s], distances travelled [m] and accelerations [m/s2].
+    """
+    speeds = np.empty(horizon)
+    distances = np.empty(horizon)
+    accelerations = np.empty(horizon)
+    v = speed
+    travelled = 0.0
+    for t in range(horizon):
+        gap = leader_gap + leader_speed * t * dt - travelled if has_leader else 0.0
+        acc = _idm_pow(v, desired_speed, has_leader, gap, v - leader_speed, a_max, b_comf, s0, time_headway, delta,
+                       two)
+        if has_stop:
+            remaining = stop_distance - travelled
+            acc = min(acc, _idm_pow(v, desired_speed, True, remaining - STOP_MARGIN + s0, v, a_max, b_comf, s0,
+                                    time_headway, delta, two))
+            room = max(remaining - STOP_MARGIN, STOP_MIN_ROOM)
+            required = math.pow(v, two) / (2.0 * room)
+            if required > STOP_BRAKING_ONSET * b_comf:
+                acc = min(acc, -STOP_BRAKING_FACTOR * required)
+        acc = _clip(acc, -acc_limit, acc_limit)
+        if reverse_horizon > 0.0:
+            acc = max(acc, -v / reverse_horizon)
+        v_next = max(v + acc * dt, 0.0)
+        travelled += 0.5 * (v + v_next) * dt
+        v = v_next
+        speeds[t] = v
+        distances[t] = travelled
+        accelerations[t] = acc
+    return speeds, distances, accelerations
 
 
 @numba.njit(cache=True)
