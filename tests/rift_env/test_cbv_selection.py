@@ -299,3 +299,66 @@ def test_the_interaction_point_arrays_are_the_points(scenario):
     by_list = select_cbvs(world.graph, av.position, points, candidates, rng=np.random.default_rng(0), **kwargs)
     by_arrays = select_cbvs(world.graph, av.position, arrays, candidates, rng=np.random.default_rng(0), **kwargs)
     assert [s.as_info() for s in by_list] == [s.as_info() for s in by_arrays] and by_list
+
+
+def scalar_best_points(graph, points, candidates, max_distance, cos_cone):
+    """Each candidate's best ``(|D_bv - D_av|, point, D_bv, start)`` by one A* per (point, start), in a
+    loop over points then starts with a strict "<" (the selection's rule, one pair at a time)."""
+    from rift_env.cbv.selection import in_cone
+
+    out = []
+    for cand in candidates:
+        direction = np.array([np.cos(cand.heading), np.sin(cand.heading)])
+        best = None
+        for n in range(len(points)):
+            if not in_cone(points.positions[n] - cand.position, direction, max_distance, cos_cone):
+                continue
+            for start in [cand.lane] + graph.side_lanes(cand.lane):
+                route = graph.shortest_route(start, points.lanes[n], cand.s, float(points.s[n]))
+                if route is None:
+                    continue
+                diff = abs(route.length - float(points.av_distance[n]))
+                if best is None or diff < best[0]:
+                    best = (diff, n, route.length, start)
+        out.append(best)
+    return out
+
+
+def test_the_batched_scoring_is_the_scalar_loop_on_traffic_of_every_scenario():
+    """Every candidate's best point, difference, D_bv and start lane, over the states a reset passes
+    through, equal to one shortest_route per (point, start) pair."""
+    import gymnasium as gym
+
+    import rift_env
+    from rift_env.cbv.selection import _best_points, interaction_point_arrays
+
+    compared = found = 0
+    for env_id in ("RIFT-Intersection-v0", "RIFT-Roundabout-v0", "RIFT-Merge-v0", "RIFT-Town-v0"):
+        env = gym.make(env_id, num_vehicles=20)
+        sim = env.unwrapped.sim
+        cfg = sim.world.config.cbv
+        cos_cone = np.cos(np.radians(cfg.interaction_cone_deg))
+        follower = rift_env.ReferenceLineFollower()
+        for seed in range(2):
+            obs, _ = env.reset(seed=seed)
+            for _ in range(30):
+                world = sim.world
+                av = world.av
+                points = interaction_point_arrays(world.graph, av.route, min(max(av.s, 0.0), av.lane.length),
+                                                  cfg.interaction_horizon, cfg.interaction_spacing)
+                candidates = [rift_env.cbv.selection.CBVCandidate(v.vehicle_id, v.lane_index, v.s, v.position.copy(),
+                                                                  float(v.heading))
+                              for v in world.road.vehicles if v.vehicle_id != 0]
+                got = _best_points(world.graph, points, candidates, cfg.interaction_max_distance, cos_cone)
+                want = scalar_best_points(world.graph, points, candidates, cfg.interaction_max_distance, cos_cone)
+                for g, w in zip(got, want, strict=True):
+                    assert (g is None) == (w is None)
+                    if w is not None:
+                        assert (g[0], g[1].lane, g[1].s, g[2], g[3]) == (w[0], points.lanes[w[1]], points.s[w[1]], w[2],
+                                                                         w[3])
+                        found += 1
+                compared += len(candidates)
+                obs, _, terminated, truncated, _ = env.step(follower(obs))
+                if terminated or truncated:
+                    break
+    assert compared > 1000 and found > 100

@@ -162,28 +162,11 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
         The selections, best first (the caller takes as many as it has room for).
     """
     cos_cone = np.cos(np.radians(cone_deg))
-    scored = []
     if not isinstance(points, InteractionPoints):
         points = InteractionPoints.of(list(points))
-    point_s, point_d = points.s, points.av_distance
-    directions = np.array([[np.cos(c.heading), np.sin(c.heading)] for c in candidates], dtype=np.float64)
-    kept_points = points_in_cones(points.positions, np.array([c.position for c in candidates], dtype=np.float64),
-                                  directions, max_distance, cos_cone)
-    for cand, kept in zip(candidates, kept_points, strict=True):
-        best: tuple[float, InteractionPoint, float, LaneIndex] | None = None
-        if kept:
-            starts = [cand.lane] + graph.side_lanes(cand.lane)
-            lanes = [points.lanes[n] for n in kept]
-            # D_bv of every (point, start), inf where unreachable; the first smallest |D_bv - D_av| in
-            # (point, start) order wins, as in a loop over points then starts with a strict "<".
-            d_bv = np.stack([graph.route_lengths(start, cand.s, lanes, point_s[kept]) for start in starts], axis=1)
-            diff = np.abs(d_bv - point_d[kept, None])
-            flat = int(np.argmin(diff))
-            row, col = divmod(flat, len(starts))
-            if np.isfinite(diff[row, col]):
-                best = (float(diff[row, col]), points.point(kept[row]), float(d_bv[row, col]), starts[col])
-        if best is not None and best[0] < delta:
-            scored.append((best, cand))
+    scored = [(best, cand) for best, cand in zip(_best_points(graph, points, candidates, max_distance, cos_cone),
+                                                  candidates, strict=True)
+              if best is not None and best[0] < delta]
     scored.sort(key=lambda item: (item[0][0], float(np.linalg.norm(item[1].position - av_position)),
                                   item[1].vehicle_id))
     selections = []
@@ -198,6 +181,46 @@ def select_cbvs(graph: LaneGraph, av_position: np.ndarray, points: list[Interact
     return selections
 
 
+def _best_points(graph: LaneGraph, points: InteractionPoints, candidates: list[CBVCandidate], max_distance: float,
+                 cos_cone: float) -> list[tuple[float, InteractionPoint, float, LaneIndex] | None]:
+    """For each candidate, ``(|D_bv - D_av|, point, D_bv, start lane)`` of its best interaction point, or
+    None when no point inside its cone is reachable: of every (point, start) pair, the start being its lane
+    or a side lane, the first smallest difference in (point, start) order wins, as in a loop over points
+    then starts with a strict "<". All pairs of all candidates in one array pass."""
+    if not candidates or not len(points):
+        return [None] * len(candidates)
+    kept = cone_mask(points.positions, np.array([c.position for c in candidates], dtype=np.float64),
+                     np.array([[np.cos(c.heading), np.sin(c.heading)] for c in candidates], dtype=np.float64),
+                     max_distance, cos_cone)  # (C, M)
+    starts = [[c.lane] + graph.side_lanes(c.lane) for c in candidates]
+    width = max(len(row) for row in starts)
+    start_no = np.zeros((len(candidates), width), dtype=np.int64)
+    start_ok = np.zeros((len(candidates), width), dtype=bool)
+    for c, row in enumerate(starts):
+        start_no[c, :len(row)] = [graph.lane_numbers[lane] for lane in row]
+        start_ok[c, :len(row)] = True
+    point_no = np.array([graph.lane_numbers[lane] for lane in points.lanes], dtype=np.int64)
+    cand_s = np.array([c.s for c in candidates], dtype=np.float64)
+    # (candidate, point, start) triples, in that order
+    valid = kept[:, :, None] & start_ok[:, None, :]
+    c_no, m_no, k_no = np.nonzero(valid)
+    d_bv = graph.numbered_route_lengths(start_no[c_no, k_no], cand_s[c_no], point_no[m_no], points.s[m_no])
+    diff = np.full(valid.shape, np.inf)
+    diff[c_no, m_no, k_no] = np.abs(d_bv - points.av_distance[m_no])
+    bv = np.full(valid.shape, np.inf)
+    bv[c_no, m_no, k_no] = d_bv
+    flat = diff.reshape(len(candidates), -1)
+    best_flat = np.argmin(flat, axis=1)
+    out: list[tuple[float, InteractionPoint, float, LaneIndex] | None] = []
+    for c, f in enumerate(best_flat):
+        if not np.isfinite(flat[c, f]):
+            out.append(None)
+            continue
+        m, k = divmod(int(f), width)
+        out.append((float(flat[c, f]), points.point(m), float(bv[c, m, k]), starts[c][k]))
+    return out
+
+
 def in_cone(rel: np.ndarray, direction: np.ndarray, max_distance: float, cos_cone: float) -> bool:
     """Whether a point at ``rel`` ``(2,)`` from a candidate counts: within ``max_distance``, not on it,
     inside the cone of its heading ``direction``."""
@@ -207,24 +230,23 @@ def in_cone(rel: np.ndarray, direction: np.ndarray, max_distance: float, cos_con
 
 def points_in_cones(points: np.ndarray, origins: np.ndarray, directions: np.ndarray, max_distance: float,
                      cos_cone: float) -> list[list[int]]:
-    """For each origin ``(C, 2)`` with heading ``directions`` ``(C, 2)``, the indices of the points
-    ``(M, 2)`` that pass :func:`in_cone`: decided by one vectorised pass over every (origin, point),
-    except within 1e-6 m of a bound, where the scalar test itself decides (so that rounding differences
-    of the vectorised arithmetic never change the outcome)."""
-    if len(origins) == 0:
-        return []
+    """:func:`cone_mask` as the indices of the points of each origin."""
+    return [[int(n) for n in np.flatnonzero(row)] for row in cone_mask(points, origins, directions, max_distance,
+                                                                        cos_cone)]
+
+
+def cone_mask(points: np.ndarray, origins: np.ndarray, directions: np.ndarray, max_distance: float,
+              cos_cone: float) -> np.ndarray:
+    """For each origin ``(C, 2)`` with heading ``directions`` ``(C, 2)``, which points ``(M, 2)`` pass
+    :func:`in_cone`: ``(C, M)`` bool, decided by one vectorised pass over every (origin, point), except
+    within 1e-6 m of a bound, where the scalar test itself decides (so that rounding differences of the
+    vectorised arithmetic never change the outcome)."""
     rel = points[None, :, :] - origins[:, None, :]
     dist = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1])
     ahead = rel[..., 0] * directions[:, 0, None] + rel[..., 1] * directions[:, 1, None] - cos_cone * dist
     margin = 1e-6
     inside = (dist < max_distance - margin) & (dist > 1e-9 + margin) & (ahead > margin)
     undecided = ~inside & ~((dist > max_distance + margin) | (dist < 1e-9 - margin) | (ahead < -margin))
-    out = []
-    for c in range(len(origins)):
-        if not undecided[c].any():
-            out.append([int(n) for n in np.flatnonzero(inside[c])])
-            continue
-        out.append([int(n) for n in np.flatnonzero(inside[c] | undecided[c])
-                    if inside[c, n] or in_cone(rel[c, n], directions[c], max_distance, cos_cone)])
-    return out
-
+    for c, n in zip(*np.nonzero(undecided), strict=True):
+        inside[c, n] = in_cone(rel[c, n], directions[c], max_distance, cos_cone)
+    return inside

@@ -156,6 +156,10 @@ class LaneGraph:
         ]
         self.lanes: dict[LaneIndex, AbstractLane] = {idx: network.get_lane(idx) for idx in self.lane_indices}
         self.lengths = {idx: float(lane.length) for idx, lane in self.lanes.items()}
+        self.lane_numbers: dict[LaneIndex, int] = {idx: n for n, idx in enumerate(self.lane_indices)}
+        """The number of each lane: its position in ``lane_indices``."""
+        self.length_array = np.array([self.lengths[idx] for idx in self.lane_indices], dtype=np.float64)
+        """``lengths`` by lane number [m]."""
         self._start = {idx: lane_positions(lane, np.array([0.0]))[0] for idx, lane in self.lanes.items()}
         self._end = {idx: lane_positions(lane, np.array([lane.length]))[0] for idx, lane in self.lanes.items()}
         self._start_heading = {idx: float(lane_headings(lane, np.array([0.0]))[0]) for idx, lane in self.lanes.items()}
@@ -183,6 +187,8 @@ class LaneGraph:
         self._adjacent: dict[LaneIndex, tuple[Adjacency, ...]] = {}
         self._boxes: dict[LaneIndex, tuple[np.ndarray, np.ndarray, float]] = {}
         self._cyclic: frozenset[LaneIndex] | None = None
+        # _between's cost by lane numbers, filled as pairs are asked for (nan: not yet; inf: unreachable)
+        self._between_cost = np.full((len(self.lane_indices),) * 2, np.nan)
 
     def _geometric_successors(self) -> dict[LaneIndex, list[LaneIndex]]:
         """Successors by the joint rule (module docstring), nearest lanes only on both sides."""
@@ -337,21 +343,28 @@ class LaneGraph:
                       s_goals: np.ndarray) -> np.ndarray:
         """``shortest_route(start, goals[n], s_start, s_goals[n]).length`` for every goal at once,
         ``inf`` where a goal cannot be reached: ``(N,)`` [m], the same floats as the one-at-a-time calls."""
-        s_goals = np.asarray(s_goals, dtype=np.float64)
-        out = np.full(s_goals.shape, np.inf)
-        goal_of: dict[LaneIndex, list[int]] = {}
-        for n, goal in enumerate(goals):
-            goal_of.setdefault(goal, []).append(n)
-        for goal, rows in goal_of.items():
-            rows = np.asarray(rows)
-            ahead = np.zeros(rows.size, dtype=bool)
-            if goal == start:
-                ahead = s_goals[rows] >= s_start
-                out[rows[ahead]] = s_goals[rows[ahead]] - s_start
-            between = self._between(start, goal)
-            if between is not None and not ahead.all():
-                rest = rows[~ahead]
-                out[rest] = self.lengths[start] - s_start + between[0] + s_goals[rest]
+        s_goals = np.asarray(s_goals, dtype=np.float64).reshape(-1)
+        numbers = np.array([self.lane_numbers[goal] for goal in goals], dtype=np.int64)
+        return self.numbered_route_lengths(np.full(numbers.size, self.lane_numbers[start]),
+                                           np.full(numbers.size, float(s_start)), numbers, s_goals)
+
+    def numbered_route_lengths(self, starts: np.ndarray, s_starts: np.ndarray, goals: np.ndarray,
+                               s_goals: np.ndarray) -> np.ndarray:
+        """Element by element, ``shortest_route(lane_indices[starts[n]], lane_indices[goals[n]], s_starts[n],
+        s_goals[n]).length`` of lane numbers ``starts``, ``goals`` ``(N,)``, ``inf`` where unreachable:
+        ``(N,)`` [m], the same floats as the one-at-a-time calls (each pair's A* runs once per graph)."""
+        starts, goals = np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64)
+        s_starts, s_goals = np.asarray(s_starts, dtype=np.float64), np.asarray(s_goals, dtype=np.float64)
+        costs = self._between_cost[starts, goals]
+        for n in np.flatnonzero(np.isnan(costs)):
+            a, b = int(starts[n]), int(goals[n])
+            if np.isnan(self._between_cost[a, b]):
+                between = self._between(self.lane_indices[a], self.lane_indices[b])
+                self._between_cost[a, b] = between[0] if between is not None else np.inf
+            costs[n] = self._between_cost[a, b]
+        out = self.length_array[starts] - s_starts + costs + s_goals
+        ahead = (starts == goals) & (s_goals >= s_starts)
+        out[ahead] = s_goals[ahead] - s_starts[ahead]
         return out
 
     def distance(self, start: LaneIndex, s_start: float, goal: LaneIndex, s_goal: float,

@@ -538,7 +538,8 @@ class TrafficCore:
             if vid in self.ever_cbv or vid in self.leaving:
                 continue
             lane = int(i[I_LANE, k])
-            out.append(CBVCandidate(vid, lanes.indices[lane], float(np.clip(f[F_S, k], 0.0, self._lengths[lane])),
+            s = min(max(float(f[F_S, k]), 0.0), float(self._lengths[lane]))
+            out.append(CBVCandidate(vid, lanes.indices[lane], s,
                                     pos[k].copy(), float(f[F_HEADING, k])))
         return out
 
