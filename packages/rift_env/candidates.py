@@ -15,21 +15,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from rift_env.policies import interpolate_polyline
+from rift_env.sim import kernels
 
 
 def speed_profile(v0: float, target: float, steps: int, dt: float, accel: float, decel: float) -> np.ndarray:
     """Distances travelled ``(steps,)`` at times ``dt, 2 dt, ...`` when going from ``v0`` to ``target``
     at constant ``accel`` (speeding up) or ``decel`` (slowing down), then holding ``target``."""
-    v = max(v0, 0.0)
-    out = np.empty(steps)
-    s = 0.0
-    for t in range(steps):
-        rate = accel if target > v else -decel
-        v_next = min(v + rate * dt, target) if rate > 0 else max(v + rate * dt, target)
-        s += 0.5 * (v + v_next) * dt
-        v = v_next
-        out[t] = s
-    return out
+    return speed_profiles(v0, np.array([target], dtype=np.float64), steps, dt, accel, decel)[0]
+
+
+def speed_profiles(v0: float, targets: np.ndarray, steps: int, dt: float, accel: float, decel: float) -> np.ndarray:
+    """:func:`speed_profile` of every target speed ``(M,)``: ``(M, steps)`` [m] (one compiled loop)."""
+    return kernels.speed_profiles(float(v0), np.ascontiguousarray(targets, dtype=np.float64), int(steps), float(dt),
+                                  float(accel), float(decel))
 
 
 @dataclass(frozen=True)
@@ -76,13 +74,11 @@ class LatticeGenerator:
         """Candidates ``(max_lines * n_lon, horizon, 2)`` (line-major) and their mask."""
         line_mask = obs["reference_lines_mask"] > 0
         v0 = float(obs["current_state"][0])
-        profiles = np.stack([speed_profile(v0, v, self.horizon, self.dt, self.acceleration, self.deceleration)
-                             for v in self.target_speeds])  # [M, T]
+        profiles = speed_profiles(v0, self.target_speeds, self.horizon, self.dt, self.acceleration,
+                                  self.deceleration).reshape(-1)  # [M T]
         out = np.zeros((self.max_lines, self.n_lon, self.horizon, 2), dtype=np.float32)
         for r in range(self.max_lines):
-            pts = self._line_points(obs, r)
-            for m in range(self.n_lon):
-                out[r, m] = interpolate_polyline(pts, profiles[m])
+            out[r] = interpolate_polyline(self._line_points(obs, r), profiles).reshape(self.n_lon, self.horizon, 2)
         mask = np.repeat(line_mask, self.n_lon).astype(np.float32)
         return out.reshape(self.max_lines * self.n_lon, self.horizon, 2), mask
 

@@ -17,6 +17,48 @@ def test_speed_profile_reaches_its_target_at_the_given_rates():
     assert (up[-1] - up[-2]) / 0.1 == pytest.approx(8.0)
 
 
+def scalar_speed_profile(v0, target, steps, dt, accel, decel):
+    """The loop ``speed_profile`` ran before it was compiled."""
+    v, s, out = max(v0, 0.0), 0.0, np.empty(steps)
+    for t in range(steps):
+        rate = accel if target > v else -decel
+        v_next = min(v + rate * dt, target) if rate > 0 else max(v + rate * dt, target)
+        s += 0.5 * (v + v_next) * dt
+        v = v_next
+        out[t] = s
+    return out
+
+
+def test_the_lattice_is_the_one_profile_one_line_at_a_time_loop_bit_for_bit():
+    from rift_env.policies import interpolate_polyline
+
+    env = rift_env.parallel_env(action_type="candidates", max_cbvs=2)
+    generator = LatticeGenerator(n_lon=7, horizon=45, speed_limit=11.0)
+    rng = np.random.default_rng(0)
+    checked = 0
+    obs, _ = env.reset(seed=5)
+    for _ in range(40):
+        for o in obs.values():
+            v0 = float(o["current_state"][0])
+            for target in [*generator.target_speeds, float(rng.uniform(0.0, 20.0))]:
+                np.testing.assert_array_equal(speed_profile(v0, target, 45, 0.1, 2.0, 3.0),
+                                              scalar_speed_profile(v0, target, 45, 0.1, 2.0, 3.0))
+            got, mask = generator(o)
+            want = np.zeros((generator.max_lines, 7, 45, 2), dtype=np.float32)
+            for r in range(generator.max_lines):
+                pts = LatticeGenerator._line_points(o, r)
+                for m, target in enumerate(generator.target_speeds):
+                    want[r, m] = interpolate_polyline(pts, scalar_speed_profile(v0, target, 45, 0.1, 2.0, 3.0))
+            np.testing.assert_array_equal(got, want.reshape(-1, 45, 2))
+            for r, m in [(0, 0), (0, 6), (generator.max_lines - 1, 3)]:
+                np.testing.assert_array_equal(generator.candidate(o, r, m), got[r * 7 + m])
+            checked += 1
+        obs, _, terms, truncs, _ = env.step({a: env.action_space(a).sample() for a in env.agents})
+        if not env.agents:
+            obs, _ = env.reset(seed=6)
+    assert checked > 40
+
+
 def test_lattice_spans_stop_to_above_the_speed_limit_on_every_line():
     env = rift_env.parallel_env(action_type="candidates")
     obs, _ = env.reset(seed=3)

@@ -10,7 +10,10 @@ The bicycle model (:func:`rift_env.sim.kinematics.bicycle_scalar`), the box test
 
 ``gains`` is a float64 array in the order of :data:`GAIN_FIELDS`.
 
-The second part holds the lane-geometry kernels of :mod:`rift_env.road`: the drivable-area test of
+:func:`speed_profiles` are the longitudinal profiles of the candidate lattice
+(:mod:`rift_env.candidates`).
+
+The last part holds the lane-geometry kernels of :mod:`rift_env.road`: the drivable-area test of
 every highway-env lane class (:func:`lane_margins`, :func:`poly_margin_bounds`) and exact chord steps
 along sine and poly lanes (:func:`sine_chord_walk`, :func:`polyline_chord_walk`).
 """
@@ -257,6 +260,24 @@ def nearest_lines(traj, lines, line_valid, line_mask, stride):
 LANE_PARAMS = 10
 KIND_STRAIGHT, KIND_CIRCULAR, KIND_SINE, KIND_POLY = 0, 1, 2, 3
 CHORD_TOL = 1e-13  # relative tolerance of the chord-step root finding (of the spacing, its square)
+
+
+@numba.njit(cache=True)
+def speed_profiles(v0, targets, steps, dt, accel, decel):
+    """Distances travelled ``(M, steps)`` at times ``dt, 2 dt, ...`` going from ``v0`` to each target speed
+    ``(M,)`` at ``accel`` (speeding up) or ``decel`` (slowing down), then holding it (trapezoidal sums)."""
+    out = np.empty((targets.size, steps))
+    for m in range(targets.size):
+        target = targets[m]
+        v = max(v0, 0.0)
+        s = 0.0
+        for t in range(steps):
+            rate = accel if target > v else -decel
+            v_next = min(v + rate * dt, target) if rate > 0 else max(v + rate * dt, target)
+            s += 0.5 * (v + v_next) * dt
+            v = v_next
+            out[m, t] = s
+    return out
 
 
 @numba.njit(cache=True)
