@@ -462,6 +462,30 @@ class LanePath:
         d = np.asarray(d, dtype=np.float64).reshape(-1)
         return self._by_segment(d, "headings", np.empty(d.size))
 
+    def poses(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`positions` and :meth:`headings` of distances ``d`` ``(N,)`` in one pass over the segments."""
+        d = np.asarray(d, dtype=np.float64).reshape(-1)
+        positions, headings = np.empty((d.size, 2)), np.empty(d.size)
+        if d.size == 1:
+            k = self._segment_of(float(d[0]))
+            u = d - self._starts[k] + self._from[k]
+            positions[:], headings[:] = self._segments[k].positions(u), self._segments[k].headings(u)
+            return positions, headings
+        j, s = self._split(d)
+        if j.size and bool(np.all(j[1:] >= j[:-1])):  # sorted: runs of one segment
+            edges = np.concatenate([[0], np.flatnonzero(j[1:] != j[:-1]) + 1, [j.size]])
+            for a, b in zip(edges[:-1], edges[1:], strict=True):
+                segment = self._segments[j[a]]
+                positions[a:b], headings[a:b] = segment.positions(s[a:b]), segment.headings(s[a:b])
+            return positions, headings
+        return self.positions(d), self.headings(d)
+
+    def sample_poses(self, d0: float, n: int, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`sample_equidistant` with the headings: ``(points (K, 2), headings (K,), distances (K,))``."""
+        d = self._equidistant(d0, n, spacing)
+        points, headings = self.poses(d)
+        return points, headings, d
+
     def sample_equidistant(self, d0: float, n: int, spacing: float) -> tuple[np.ndarray, np.ndarray]:
         """Up to ``n`` points from ``d0`` on, consecutive points exactly ``spacing`` apart (Euclidean).
 
@@ -473,6 +497,11 @@ class LanePath:
         Returns:
             ``(points (K, 2), distances (K,))`` with ``K <= n`` (fewer where the path ends).
         """
+        d = self._equidistant(d0, n, spacing)
+        return self.positions(d), d
+
+    def _equidistant(self, d0: float, n: int, spacing: float) -> np.ndarray:
+        """The distances of :meth:`sample_equidistant`'s points ``(K,)``."""
         d0 = min(max(float(d0), 0.0), self.length)
         ds = [d0]
         j = self._segment_of(d0)
@@ -506,8 +535,7 @@ class LanePath:
             if d_next is None:
                 break
             ds.append(d_next)
-        d = np.asarray(ds[:n])
-        return self.positions(d), d
+        return np.asarray(ds[:n])
 
     def project(self, point: np.ndarray, lane_no: int, s_on_lane: float) -> float:
         """Distance along the path of a point known to be at ``s_on_lane`` on lane ``lane_no``."""

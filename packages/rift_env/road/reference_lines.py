@@ -159,6 +159,5 @@ def _sample(graph: LaneGraph, lanes: list[LaneIndex], position: np.ndarray, n_po
     path = graph.path(lanes)
     start = lanes[0]
     s0 = min(max(float(graph.lanes[start].local_coordinates(position)[0]), 0.0), graph.lengths[start])
-    pts, d = path.sample_equidistant(s0, n_points, spacing)
-    headings = path.headings(d)
+    pts, headings, _ = path.sample_poses(s0, n_points, spacing)
     return np.column_stack([pts, np.cos(headings), np.sin(headings)])
