@@ -7,6 +7,9 @@ For each repeat, interleaved so that machine load hits the columns alike:
   traffic_backend=B)`` for ``B`` = ``"python"`` and ``"compiled"``, actions from the seeded action space
   (``action_space.sample()``), ``--steps`` timed ``env.step`` calls, resets between episodes untimed.
   Simulated seconds are world steps x ``dt`` (a step may fast-forward to the next CBV).
+* **RIFT AV view** (``--av-view``, on by default): ``gymnasium.make("RIFT-Intersection-AV-v0",
+  num_vehicles=20, action_type="candidates", traffic_backend="compiled")``, the learner driving the AV
+  with the lattice's discrete meta action (as highway-env's ego), CBVs by the rule-based follower.
 * **RIFT reset**: the median of ``--resets`` timed ``env.reset(seed=s)`` calls (build the scenario and
   advance it to the first CBV), after one untimed reset.
 * **gym.make**: the median of 10 timed ``gym.make`` calls of each env, after one untimed call (which
@@ -40,6 +43,8 @@ import numpy as np
 import tyro
 
 BACKENDS = ("python", "compiled")
+AV_VIEW = "AV view"
+"""The column of ``RIFT-Intersection-AV-v0`` (the learner drives the AV), compiled traffic."""
 
 
 @dataclass(frozen=True)
@@ -57,7 +62,10 @@ class Args:
     """seed of the first repeat (repeat r uses seed + 1000 r)"""
     baseline_tree: str | None = None
     """a checkout whose packages/ are the baseline"""
-    worker: Literal["python", "compiled"] | None = None
+    av_view: bool = True
+    """also time the AV-training view, ``RIFT-Intersection-AV-v0`` with the ``candidates`` action (compiled
+    traffic): the learner drives the AV, as in highway-env's intersection-v0"""
+    worker: Literal["python", "compiled", "AV view"] | None = None
     """internal: run as a baseline subprocess on this backend and print one JSON line"""
 
 
@@ -107,13 +115,16 @@ def time_make(make, count: int = 10) -> float:
 
 
 def time_rift(backend: str, steps: int, resets: int, seed: int) -> dict[str, float]:
-    """:func:`time_gym_env` of the RIFT Gymnasium env on ``backend`` (simulated time: world steps x dt),
-    and the median time of its ``gym.make`` (``make_ms``)."""
+    """:func:`time_gym_env` of the RIFT Gymnasium env on ``backend`` (or of the AV view, ``AV_VIEW``;
+    simulated time: world steps x dt), and the median time of its ``gym.make`` (``make_ms``)."""
     import gymnasium as gym
 
     import rift_env  # noqa: F401  (registers the envs)
 
     def make():
+        if backend == AV_VIEW:
+            return gym.make("RIFT-Intersection-AV-v0", num_vehicles=20, action_type="candidates",
+                            traffic_backend="compiled")
         return gym.make("RIFT-Intersection-v0", num_vehicles=20, action_type="continuous", traffic_backend=backend)
 
     made = time_make(make)
@@ -159,14 +170,15 @@ def main(args: Args) -> int:
           f"load {os.getloadavg()[0]:.2f}; {args.steps} timed steps and {args.resets} resets x {args.repeats} repeats")
     time_rift("compiled", 5, 1, args.seed)  # compile or load the kernels outside the timings
     columns: dict[str, list[dict[str, float]]] = {"highway-env": []}
-    for backend in BACKENDS:
+    kinds = (*BACKENDS, AV_VIEW) if args.av_view else BACKENDS
+    for backend in kinds:
         columns[f"RIFT {backend}"] = []
         if args.baseline_tree:
             columns[f"baseline {backend}"] = []
     for r in range(args.repeats):
         seed = args.seed + 1000 * r
         columns["highway-env"].append(time_highway_env(args.steps, args.resets, seed))
-        for backend in BACKENDS:
+        for backend in kinds:
             columns[f"RIFT {backend}"].append(time_rift(backend, args.steps, args.resets, seed))
             if args.baseline_tree:
                 columns[f"baseline {backend}"].append(_baseline(args.baseline_tree, backend, args.steps,
@@ -183,7 +195,7 @@ def main(args: Args) -> int:
         print()
         print("| backend | step: this tree / baseline | reset: baseline / this tree | gym.make: baseline / this tree |")
         print("|---|---:|---:|---:|")
-        for backend in BACKENDS:
+        for backend in kinds:
             now, base = med[f"RIFT {backend}"], med[f"baseline {backend}"]
             print(f"| {backend} | {now['sim_s_per_s'] / base['sim_s_per_s']:.2f} | {base['reset_ms'] / now['reset_ms']:.2f} "
                   f"| {base['make_ms'] / now['make_ms']:.2f} |")
