@@ -19,6 +19,7 @@ pickle), the observation entries and sizes the policy reads, and the training re
 from __future__ import annotations
 
 import dataclasses
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -206,6 +207,10 @@ class PPOAV:
             collected its training episodes) instead of taking the most probable one.
         seed: seed of the generator the draws come from (``sample=True``); the same seed and the same
             observations give the same actions.
+        seeding: ``"sequence"``: one generator, drawn from call after call (the draws depend on the
+            order of the calls); ``"observation"``: each draw from a generator seeded with ``seed`` and
+            the observation itself, so that an observation always gets the same action, whatever was
+            drawn before and in whichever worker process (what an evaluation over many episodes needs).
 
     Raises:
         ValueError: at a call, when an observation entry the policy reads has another shape than at
@@ -213,8 +218,10 @@ class PPOAV:
     """
 
     def __init__(self, path: str | Path | None = None, horizon: int = 80, sample: bool = False,
-                 seed: int | None = None) -> None:
-        self.sample = sample
+                 seed: int | None = None, seeding: str = "sequence") -> None:
+        if seeding not in ("sequence", "observation"):
+            raise ValueError(f"seeding must be 'sequence' or 'observation', got {seeding!r}")
+        self.sample, self.seed, self.seeding = sample, seed, seeding
         self.rng = np.random.default_rng(seed)
         self.bundle = load_ppo_av(BUNDLED_PPO_AV if path is None else path)
         self.policy = build_policy(self.bundle)
@@ -252,7 +259,10 @@ class PPOAV:
 
     def action_probabilities(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The policy's probability of each target-speed action for ``obs``, shape ``(n_lon,)``."""
-        tensor, _ = self.policy.obs_to_tensor(self.features(obs))
+        return self._probabilities(self.features(obs))
+
+    def _probabilities(self, features: dict[str, np.ndarray]) -> np.ndarray:
+        tensor, _ = self.policy.obs_to_tensor(features)
         with torch.no_grad():
             probs = self.policy.get_distribution(tensor).distribution.probs
         return probs.reshape(-1).double().numpy()
@@ -260,15 +270,34 @@ class PPOAV:
     def target_speed_index(self, obs: dict[str, np.ndarray]) -> int:
         """The target-speed action for ``obs``: the most probable one, or with ``sample=True`` one drawn
         from :meth:`action_probabilities`."""
-        probs = self.action_probabilities(obs)
-        if self.sample:
-            return int(self.rng.choice(len(probs), p=probs / probs.sum()))
-        return int(np.argmax(probs))
+        features = self.features(obs)
+        probs = self._probabilities(features)
+        if not self.sample:
+            return int(np.argmax(probs))
+        rng = self.rng
+        if self.seeding == "observation":
+            digest = zlib.crc32(b"".join(features[k].tobytes() for k in self.bundle.observation_keys))
+            rng = np.random.default_rng([0 if self.seed is None else self.seed, digest])
+        return int(rng.choice(len(probs), p=probs / probs.sum()))
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The trajectory ``(horizon, 2)`` in the AV's frame: the lattice candidate of reference line 0 at
         the policy's target speed."""
         return self.lattice.candidate(obs, 0, self.target_speed_index(obs))  # line 0, k-th target speed
+
+
+class AgentSetPPOAV(PPOAV):
+    """The bundled agent-set PPO AV (:data:`AGENT_SET_PPO_AV`) as its stochastic policy, the form that
+    beats the random policy (docs/av_zoo.md), each draw seeded by the observation: an import path for
+    ``--av`` and ``av_policy=`` (``"rift_agents.avs:AgentSetPPOAV"``).
+
+    Args:
+        horizon: points of the returned trajectory.
+        seed: seed of the draws (with each observation).
+    """
+
+    def __init__(self, horizon: int = 80, seed: int = 0) -> None:
+        super().__init__(AGENT_SET_PPO_AV, horizon=horizon, sample=True, seed=seed, seeding="observation")
 
 
 class PlannerAV(PlannerAgent):

@@ -105,3 +105,34 @@ def test_reference_lines_trained_at_a_coarser_spacing_are_read_every_kth_point()
     # (TRUNCATIONS: lines that part only beyond 30 m are one line at the coarse sizes)
     assert (a["reference_line_points_mask"][0, ::3][:10] > 0).all() and (b["reference_line_points_mask"][0] > 0).all()
     np.testing.assert_allclose(a["reference_lines"][0, ::3][:10], b["reference_lines"][0], atol=0.05)
+
+
+def test_the_agent_set_av_draws_are_seeded_by_the_observation():
+    """``AgentSetPPOAV`` (``seeding="observation"``): an observation gets the same action whatever was
+    drawn before, and over seeds the draws follow the policy's probabilities."""
+    from scipy.stats import chisquare
+
+    from rift_agents.avs import AGENT_SET_PPO_AV, AgentSetPPOAV
+    from rift_env.config import resolve_callable
+
+    av = resolve_callable("--av", "rift_agents.avs:AgentSetPPOAV")
+    assert isinstance(av, AgentSetPPOAV) and av.sample and av.seeding == "observation"
+    sim, _ = drive(PPOAV(AGENT_SET_PPO_AV), steps=10)
+    obs = [sim.observe(AV_ID)]
+    sim.advance({})
+    obs.append(sim.observe(AV_ID))
+    forward = [av.target_speed_index(o) for o in obs * 3]
+    backward = [AgentSetPPOAV().target_speed_index(o) for o in (obs * 3)[::-1]]
+    assert forward == backward[::-1] and forward[:2] * 3 == forward
+    probs = av.action_probabilities(obs[0])
+    draws = []
+    for seed in range(500):
+        av.seed = seed
+        draws.append(av.target_speed_index(obs[0]))
+    counts = np.bincount(draws, minlength=len(probs))
+    support = probs > 1e-3
+    assert counts[~support].sum() <= 2
+    expected = probs[support] / probs[support].sum() * counts[support].sum()
+    assert chisquare(counts[support], expected).pvalue > 1e-3
+    with pytest.raises(ValueError, match="seeding"):
+        PPOAV(seeding="per call")
