@@ -234,3 +234,16 @@ def test_the_av_claim_names_the_missing_av_cells(av_records):
     result = av_claim_result(partial, BOOTSTRAP)
     assert result.verdict == "pending" and result.missing == ("pluto with OtherAV",)
     assert "waiting for the AV cells pluto with OtherAV" in "\n".join(claims_table([result]))
+
+
+def test_a_claim_whose_differences_are_exactly_zero_says_so():
+    from rift_agents.evaluation.comparison_report import ClaimResult
+
+    claim = next(c for c in CLAIMS if c.key == "dual-clip")
+    zero = Estimate(0.0, 0.0, 0.0, 200, 2)
+    result = ClaimResult(claim, (zero,), (outcome(claim.predictions[0], zero),), "inconclusive")
+    assert result.outcomes == ("not significant",)
+    assert "exactly zero: the two runs gave the same value on every scenario" in "\n".join(claims_table([result]))
+    small = Estimate(0.01, -0.02, 0.04, 200, 2)
+    assert "exactly zero" not in "\n".join(claims_table([ClaimResult(claim, (small,), ("not significant",),
+                                                                     "inconclusive")]))

@@ -358,6 +358,8 @@ def claims_table(results: Sequence[ClaimResult]) -> list[str]:
             evidence = "; ".join(f"{t.label} {t.a} - {t.b}: {cell(d, t.metric)}"
                                  for t, d in zip(r.claim.predictions, r.differences, strict=True)
                                  if len(r.claim.predictions) <= 8 or (d is not None and d.excludes_zero))
+            if all(d is not None and d.mean == d.ci_low == d.ci_high == 0.0 for d in r.differences):
+                evidence += " (exactly zero: the two runs gave the same value on every scenario)"
         rows.append(f"| {r.claim.statement} | **{r.verdict}** | {counts} | {evidence or '–'} |")
     return rows
 
