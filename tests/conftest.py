@@ -1,8 +1,19 @@
 from __future__ import annotations
 
 import os
+import sys
 
 import pytest
+
+
+def _cpu_flags() -> set[str]:
+    """The CPU's feature flags (Linux's /proc/cpuinfo; empty elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return next((set(line.split(":", 1)[1].split()) for line in cpuinfo if line.startswith("flags")), set())
+    except OSError:
+        return set()
+
 
 # Headless rendering: pygame draws real frames only when SDL_VIDEODRIVER is unset.
 os.environ.pop("SDL_VIDEODRIVER", None)
@@ -13,6 +24,22 @@ os.environ.pop("SDL_VIDEODRIVER", None)
 if "PYTEST_XDIST_WORKER" in os.environ:
     for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(variable, "1")
+
+# The compiled traffic core (numba: libm's pow, atan2, asin, ...) reproduces the python backend
+# (highway-env: numpy's) float for float where numpy's math functions are libm's. On CPUs with AVX-512,
+# numpy dispatches some of them (power, arctan2, arcsin, ...) to its X86_V4 loops, which differ from
+# libm in the last bit, and the two backends' trajectories drift apart by about 1e-9 in 100 steps. The
+# tests that pin the backends' identity therefore run with numpy's AVX-512 dispatch off; it must be
+# set before numpy is imported (docs/performance.md, "Bit for bit, and on which CPUs").
+if "avx512f" in _cpu_flags() and "numpy" not in sys.modules:
+    os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "X86_V4")
+
+
+def pytest_report_header(config):
+    """Says whether numpy's math functions are libm's here (the backend-identity tests need it)."""
+    from rift_env.sim.numerics import numpy_math_is_libm
+
+    return f"numpy's math functions are libm's: {numpy_math_is_libm()}"
 
 
 @pytest.fixture(scope="session")
