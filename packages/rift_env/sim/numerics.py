@@ -12,10 +12,11 @@ turns that dispatch off.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
-PROBED = {
+PROBED: dict[str, tuple[Callable[..., np.ndarray], Callable[..., float], int]] = {
     "power": (np.power, math.pow, 2),
     "arctan2": (np.arctan2, math.atan2, 2),
     "arcsin": (np.arcsin, math.asin, 1),
