@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from rift_env.road.reference_lines import reference_lines
+from rift_env.scenario import SCENARIOS
 
 KW = dict(max_lines=4, n_points=120, spacing=1.0, merge_distance=0.5)
 
@@ -140,3 +141,40 @@ def test_line_ends_with_the_route(scenario):
     n = lines.point_mask[0].sum()
     assert n == 51  # points at s = 100 ... 150
     assert lines.points[0, n - 1, 0] == pytest.approx(graph.end_point(route[0])[0])
+
+
+def _lane_chains(graph, length: int) -> list[tuple]:
+    """Every chain of ``length`` consecutive lanes (by successors) of a lane graph."""
+    chains = [(lane,) for lane in graph.lane_indices]
+    for _ in range(length - 1):
+        chains = [chain + (succ,) for chain in chains for succ in graph.successors(chain[-1])]
+    return chains
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_the_compiled_sampler_gives_the_segment_loops_floats_on_every_scenario(name):
+    """``LanePath.sample_poses`` on paths of straight and circular lanes (one compiled call) against the
+    loop over segments it replaced (``_equidistant`` then ``poses``), bit for bit, on every chain of 1
+    to 3 lanes of the scenario, from random starts, with several spacings and point counts."""
+    graph = SCENARIOS[name].build(SCENARIOS[name].default_config()).graph
+    rng = np.random.default_rng(0)
+    compiled = fallback = 0
+    for length in (1, 2, 3):
+        for chain in _lane_chains(graph, length):
+            path = graph.path(chain)
+            for spacing in (0.5, 1.0, 2.5):
+                if path._kernel_arrays_for(spacing) is None:
+                    fallback += 1
+                    continue
+                compiled += 1
+                for d0 in (0.0, *rng.uniform(-1.0, path.length + 1.0, 2), path.length):
+                    n = int(rng.choice([1, 2, 40, 120]))
+                    points, headings, d = path.sample_poses(d0, n, spacing)
+                    expected_d = path._equidistant(d0, n, spacing)
+                    expected_points, expected_headings = path.poses(expected_d)
+                    np.testing.assert_array_equal(d, expected_d)
+                    np.testing.assert_array_equal(points, expected_points)
+                    np.testing.assert_array_equal(headings, expected_headings)
+    assert compiled > 0
+    if name in ("intersection", "highway", "town"):  # straight and circular lanes only
+        assert fallback == 0

@@ -19,6 +19,7 @@ parametrised by distance along it, bridging joints where consecutive lanes do no
 from __future__ import annotations
 
 import bisect
+import math
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,7 +29,14 @@ from highway_env.road.lane import AbstractLane, CircularLane, PolyLaneFixedWidth
 from scipy.optimize import brentq
 
 from rift_env.sim.geometry import wrap_angle
-from rift_env.sim.kernels import poly_local_coordinates, polyline_chord_walk, sine_chord_walk
+from rift_env.sim.kernels import (
+    SEGMENT_CIRCULAR,
+    SEGMENT_STRAIGHT,
+    path_equidistant,
+    poly_local_coordinates,
+    polyline_chord_walk,
+    sine_chord_walk,
+)
 
 CONTACT_TOLERANCE = 1e-6  # [m] consecutive lanes closer than this touch (no connector between them)
 CONNECTOR_SAMPLES = 64  # arc-length table points of a joint connector
@@ -362,7 +370,7 @@ def _segment_exit(seg: _Segment, q: np.ndarray, spacing: float, u_from: float) -
         kappa = (spacing * spacing - lane.radius ** 2 - dist * dist) / (2.0 * lane.radius * dist)
         if abs(kappa) > 1.0:
             return None
-        psi, half = float(np.arctan2(delta[1], delta[0])), float(np.arccos(kappa))
+        psi, half = math.atan2(float(delta[1]), float(delta[0])), math.acos(kappa)  # libm's, as the kernel's
         phi0 = lane.direction * lo / lane.radius + lane.start_phase
         turns = [(lane.direction * (psi + sign * half - phi0)) % (2 * np.pi) for sign in (1.0, -1.0)]
         s = lo + min(turns) * lane.radius
@@ -424,6 +432,7 @@ class LanePath:
                                        - np.array([segments[j].s_from for j in lane_segment]), [self._starts[-1]]])
         self.length = float(self._starts[-1])
         self._from = np.array([seg.s_from for seg in segments])
+        self._kernel_arrays: dict[float, tuple[np.ndarray, ...] | None] = {}
 
     def _split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Segment of each distance and the coordinate on it (lane ``s`` or connector arc length)."""
@@ -481,10 +490,44 @@ class LanePath:
         return self.positions(d), self.headings(d)
 
     def sample_poses(self, d0: float, n: int, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`sample_equidistant` with the headings: ``(points (K, 2), headings (K,), distances (K,))``."""
+        """:meth:`sample_equidistant` with the headings: ``(points (K, 2), headings (K,), distances (K,))``.
+
+        On a path of straight and circular lanes one compiled call computes them
+        (:func:`rift_env.sim.kernels.path_equidistant`, the same floats as the loop over segments)."""
+        arrays = self._kernel_arrays_for(spacing)
+        if arrays is not None and n > 0:
+            d, points, headings = path_equidistant(*arrays, float(d0), int(n), float(spacing))
+            return points, headings, d
         d = self._equidistant(d0, n, spacing)
         points, headings = self.poses(d)
         return points, headings, d
+
+    def _kernel_arrays_for(self, spacing: float) -> tuple[np.ndarray, ...] | None:
+        """The segment arrays of :func:`~rift_env.sim.kernels.path_equidistant` with the chord steps of
+        ``spacing``, built once per spacing; None unless every segment is a straight or circular lane."""
+        if spacing in self._kernel_arrays:
+            return self._kernel_arrays[spacing]
+        arrays = None
+        lanes = [seg.lane for seg in self._segments]
+        if all(lane is not None and (type(lane) is StraightLane or isinstance(lane, CircularLane)) for lane in lanes):
+            count = len(lanes)
+            kind = np.zeros(count, dtype=np.int64)
+            origin, direction, lateral = np.zeros((count, 2)), np.zeros((count, 2)), np.zeros((count, 2))
+            radius, turn, phase, heading = np.ones(count), np.zeros(count), np.zeros(count), np.zeros(count)
+            for k, lane in enumerate(lanes):
+                if isinstance(lane, CircularLane):
+                    kind[k] = SEGMENT_CIRCULAR
+                    origin[k], radius[k], turn[k], phase[k] = lane.center, lane.radius, lane.direction, lane.start_phase
+                else:
+                    assert isinstance(lane, StraightLane)
+                    kind[k] = SEGMENT_STRAIGHT
+                    origin[k], direction[k], lateral[k] = lane.start, lane.direction, lane.direction_lateral
+                    heading[k] = lane.heading
+            steps = np.array([chord_step(lane, spacing) for lane in lanes])
+            arrays = (kind, self._from.astype(np.float64), np.array([seg.s_to for seg in self._segments]),
+                      self._starts, origin, direction, lateral, radius, turn, phase, heading, steps)
+        self._kernel_arrays[spacing] = arrays
+        return arrays
 
     def sample_equidistant(self, d0: float, n: int, spacing: float) -> tuple[np.ndarray, np.ndarray]:
         """Up to ``n`` points from ``d0`` on, consecutive points exactly ``spacing`` apart (Euclidean).

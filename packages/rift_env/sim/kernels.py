@@ -496,3 +496,108 @@ def polyline_chord_walk(knots_s, knots_xy, s0, s_end, spacing, n):
         out[k] = s
         k += 1
     return out[:k]
+
+
+SEGMENT_STRAIGHT = 0
+SEGMENT_CIRCULAR = 1
+
+
+@numba.njit(cache=True, inline="always")
+def _segment_point(kind, origin, direction, lateral, radius, turn, phase, k, u):
+    """highway-env's ``position(u, 0)`` of segment ``k`` (a straight or circular lane)."""
+    if kind[k] == SEGMENT_STRAIGHT:
+        return (origin[k, 0] + u * direction[k, 0] + 0.0 * lateral[k, 0],
+                origin[k, 1] + u * direction[k, 1] + 0.0 * lateral[k, 1])
+    phi = turn[k] * u / radius[k] + phase[k]
+    rad = radius[k] - 0.0 * turn[k]
+    return origin[k, 0] + rad * math.cos(phi), origin[k, 1] + rad * math.sin(phi)
+
+
+@numba.njit(cache=True)
+def path_equidistant(kind, s_from, s_to, starts, origin, direction, lateral, radius, turn, phase, heading, step, d0, n,
+                     spacing):
+    """``LanePath.sample_poses`` of a path of straight and circular lanes (no connectors): up to ``n``
+    points from ``d0``, consecutive ones exactly ``spacing`` apart, with their headings.
+
+    Per segment ``k`` (``S`` of them): ``kind`` (:data:`SEGMENT_STRAIGHT` or :data:`SEGMENT_CIRCULAR`),
+    its first and last lane coordinates ``s_from`` and ``s_to`` (the lane's length), and ``starts`` ``(S+1,)`` the path distance at each segment
+    start; a straight lane's ``origin`` (start), ``direction`` and ``lateral`` (unit vectors) and
+    ``heading``; a circular lane's ``origin`` (centre), ``radius``, ``turn`` (+-1) and ``phase`` (start
+    phase); ``step`` the lane's chord step for ``spacing`` (``rift_env.road.geometry.chord_step``).
+    Within a lane the points step by ``step``; across a joint the next point is where a later lane leaves
+    the circle of radius ``spacing`` around the previous one (line-circle and circle-circle
+    intersections), as ``LanePath._equidistant`` and ``_segment_exit`` compute them, float for float.
+
+    Returns:
+        ``(distances (K,), points (K, 2), headings (K,))``, ``K <= n``.
+    """
+    n_seg = kind.shape[0]
+    length = starts[n_seg]
+    ds = np.empty(max(n, 1))
+    d = min(max(d0, 0.0), length)
+    ds[0] = d
+    count = 1
+    j = min(max(np.searchsorted(starts, d, side="right") - 1, 0), n_seg - 1)
+    while count < n:
+        last = ds[count - 1]
+        room = int(math.floor((starts[j + 1] - last) / step[j] + 1e-12))
+        if room > 0:
+            k_max = min(room, n - count)
+            for i in range(1, k_max + 1):
+                ds[count] = last + step[j] * float(i)
+                count += 1
+            continue
+        # the previous point, on the segment of its own distance
+        kq = min(max(np.searchsorted(starts, last, side="right") - 1, 0), n_seg - 1)
+        qx, qy = _segment_point(kind, origin, direction, lateral, radius, turn, phase, kq,
+                                last - starts[kq] + s_from[kq])
+        found = False
+        d_next = 0.0
+        for k in range(j, n_seg):
+            lo = last - starts[j] + s_from[j] if k == j else s_from[k]
+            hi = s_to[k]
+            u = -1.0
+            ok = False
+            if kind[k] == SEGMENT_STRAIGHT:
+                ax = origin[k, 0] + lo * direction[k, 0] - qx
+                ay = origin[k, 1] + lo * direction[k, 1] - qy
+                b = ax * direction[k, 0] + ay * direction[k, 1]
+                c = (ax * ax + ay * ay) - spacing * spacing
+                t = -b + math.sqrt(max(b * b - c, 0.0))
+                if lo + t <= hi:
+                    u, ok = lo + t, True
+            else:
+                dx, dy = origin[k, 0] - qx, origin[k, 1] - qy
+                dist = math.sqrt(dx * dx + dy * dy)
+                if dist > 0.0:
+                    kappa = (spacing * spacing - radius[k] * radius[k] - dist * dist) / (2.0 * radius[k] * dist)
+                    if abs(kappa) <= 1.0:
+                        psi, half = math.atan2(dy, dx), math.acos(kappa)
+                        phi0 = turn[k] * lo / radius[k] + phase[k]
+                        two_pi = 2 * math.pi
+                        first = (turn[k] * (psi + 1.0 * half - phi0)) % two_pi
+                        second = (turn[k] * (psi + -1.0 * half - phi0)) % two_pi
+                        s = lo + min(first, second) * radius[k]
+                        if s <= hi:
+                            u, ok = s, True
+            if ok:
+                d_next = starts[k] + u - s_from[k]
+                j = k
+                found = True
+                break
+        if not found:
+            break
+        ds[count] = d_next
+        count += 1
+    ds = ds[:min(count, n)]
+    points = np.empty((ds.shape[0], 2))
+    headings = np.empty(ds.shape[0])
+    for m in range(ds.shape[0]):
+        k = min(max(np.searchsorted(starts, ds[m], side="right") - 1, 0), n_seg - 1)
+        u = ds[m] - starts[k] + s_from[k]
+        points[m, 0], points[m, 1] = _segment_point(kind, origin, direction, lateral, radius, turn, phase, k, u)
+        if kind[k] == SEGMENT_STRAIGHT:
+            headings[m] = heading[k]
+        else:
+            headings[m] = turn[k] * u / radius[k] + phase[k] + math.pi / 2 * turn[k]
+    return ds, points, headings
