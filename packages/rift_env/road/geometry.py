@@ -496,7 +496,7 @@ class LanePath:
         (:func:`rift_env.sim.kernels.path_equidistant`, the same floats as the loop over segments)."""
         arrays = self._kernel_arrays_for(spacing)
         if arrays is not None and n > 0:
-            d, points, headings = path_equidistant(*arrays, float(d0), int(n), float(spacing))
+            d, points, headings = path_equidistant(*arrays, float(d0), int(n), float(spacing))  # type: ignore[call-arg]  # numba dispatcher with unpacked arrays
             return points, headings, d
         d = self._equidistant(d0, n, spacing)
         points, headings = self.poses(d)
