@@ -151,27 +151,38 @@ def _lane_chains(graph, length: int) -> list[tuple]:
     return chains
 
 
+def _segment_loop_poses(path, d):
+    """The points and headings of ``LanePath`` distances ``d`` from the loop over its segments."""
+    return (path._by_segment(d, "positions", np.empty((d.size, 2))), path._by_segment(d, "headings", np.empty(d.size)))
+
+
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
-def test_the_compiled_sampler_gives_the_segment_loops_floats_on_every_scenario(name):
-    """``LanePath.sample_poses`` on paths of straight and circular lanes (one compiled call) against the
-    loop over segments it replaced (``_equidistant`` then ``poses``), bit for bit, on every chain of 1
-    to 3 lanes of the scenario, from random starts, with several spacings and point counts."""
+def test_the_compiled_path_kernels_give_the_segment_loops_floats_on_every_scenario(name):
+    """``LanePath.sample_poses``, ``poses``, ``positions`` and ``headings`` on paths of straight and
+    circular lanes (compiled) against the loop over segments they replaced (``_equidistant``, then each
+    segment's lane functions), bit for bit, on every chain of 1 to 3 lanes of the scenario, from random
+    starts, with several spacings and point counts, and at random distances (unsorted, beyond the ends)."""
     graph = SCENARIOS[name].build(SCENARIOS[name].default_config()).graph
     rng = np.random.default_rng(0)
     compiled = fallback = 0
     for length in (1, 2, 3):
         for chain in _lane_chains(graph, length):
             path = graph.path(chain)
+            if path._segment_arrays() is None:
+                fallback += 1
+                continue
+            compiled += 1
+            d = rng.uniform(-5.0, path.length + 5.0, 7)
+            expected_points, expected_headings = _segment_loop_poses(path, d)
+            for got in (path.poses(d), (path.positions(d), path.headings(d))):
+                np.testing.assert_array_equal(got[0], expected_points)
+                np.testing.assert_array_equal(got[1], expected_headings)
             for spacing in (0.5, 1.0, 2.5):
-                if path._kernel_arrays_for(spacing) is None:
-                    fallback += 1
-                    continue
-                compiled += 1
                 for d0 in (0.0, *rng.uniform(-1.0, path.length + 1.0, 2), path.length):
                     n = int(rng.choice([1, 2, 40, 120]))
                     points, headings, d = path.sample_poses(d0, n, spacing)
                     expected_d = path._equidistant(d0, n, spacing)
-                    expected_points, expected_headings = path.poses(expected_d)
+                    expected_points, expected_headings = _segment_loop_poses(path, expected_d)
                     np.testing.assert_array_equal(d, expected_d)
                     np.testing.assert_array_equal(points, expected_points)
                     np.testing.assert_array_equal(headings, expected_headings)

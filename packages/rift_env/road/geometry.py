@@ -33,6 +33,7 @@ from rift_env.sim.kernels import (
     SEGMENT_CIRCULAR,
     SEGMENT_STRAIGHT,
     path_equidistant,
+    path_poses,
     poly_local_coordinates,
     polyline_chord_walk,
     sine_chord_walk,
@@ -387,6 +388,61 @@ def _segment_exit(seg: _Segment, q: np.ndarray, spacing: float, u_from: float) -
     return float(brentq(gap, a, b, xtol=1e-13, rtol=4 * np.finfo(float).eps, maxiter=200))
 
 
+@dataclass(frozen=True)
+class _SegmentArrays:
+    """A path of straight and circular lanes as the arrays of the compiled path kernels
+    (:func:`rift_env.sim.kernels.path_equidistant`, :func:`~rift_env.sim.kernels.path_poses`), one row per
+    segment (their docstrings describe the fields)."""
+
+    kind: np.ndarray
+    s_from: np.ndarray
+    s_to: np.ndarray
+    starts: np.ndarray
+    origin: np.ndarray
+    direction: np.ndarray
+    lateral: np.ndarray
+    radius: np.ndarray
+    turn: np.ndarray
+    phase: np.ndarray
+    heading: np.ndarray
+
+    @classmethod
+    def of(cls, segments: Sequence[_Segment], s_from: np.ndarray, starts: np.ndarray) -> _SegmentArrays | None:
+        """The arrays of ``segments`` (None unless each is a straight or circular lane)."""
+        lanes = [seg.lane for seg in segments]
+        if not all(lane is not None and (type(lane) is StraightLane or isinstance(lane, CircularLane))
+                   for lane in lanes):
+            return None
+        count = len(lanes)
+        kind = np.zeros(count, dtype=np.int64)
+        origin, direction, lateral = np.zeros((count, 2)), np.zeros((count, 2)), np.zeros((count, 2))
+        radius, turn, phase, heading = np.ones(count), np.zeros(count), np.zeros(count), np.zeros(count)
+        for k, lane in enumerate(lanes):
+            if isinstance(lane, CircularLane):
+                kind[k] = SEGMENT_CIRCULAR
+                origin[k], radius[k], turn[k], phase[k] = lane.center, lane.radius, lane.direction, lane.start_phase
+            else:
+                assert isinstance(lane, StraightLane)
+                kind[k] = SEGMENT_STRAIGHT
+                origin[k], direction[k], lateral[k] = lane.start, lane.direction, lane.direction_lateral
+                heading[k] = lane.heading
+        return cls(kind, np.asarray(s_from, dtype=np.float64), np.array([seg.s_to for seg in segments], dtype=np.float64),
+                   np.asarray(starts, dtype=np.float64), origin, direction, lateral, radius, turn, phase, heading)
+
+    def poses(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(N, 2)`` and headings ``(N,)`` at path distances ``d`` ``(N,)``."""
+        return path_poses(self.kind, self.s_from, self.starts, self.origin, self.direction, self.lateral, self.radius,
+                          self.turn, self.phase, self.heading, d)
+
+    def equidistant(self, steps: np.ndarray, d0: float, n: int,
+                    spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distances, points and headings of up to ``n`` points ``spacing`` apart from ``d0`` (``steps``:
+        each segment's chord step)."""
+        return path_equidistant(self.kind, self.s_from, self.s_to, self.starts, self.origin, self.direction,
+                                self.lateral, self.radius, self.turn, self.phase, self.heading, steps, float(d0), int(n),
+                                float(spacing))
+
+
 class LanePath:
     """A chain of consecutive lanes seen as one curve, parametrised by distance ``d`` along it.
 
@@ -432,7 +488,8 @@ class LanePath:
                                        - np.array([segments[j].s_from for j in lane_segment]), [self._starts[-1]]])
         self.length = float(self._starts[-1])
         self._from = np.array([seg.s_from for seg in segments])
-        self._kernel_arrays: dict[float, tuple[np.ndarray, ...] | None] = {}
+        self._arrays: _SegmentArrays | None | bool = False  # False: not built yet
+        self._steps: dict[float, np.ndarray] = {}  # chord steps of each segment per spacing
 
     def _split(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Segment of each distance and the coordinate on it (lane ``s`` or connector arc length)."""
@@ -464,16 +521,25 @@ class LanePath:
     def positions(self, d: np.ndarray) -> np.ndarray:
         """``(N, 2)`` points at distances ``d`` ``(N,)``; beyond the ends the end lanes are extended."""
         d = np.asarray(d, dtype=np.float64).reshape(-1)
+        arrays = self._segment_arrays()
+        if arrays is not None:
+            return arrays.poses(d)[0]
         return self._by_segment(d, "positions", np.empty((d.size, 2)))
 
     def headings(self, d: np.ndarray) -> np.ndarray:
         """``(N,)`` headings [rad] at distances ``d`` ``(N,)``."""
         d = np.asarray(d, dtype=np.float64).reshape(-1)
+        arrays = self._segment_arrays()
+        if arrays is not None:
+            return arrays.poses(d)[1]
         return self._by_segment(d, "headings", np.empty(d.size))
 
     def poses(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`positions` and :meth:`headings` of distances ``d`` ``(N,)`` in one pass over the segments."""
         d = np.asarray(d, dtype=np.float64).reshape(-1)
+        arrays = self._segment_arrays()
+        if arrays is not None:
+            return arrays.poses(d)
         positions, headings = np.empty((d.size, 2)), np.empty(d.size)
         if d.size == 1:
             k = self._segment_of(float(d[0]))
@@ -487,47 +553,30 @@ class LanePath:
                 segment = self._segments[j[a]]
                 positions[a:b], headings[a:b] = segment.positions(s[a:b]), segment.headings(s[a:b])
             return positions, headings
-        return self.positions(d), self.headings(d)
+        return self._by_segment(d, "positions", positions), self._by_segment(d, "headings", headings)
 
     def sample_poses(self, d0: float, n: int, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`sample_equidistant` with the headings: ``(points (K, 2), headings (K,), distances (K,))``.
 
         On a path of straight and circular lanes one compiled call computes them
         (:func:`rift_env.sim.kernels.path_equidistant`, the same floats as the loop over segments)."""
-        arrays = self._kernel_arrays_for(spacing)
+        arrays = self._segment_arrays()
         if arrays is not None and n > 0:
-            d, points, headings = path_equidistant(*arrays, float(d0), int(n), float(spacing))  # type: ignore[call-arg]  # numba dispatcher with unpacked arrays
+            steps = self._steps.get(spacing)
+            if steps is None:
+                steps = self._steps[spacing] = np.array([chord_step(seg.lane, spacing) for seg in self._segments])
+            d, points, headings = arrays.equidistant(steps, d0, n, spacing)
             return points, headings, d
         d = self._equidistant(d0, n, spacing)
         points, headings = self.poses(d)
         return points, headings, d
 
-    def _kernel_arrays_for(self, spacing: float) -> tuple[np.ndarray, ...] | None:
-        """The segment arrays of :func:`~rift_env.sim.kernels.path_equidistant` with the chord steps of
-        ``spacing``, built once per spacing; None unless every segment is a straight or circular lane."""
-        if spacing in self._kernel_arrays:
-            return self._kernel_arrays[spacing]
-        arrays = None
-        lanes = [seg.lane for seg in self._segments]
-        if all(lane is not None and (type(lane) is StraightLane or isinstance(lane, CircularLane)) for lane in lanes):
-            count = len(lanes)
-            kind = np.zeros(count, dtype=np.int64)
-            origin, direction, lateral = np.zeros((count, 2)), np.zeros((count, 2)), np.zeros((count, 2))
-            radius, turn, phase, heading = np.ones(count), np.zeros(count), np.zeros(count), np.zeros(count)
-            for k, lane in enumerate(lanes):
-                if isinstance(lane, CircularLane):
-                    kind[k] = SEGMENT_CIRCULAR
-                    origin[k], radius[k], turn[k], phase[k] = lane.center, lane.radius, lane.direction, lane.start_phase
-                else:
-                    assert isinstance(lane, StraightLane)
-                    kind[k] = SEGMENT_STRAIGHT
-                    origin[k], direction[k], lateral[k] = lane.start, lane.direction, lane.direction_lateral
-                    heading[k] = lane.heading
-            steps = np.array([chord_step(lane, spacing) for lane in lanes])
-            arrays = (kind, self._from.astype(np.float64), np.array([seg.s_to for seg in self._segments]),
-                      self._starts, origin, direction, lateral, radius, turn, phase, heading, steps)
-        self._kernel_arrays[spacing] = arrays
-        return arrays
+    def _segment_arrays(self) -> _SegmentArrays | None:
+        """The path as the arrays of the compiled path kernels (built once), or None unless every segment
+        is a straight or circular lane."""
+        if self._arrays is False:
+            self._arrays = _SegmentArrays.of(self._segments, self._from, self._starts)
+        return self._arrays if isinstance(self._arrays, _SegmentArrays) else None
 
     def sample_equidistant(self, d0: float, n: int, spacing: float) -> tuple[np.ndarray, np.ndarray]:
         """Up to ``n`` points from ``d0`` on, consecutive points exactly ``spacing`` apart (Euclidean).

@@ -590,14 +590,24 @@ def path_equidistant(kind, s_from, s_to, starts, origin, direction, lateral, rad
         ds[count] = d_next
         count += 1
     ds = ds[:min(count, n)]
-    points = np.empty((ds.shape[0], 2))
-    headings = np.empty(ds.shape[0])
-    for m in range(ds.shape[0]):
-        k = min(max(np.searchsorted(starts, ds[m], side="right") - 1, 0), n_seg - 1)
-        u = ds[m] - starts[k] + s_from[k]
+    points, headings = path_poses(kind, s_from, starts, origin, direction, lateral, radius, turn, phase, heading, ds)
+    return ds, points, headings
+
+
+@numba.njit(cache=True)
+def path_poses(kind, s_from, starts, origin, direction, lateral, radius, turn, phase, heading, d):
+    """``LanePath.poses`` of a path of straight and circular lanes (the segment arrays of
+    :func:`path_equidistant`): the points ``(N, 2)`` and headings ``(N,)`` at path distances ``d`` ``(N,)``,
+    the end lanes extended beyond the path's ends."""
+    n_seg = kind.shape[0]
+    points = np.empty((d.shape[0], 2))
+    headings = np.empty(d.shape[0])
+    for m in range(d.shape[0]):
+        k = min(max(np.searchsorted(starts, d[m], side="right") - 1, 0), n_seg - 1)
+        u = d[m] - starts[k] + s_from[k]
         points[m, 0], points[m, 1] = _segment_point(kind, origin, direction, lateral, radius, turn, phase, k, u)
         if kind[k] == SEGMENT_STRAIGHT:
             headings[m] = heading[k]
         else:
             headings[m] = turn[k] * u / radius[k] + phase[k] + math.pi / 2 * turn[k]
-    return ds, points, headings
+    return points, headings
