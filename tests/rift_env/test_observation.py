@@ -115,3 +115,38 @@ def test_each_env_gets_its_own_observation_space_built_once():
         assert all(not box.low.flags.writeable and not box.high.flags.writeable for box in boxes)
     cfg = rift_env.parallel_env().config
     assert observation_space(cfg) == observation_space(cfg) and agent_nested_space(cfg) is not agent_nested_space(cfg)
+
+
+def _near_by_arrays(polylines, origin, radius, limit):
+    """``MapPolylines.near`` as numpy array operations (the implementation the compiled pass replaced)."""
+    gap = np.linalg.norm(polylines._centres - origin, axis=-1) - polylines._radii
+    maybe = np.flatnonzero(gap <= radius + 1e-6)
+    d_poly = np.linalg.norm(polylines.points[maybe] - origin, axis=-1).min(axis=1)
+    near = maybe[d_poly <= radius]
+    return near[np.argsort(d_poly[d_poly <= radius], kind="stable")][:limit]
+
+
+@pytest.mark.parametrize("name", ["intersection", "roundabout", "town"])
+def test_map_segments_near_a_point_are_the_array_computation(name):
+    env = rift_env.parallel_env(scenario=name)
+    env.reset(seed=0)
+    polylines = env.unwrapped.sim.polylines
+    rng = np.random.default_rng(0)
+    centres = polylines.points.reshape(-1, 2)
+    for _ in range(300):
+        origin = centres[rng.integers(len(centres))] + rng.normal(0.0, 20.0, 2)
+        radius, limit = float(rng.choice([5.0, 30.0, 60.0])), int(rng.choice([4, 32, 500]))
+        np.testing.assert_array_equal(polylines.near(origin, radius, limit),
+                                      _near_by_arrays(polylines, origin, radius, limit))
+
+
+def test_history_arrays_follow_the_tracks_as_they_grow():
+    env = rift_env.parallel_env(traffic_backend="compiled")
+    env.reset(seed=1)
+    world = env.unwrapped.sim.world
+    for _ in range(30):
+        for vid, track in world.history.items():
+            np.testing.assert_array_equal(world.history_array(vid), np.array(track, dtype=np.float64).reshape(-1, 7))
+        if not env.agents:
+            break
+        env.step({a: env.action_space(a).sample() for a in env.agents})

@@ -45,6 +45,7 @@ from rift_env.road.geometry import lane_headings, lane_positions
 from rift_env.road.lane_graph import LaneGraph
 from rift_env.road.reference_lines import ReferenceLines
 from rift_env.sim.geometry import to_frame
+from rift_env.sim.kernels import segment_distances
 
 AGENT_CHANNELS = 8
 MAP_CHANNELS = 7
@@ -193,11 +194,11 @@ class MapPolylines:
     def near(self, origin: np.ndarray, radius: float, limit: int) -> np.ndarray:
         """Indices of the segments with a point within ``radius`` [m] of ``origin``, nearest point first
         (ties in segment order), at most ``limit``."""
-        gap = np.linalg.norm(self._centres - origin, axis=-1) - self._radii
-        maybe = np.flatnonzero(gap <= radius + 1e-6)  # the others lie farther than ``radius``
-        d_poly = np.linalg.norm(self.points[maybe] - origin, axis=-1).min(axis=1)
-        near = maybe[d_poly <= radius]
-        return near[np.argsort(d_poly[d_poly <= radius], kind="stable")][:limit]
+        # nearest-point distance of every segment whose bounding circle is within reach (inf: farther)
+        d_poly = segment_distances(self.points, self._centres, self._radii,
+                                   np.asarray(origin, dtype=np.float64), float(radius))
+        near = np.flatnonzero(d_poly <= radius)
+        return near[np.argsort(d_poly[near], kind="stable")][:limit]
 
 
 def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylines) -> dict[str, np.ndarray]:
@@ -233,8 +234,8 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
     category = np.zeros(a_max, np.float32)
     now = world.step_count
     # every agent's frames in one array: [F, 7] step, x, y, h, v, a, steer, with the row of each
-    tracks = [world.history[v.vehicle_id] for v in agents]
-    frames = np.array([f for track in tracks for f in track], dtype=np.float64).reshape(-1, 7)
+    tracks = [world.history_array(v.vehicle_id) for v in agents]
+    frames = np.concatenate(tracks)
     rows = np.repeat(np.arange(len(agents)), [len(track) for track in tracks])
     cols = t_max - 1 - (now - frames[:, 0]).astype(int)
     keep = (cols >= 0) & (cols < t_max)

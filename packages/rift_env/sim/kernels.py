@@ -611,3 +611,25 @@ def path_poses(kind, s_from, starts, origin, direction, lateral, radius, turn, p
         else:
             headings[m] = turn[k] * u / radius[k] + phase[k] + math.pi / 2 * turn[k]
     return points, headings
+
+
+@numba.njit(cache=True)
+def segment_distances(points, centres, radii, origin, radius):
+    """The distance [m] from ``origin`` ``(2,)`` to the nearest point of each map segment
+    (``points (P, K, 2)``), ``inf`` for a segment whose bounding circle (``centres (P, 2)``, ``radii
+    (P,)``) lies more than ``radius + 1e-6`` away: ``MapPolylines.near``'s arithmetic, float for float.
+    """
+    n_seg, n_pts = points.shape[0], points.shape[1]
+    out = np.full(n_seg, np.inf)
+    for p in range(n_seg):
+        cx, cy = centres[p, 0] - origin[0], centres[p, 1] - origin[1]
+        if math.sqrt(cx * cx + cy * cy) - radii[p] > radius + 1e-6:
+            continue
+        best = np.inf
+        for k in range(n_pts):
+            dx, dy = points[p, k, 0] - origin[0], points[p, k, 1] - origin[1]
+            d = math.sqrt(dx * dx + dy * dy)
+            if d < best:
+                best = d
+        out[p] = best
+    return out

@@ -127,6 +127,7 @@ class World:
         """Whether the AV is driven from outside (``av_control`` given) rather than by its planner."""
         self.vehicles: dict[int, RouteVehicle] = {}
         self.history: dict[int, deque] = {}
+        self._history_arrays: dict[int, tuple[deque, int, object, np.ndarray]] = {}
         self.cbvs: dict[int, CBVState] = {}
         self.ever_cbv: set[int] = set()
         self.step_count = 0
@@ -151,6 +152,19 @@ class World:
     def av(self) -> RouteVehicle:
         """The AV (vehicle :data:`AV_ID`)."""
         return self.vehicles[AV_ID]
+
+    def history_array(self, vehicle_id: int) -> np.ndarray:
+        """``history[vehicle_id]`` as a ``(F, 7)`` float64 array, oldest frame first (step, x, y, heading,
+        speed, acceleration, steering); built once per change of the track (a track changes only by
+        appending frames, which changes its length or its last frame's step)."""
+        track = self.history[vehicle_id]
+        last = track[-1][0] if track else None
+        cached = self._history_arrays.get(vehicle_id)
+        if cached is not None and cached[0] is track and cached[1] == len(track) and cached[2] == last:
+            return cached[3]
+        frames = np.array(track, dtype=np.float64).reshape(-1, 7)
+        self._history_arrays[vehicle_id] = (track, len(track), last, frames)
+        return frames
 
     def vehicle(self, vehicle_id: int) -> RouteVehicle:
         """The vehicle with id ``vehicle_id``.
@@ -191,6 +205,7 @@ class World:
         self.road = TrafficRoad(self.scenario.network, self.graph, np_random=np.random.RandomState(seed % 2**32))
         self.junction.reset()
         self.vehicles, self.history, self.cbvs, self.ever_cbv = {}, {}, {}, set()
+        self._history_arrays = {}
         self.step_count, self.av_blocked_s, self.scenario_over, self.end_reason = 0, 0.0, False, None
         self._next_id = 0
         self._to_remove = []
@@ -369,6 +384,7 @@ class World:
         v = self.vehicles.pop(vehicle_id)
         self.road.vehicles.remove(v)
         self.history.pop(vehicle_id, None)
+        self._history_arrays.pop(vehicle_id, None)
         self._route_keys.pop(vehicle_id, None)
 
     def flush_removals(self) -> None:
