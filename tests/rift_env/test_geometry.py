@@ -241,3 +241,23 @@ def test_trajectory_to_world_rotates_positions_headings_and_velocities():
         np.testing.assert_allclose(out[..., cols[0]], z.real, rtol=1e-6, atol=1e-4)
         np.testing.assert_allclose(out[..., cols[1]], z.imag, rtol=1e-6, atol=1e-4)
     np.testing.assert_allclose(trajectory_to_world(local[..., :2], position, heading), out[..., :2])
+
+
+def test_the_compiled_frame_transform_is_the_array_formula_bit_for_bit():
+    """``to_frame`` (one compiled pass) against ``R(-heading) (xy - origin)`` written as array
+    operations, on several shapes, a strided view and an empty array."""
+    rng = np.random.default_rng(0)
+
+    def by_arrays(xy, origin, heading):
+        c, s = np.cos(heading), np.sin(heading)
+        d = np.asarray(xy, dtype=np.float64) - origin
+        return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+    for shape in [(2,), (5, 2), (32, 20, 2), (4, 120, 2), (0, 2)]:
+        for _ in range(20):
+            xy, origin, heading = rng.normal(0, 100, shape), rng.normal(0, 100, 2), float(rng.uniform(-7, 7))
+            got = to_frame(xy, origin, heading)
+            assert got.shape == xy.shape
+            np.testing.assert_array_equal(got, by_arrays(xy, origin, heading))
+    strided = rng.normal(0, 100, (50, 7))[:, 1:3]
+    np.testing.assert_array_equal(to_frame(strided, origin, heading), by_arrays(strided, origin, heading))

@@ -59,13 +59,28 @@ def wrap_angle(x: ArrayLike) -> np.ndarray:
 
 
 # --- frame transform --------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def _to_frame_rows(xy, ox, oy, c, s):
+    out = np.empty_like(xy)
+    for n in range(xy.shape[0]):
+        dx, dy = xy[n, 0] - ox, xy[n, 1] - oy
+        out[n, 0] = c * dx + s * dy
+        out[n, 1] = (-s) * dx + c * dy
+    return out
+
+
 def to_frame(xy: ArrayLike, origin: ArrayLike, heading: float) -> np.ndarray:
     """World points ``(..., 2)`` [m] in the frame at ``origin`` ``(2,)`` [m] with its x axis along
-    ``heading`` [rad]: ``R(-heading) (xy - origin)``."""
+    ``heading`` [rad]: ``R(-heading) (xy - origin)``, ``(c dx + s dy, -s dx + c dy)`` per point (one
+    compiled pass; ``c``, ``s`` numpy's cosine and sine of ``heading``)."""
     xy = np.asarray(xy, dtype=np.float64)
+    origin = np.asarray(origin, dtype=np.float64)
     c, s = np.cos(heading), np.sin(heading)
-    d = xy - np.asarray(origin, dtype=np.float64)
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+    if xy.shape[-1:] != (2,) or origin.shape != (2,) or np.ndim(c) != 0:
+        d = xy - origin
+        return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+    rows = _to_frame_rows(xy.reshape(-1, 2), float(origin[0]), float(origin[1]), float(c), float(s))
+    return rows.reshape(xy.shape)
 
 
 def rotate(vectors: ArrayLike, heading: float) -> np.ndarray:
