@@ -189,3 +189,13 @@ def test_the_compiled_path_kernels_give_the_segment_loops_floats_on_every_scenar
     assert compiled > 0
     if name in ("intersection", "highway", "town"):  # straight and circular lanes only
         assert fallback == 0
+
+
+def test_the_merge_distance_is_the_array_formula():
+    from rift_env.sim.kernels import max_point_distance
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a, b = rng.normal(0, 50, (int(rng.integers(1, 130)), 4)), rng.normal(0, 50, (int(rng.integers(1, 130)), 4))
+        k = min(len(a), len(b))
+        assert max_point_distance(a, b, k) == float(np.max(np.linalg.norm(a[:k, :2] - b[:k, :2], axis=1)))

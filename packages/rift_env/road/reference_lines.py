@@ -19,6 +19,7 @@ import numpy as np
 from highway_env.road.road import LaneIndex
 
 from rift_env.road.lane_graph import LaneGraph
+from rift_env.sim.kernels import max_point_distance
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,7 @@ def reference_lines(graph: LaneGraph, lane: LaneIndex, position: np.ndarray, rou
     others = sorted((i for i in range(road_lanes) if i != own), key=lambda i: (abs(i - own), i))
     starts = [lane] + [(a, b, i) for i in others]  # own lane first, then the nearest lanes of the road
     paths = [follow_route(graph, start, route) for start in starts]
-    s0 = float(np.clip(graph.lanes[lane].local_coordinates(position)[0], 0.0, graph.lengths[lane]))
+    s0 = min(max(float(graph.lanes[lane].local_coordinates(position)[0]), 0.0), graph.lengths[lane])
     open_end = paths[0][-1][:2] != route[-1][:2]  # the route goes on from another lane
     length = (n_points - 1) * spacing
     branches = (sibling_branches(graph, lane, position, length)
@@ -135,8 +136,7 @@ def reference_lines(graph: LaneGraph, lane: LaneIndex, position: np.ndarray, rou
     merged: list[tuple[tuple[LaneIndex, ...], np.ndarray]] = []
     for lanes, line in kept:
         for j, (_, other) in enumerate(merged):
-            k = min(len(line), len(other))
-            if float(np.max(np.linalg.norm(line[:k, :2] - other[:k, :2], axis=1))) < merge_distance:
+            if max_point_distance(line, other, min(len(line), len(other))) < merge_distance:
                 if len(line) > len(other):
                     merged[j] = (lanes, line)
                 break

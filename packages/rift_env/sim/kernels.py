@@ -633,3 +633,17 @@ def segment_distances(points, centres, radii, origin, radius):
                 best = d
         out[p] = best
     return out
+
+
+@numba.njit(cache=True)
+def max_point_distance(a, b, count):
+    """The largest distance [m] between the first ``count`` corresponding points of ``a`` and ``b``
+    (rows x, y, ...): ``max(norm(a[:count, :2] - b[:count, :2], axis=1))``, float for float; ``-inf``
+    for ``count = 0``."""
+    best = -np.inf
+    for n in range(count):
+        dx, dy = a[n, 0] - b[n, 0], a[n, 1] - b[n, 1]
+        d = math.sqrt(dx * dx + dy * dy)
+        if d > best:
+            best = d
+    return best
