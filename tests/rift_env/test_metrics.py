@@ -826,3 +826,39 @@ def test_a_cbv_standing_in_front_of_the_blocked_av_counts_for_br():
         assert record.end_reason == "av_blocked" and record.blocked and record.cbv_blocked == by_cbv
         summary = describe([record])
         assert summary.mean["BR"] == (100.0 if by_cbv else 0.0) and summary.mean["Blocked"] == 1.0
+
+
+def test_the_compiled_box_separation_is_the_array_formulation_bit_for_bit():
+    """``box_separation`` (one compiled pass over the 32 vertex-edge pairs) against the same minimum
+    written as array operations, on broadcast shapes, identical and random boxes."""
+    from rift_env.metrics import interaction as inter
+    from rift_env.sim.geometry import box_corners
+
+    def by_arrays(box_a, box_b):
+        ca, cb = np.broadcast_arrays(box_corners(box_a), box_corners(box_b))
+        lead = ca.shape[:-2]
+        q_ab = inter._point_segment(ca[..., :, None, :], cb[..., None, :, :], np.roll(cb, -1, axis=-2)[..., None, :, :])
+        q_ba = inter._point_segment(cb[..., :, None, :], ca[..., None, :, :], np.roll(ca, -1, axis=-2)[..., None, :, :])
+        seps = np.concatenate([(q_ab - ca[..., :, None, :]).reshape(*lead, 16, 2),
+                               (cb[..., :, None, :] - q_ba).reshape(*lead, 16, 2)], axis=-2)
+        dist = np.linalg.norm(seps, axis=-1)
+        k = np.argmin(dist, axis=-1)
+        return (np.take_along_axis(dist, k[..., None], axis=-1)[..., 0],
+                np.take_along_axis(seps, k[..., None, None], axis=-2)[..., 0, :])
+
+    rng = np.random.default_rng(0)
+
+    def boxes(shape):
+        b = np.empty(shape + (5,))
+        b[..., :2], b[..., 2] = rng.normal(0, 8, shape + (2,)), rng.uniform(-4, 4, shape)
+        b[..., 3], b[..., 4] = rng.uniform(3, 6, shape), rng.uniform(1.5, 2.5, shape)
+        return b
+
+    for shape_a, shape_b in [((), ()), ((), (7,)), ((3, 4), (3, 4)), ((), (0,)), ((2, 1), (1, 3))]:
+        for trial in range(100):
+            a, b = boxes(shape_a), boxes(shape_b)
+            if trial % 10 == 0:
+                b = np.broadcast_to(a, np.broadcast_shapes(a.shape, b.shape)).copy()
+            for got, expected in zip(inter.box_separation(a, b), by_arrays(a, b), strict=True):
+                assert got.shape == expected.shape
+                np.testing.assert_array_equal(got, expected)

@@ -42,6 +42,7 @@ import numpy as np
 
 from rift_env.sim.geometry import box_corners, boxes_overlap
 from rift_env.sim.geometry import check_boxes as _check_box
+from rift_env.sim.kernels import outline_separation
 
 __all__ = ["TTC_CAP", "act", "box_corners", "box_distance", "box_separation", "boxes_overlap", "make_box",
            "ttc_2d", "ttc_components", "velocity"]
@@ -98,6 +99,10 @@ def box_separation(box_a: np.ndarray, box_b: np.ndarray) -> tuple[np.ndarray, np
     ca, cb = box_corners(box_a), box_corners(box_b)
     ca, cb = np.broadcast_arrays(ca, cb)
     lead = ca.shape[:-2]
+    if np.all(np.isfinite(ca)) and np.all(np.isfinite(cb)):  # one compiled pass, the same floats
+        dist, sep = outline_separation(np.ascontiguousarray(ca.reshape(-1, 4, 2)),
+                                       np.ascontiguousarray(cb.reshape(-1, 4, 2)), _EPS)
+        return dist.reshape(lead), sep.reshape(*lead, 2)
     # vertices of a (..., 4, 1, 2) against edges of b (..., 1, 4, 2): separation = q_b - p_a
     qa_b = _point_segment(ca[..., :, None, :], cb[..., None, :, :], np.roll(cb, -1, axis=-2)[..., None, :, :])
     sep_ab = (qa_b - ca[..., :, None, :]).reshape(*lead, 16, 2)

@@ -647,3 +647,42 @@ def max_point_distance(a, b, count):
         if d > best:
             best = d
     return best
+
+
+@numba.njit(cache=True, inline="always")
+def _to_segment(px, py, sx, sy, ex, ey, eps):
+    """The point of segment ``s -> e`` nearest to ``p``."""
+    dx, dy = ex - sx, ey - sy
+    t = ((px - sx) * dx + (py - sy) * dy) / max(dx * dx + dy * dy, eps)
+    c = min(max(t, 0.0), 1.0)
+    return sx + c * dx, sy + c * dy
+
+
+@numba.njit(cache=True)
+def outline_separation(ca, cb, eps):
+    """``rift_env.metrics.interaction.box_separation`` of boxes given by their corners ``ca``, ``cb``
+    ``(N, 4, 2)``: the shortest of the 16 (vertex of a, edge of b) and 16 (vertex of b, edge of a)
+    separations, the first in that order on ties, float for float. Returns ``(dist (N,), sep (N, 2))``."""
+    n = ca.shape[0]
+    dist = np.empty(n)
+    sep = np.empty((n, 2))
+    for m in range(n):
+        best, bx, by = np.inf, 0.0, 0.0
+        first = True
+        for side in range(2):
+            for i in range(4):
+                for j in range(4):
+                    k = (j + 1) % 4
+                    if side == 0:
+                        px, py = ca[m, i, 0], ca[m, i, 1]
+                        qx, qy = _to_segment(px, py, cb[m, j, 0], cb[m, j, 1], cb[m, k, 0], cb[m, k, 1], eps)
+                        x, y = qx - px, qy - py
+                    else:
+                        px, py = cb[m, i, 0], cb[m, i, 1]
+                        qx, qy = _to_segment(px, py, ca[m, j, 0], ca[m, j, 1], ca[m, k, 0], ca[m, k, 1], eps)
+                        x, y = px - qx, py - qy
+                    d = math.sqrt(x * x + y * y)
+                    if first or d < best:
+                        best, bx, by, first = d, x, y, False
+        dist[m], sep[m, 0], sep[m, 1] = best, bx, by
+    return dist, sep
