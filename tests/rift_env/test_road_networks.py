@@ -30,6 +30,7 @@ from rift_env.sim.junction import (
     lane_conflicts,
     yield_relations,
 )
+from rift_env.sim.kernels import lane_margins
 
 ENV_IDS = ["intersection-v0", "roundabout-v0", "merge-v0", "highway-v0", "exit-v0", "u-turn-v0"]
 RING = ["se", "ex", "ee", "nx", "ne", "wx", "we", "sx"]  # roundabout-v0's ring nodes, in driving order
@@ -412,6 +413,11 @@ def test_drivable_area_equals_the_exact_test(name, graphs):
     assert 0.2 < reference.mean() < 0.95
     np.testing.assert_array_equal(area.exact(near), reference)
     np.testing.assert_array_equal(area.is_drivable(near), reference)
+    # the boxed early-exit test (exact) is the max-margin test of every lane
+    everywhere = np.concatenate([near, area.origin + rng.uniform(0.0, 1.0, (20_000, 2))
+                                 * np.array(area.grid.shape[::-1]) * area.cell])
+    margins = lane_margins(everywhere, area.lane_kind, area.lane_params, area.lane_poses, area.lane_widths)
+    np.testing.assert_array_equal(area.exact(everywhere), margins >= 0.0)
     uniform = area.origin + rng.uniform(0.0, 1.0, (200_000, 2)) * np.array(area.grid.shape[::-1]) * area.cell
     np.testing.assert_array_equal(area.is_drivable(uniform), area.exact(uniform))
     # exact where it matters: cells whose centre is close to an edge defer to the lane geometry

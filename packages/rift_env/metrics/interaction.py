@@ -100,8 +100,8 @@ def box_separation(box_a: np.ndarray, box_b: np.ndarray) -> tuple[np.ndarray, np
     ca, cb = np.broadcast_arrays(ca, cb)
     lead = ca.shape[:-2]
     if np.all(np.isfinite(ca)) and np.all(np.isfinite(cb)):  # one compiled pass, the same floats
-        dist, sep = outline_separation(np.ascontiguousarray(ca.reshape(-1, 4, 2)),
-                                       np.ascontiguousarray(cb.reshape(-1, 4, 2)), _EPS)
+        # (copies: the broadcast views are read-only)
+        dist, sep = outline_separation(np.array(ca.reshape(-1, 4, 2)), np.array(cb.reshape(-1, 4, 2)), _EPS)
         return dist.reshape(lead), sep.reshape(*lead, 2)
     # vertices of a (..., 4, 1, 2) against edges of b (..., 1, 4, 2): separation = q_b - p_a
     qa_b = _point_segment(ca[..., :, None, :], cb[..., None, :, :], np.roll(cb, -1, axis=-2)[..., None, :, :])

@@ -38,11 +38,12 @@ from rift_env.sim.kernels import (
     KIND_STRAIGHT,
     LANE_PARAMS,
     lane_margins,
+    on_any_lane,
     poly_margin_bounds,
 )
 
-__all__ = ["DEFAULT_CELL", "LIPSCHITZ", "UNKNOWN", "DrivableArea", "lane_local_coordinates", "lane_margin",
-           "lane_table", "poly_region"]
+__all__ = ["BOX_SLACK", "DEFAULT_CELL", "LIPSCHITZ", "UNKNOWN", "DrivableArea", "lane_boxes", "lane_local_coordinates",
+           "lane_margin", "lane_table", "poly_region"]
 
 DEFAULT_CELL = 0.25  # [m]
 
@@ -116,6 +117,32 @@ def lane_table(lanes: tuple[AbstractLane, ...]) -> tuple[np.ndarray, np.ndarray,
     return kind, params, np.ascontiguousarray(np.concatenate(poses)), np.concatenate(widths)
 
 
+BOX_SLACK = 1.0
+"""[m] how far :func:`lane_boxes` widens each box beyond the lane's surface: far more than any rounding
+of the margins, so that a point outside a box has a negative margin on that lane."""
+
+
+def lane_boxes(kind: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """``(L, 4)`` boxes (x min, y min, x max, y max [m]) around the surface of each lane of
+    :func:`lane_table`'s arrays, widened by ``BOX_SLACK``: a straight lane's rectangle, a circular
+    lane's whole annulus, a sine lane's base rectangle widened by its amplitude, a poly lane's region."""
+    boxes = np.empty((len(kind), 4))
+    for i, (k, p) in enumerate(zip(kind, params, strict=True)):
+        if k == KIND_CIRCULAR:
+            reach = p[2] + p[6]
+            lo, hi = p[:2] - reach, p[:2] + reach
+        elif k in (KIND_STRAIGHT, KIND_SINE):
+            start, direction, length = p[:2], p[2:4], p[4]
+            half = p[5] + (abs(p[6]) if k == KIND_SINE else 0.0)
+            normal = np.array([-direction[1], direction[0]])
+            corners = np.array([start + s * direction + r * normal for s in (0.0, length) for r in (-half, half)])
+            lo, hi = corners.min(axis=0), corners.max(axis=0)
+        else:  # poly: the region its params hold
+            lo, hi = p[6:8], p[8:10]
+        boxes[i, :2], boxes[i, 2:] = lo - BOX_SLACK, hi + BOX_SLACK
+    return boxes
+
+
 UNKNOWN = 2  # raster value of cells whose centre is too close to an edge to decide for the whole cell
 LIPSCHITZ = 1.5  # bound on how fast the margin changes per metre (arc length stretches inside turns)
 
@@ -154,6 +181,9 @@ class DrivableArea:
     """``(P, 5)`` curve poses of its poly lanes."""
     lane_widths: np.ndarray | None = None
     """``(W,)`` width samples of its ``PolyLane`` lanes [m]."""
+    lane_boxes: np.ndarray | None = None
+    """``(L, 4)`` a box around each lane's surface (x min, y min, x max, y max [m], widened by
+    ``BOX_SLACK``): the exact test skips the lanes whose box excludes a point."""
 
     @classmethod
     def build(cls, graph: LaneGraph, cell: float = DEFAULT_CELL, margin: float = 5.0) -> DrivableArea:
@@ -210,11 +240,15 @@ class DrivableArea:
             grid[ii[maybe], jj[maybe]] = UNKNOWN
         table = lane_table(lanes)
         kind, params, poses, widths = table if table is not None else (None, None, None, None)
+        boxes = lane_boxes(kind, params) if kind is not None and params is not None else None
         return cls(grid=grid, origin=lo, cell=float(cell), lanes=lanes, lane_kind=kind, lane_params=params,
-                   lane_poses=poses, lane_widths=widths)
+                   lane_poses=poses, lane_widths=widths, lane_boxes=boxes)
 
     def exact(self, xy: np.ndarray) -> np.ndarray:
         """Exact test of points ``(N, 2)`` against every lane."""
+        if self.lane_kind is not None and self.lane_boxes is not None:
+            return on_any_lane(np.ascontiguousarray(xy, dtype=np.float64), self.lane_kind, self.lane_params,
+                               self.lane_poses, self.lane_widths, self.lane_boxes)
         if self.lane_kind is not None:
             return lane_margins(np.ascontiguousarray(xy, dtype=np.float64), self.lane_kind, self.lane_params,
                                 self.lane_poses, self.lane_widths) >= 0.0

@@ -313,6 +313,33 @@ def _poly_half_width(s, p, widths):
     return widths[first + int(s)] / 2.0
 
 
+@numba.njit(cache=True, inline="always")
+def _lane_margin(x, y, p, k, poses, widths):
+    """The signed margin of point ``(x, y)`` inside one lane (kind ``k``, its ``params`` row ``p``);
+    ``-inf`` outside a poly lane's bounding box."""
+    if k == KIND_STRAIGHT:
+        dx, dy = x - p[0], y - p[1]
+        s = dx * p[2] + dy * p[3]
+        r = -dx * p[3] + dy * p[2]
+        return min(min(s, p[4] - s), p[5] - abs(r))
+    if k == KIND_CIRCULAR:
+        dx, dy = x - p[0], y - p[1]
+        phi = math.atan2(dy, dx)
+        phi = p[3] + wrap_to_pi(phi - p[3])
+        s = p[4] * (phi - p[3]) * p[2]
+        r = p[4] * (p[2] - math.hypot(dx, dy))
+        return min(min(s, p[5] - s), p[6] - abs(r))
+    if k == KIND_SINE:
+        dx, dy = x - p[0], y - p[1]
+        s = dx * p[2] + dy * p[3]
+        r = (-dx * p[3] + dy * p[2]) - p[6] * math.sin(p[7] * s + p[8])
+        return min(min(s, p[4] - s), p[5] - abs(r))
+    if x < p[6] or y < p[7] or x > p[8] or y > p[9]:
+        return -np.inf  # outside every point a poly lane can hold
+    s, r = poly_frenet(x, y, poses, int(p[0]), int(p[1]))
+    return min(min(s, p[2] - s), _poly_half_width(s, p, widths) - abs(r))
+
+
 @numba.njit(cache=True)
 def lane_margins(xy, kind, params, poses, widths):
     """Max over lanes of the signed margin inside the lane surface, ``min(s, length - s, w(s)/2 - |r|)``
@@ -324,33 +351,29 @@ def lane_margins(xy, kind, params, poses, widths):
         x, y = xy[i, 0], xy[i, 1]
         best = -np.inf
         for lane in range(kind.shape[0]):
-            p = params[lane]
-            k = kind[lane]
-            if k == KIND_STRAIGHT:
-                dx, dy = x - p[0], y - p[1]
-                s = dx * p[2] + dy * p[3]
-                r = -dx * p[3] + dy * p[2]
-                m = min(min(s, p[4] - s), p[5] - abs(r))
-            elif k == KIND_CIRCULAR:
-                dx, dy = x - p[0], y - p[1]
-                phi = math.atan2(dy, dx)
-                phi = p[3] + wrap_to_pi(phi - p[3])
-                s = p[4] * (phi - p[3]) * p[2]
-                r = p[4] * (p[2] - math.hypot(dx, dy))
-                m = min(min(s, p[5] - s), p[6] - abs(r))
-            elif k == KIND_SINE:
-                dx, dy = x - p[0], y - p[1]
-                s = dx * p[2] + dy * p[3]
-                r = (-dx * p[3] + dy * p[2]) - p[6] * math.sin(p[7] * s + p[8])
-                m = min(min(s, p[4] - s), p[5] - abs(r))
-            elif x < p[6] or y < p[7] or x > p[8] or y > p[9]:
-                continue  # outside every point a poly lane can hold
-            else:
-                s, r = poly_frenet(x, y, poses, int(p[0]), int(p[1]))
-                m = min(min(s, p[2] - s), _poly_half_width(s, p, widths) - abs(r))
+            m = _lane_margin(x, y, params[lane], kind[lane], poses, widths)
             if m > best:
                 best = m
         out[i] = best
+    return out
+
+
+@numba.njit(cache=True)
+def on_any_lane(xy, kind, params, poses, widths, boxes):
+    """``lane_margins(...) >= 0`` for points ``(N, 2)``, the lanes tried in order until one holds the
+    point, skipping those whose bounding box ``boxes`` ``(L, 4)`` (x min, y min, x max, y max, already
+    widened beyond rounding) excludes it: ``(N,)`` bool, the same as the margins' test."""
+    n = xy.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        for lane in range(kind.shape[0]):
+            b = boxes[lane]
+            if x < b[0] or y < b[1] or x > b[2] or y > b[3]:
+                continue
+            if _lane_margin(x, y, params[lane], kind[lane], poses, widths) >= 0.0:
+                out[i] = True
+                break
     return out
 
 
