@@ -150,3 +150,42 @@ def test_history_arrays_follow_the_tracks_as_they_grow():
         if not env.agents:
             break
         env.step({a: env.action_space(a).sample() for a in env.agents})
+
+
+def test_the_agent_history_is_the_array_formulation_of_the_frames():
+    """The observation's ``agent_history`` (one compiled pass over the frames) against the same rows
+    written as array operations over ``world.history``, for every CBV of 20 steps of an episode."""
+    from rift_env.sim.geometry import to_frame
+
+    env = rift_env.parallel_env(traffic_backend="compiled", max_cbvs=3)
+    obs, _ = env.reset(seed=4)
+    sim = env.unwrapped.sim
+    checked = 0
+    for _ in range(20):
+        for agent, o in obs.items():
+            vid = env.unwrapped.vehicle_of(agent)
+            if vid is None or vid not in sim.world.vehicles:
+                continue
+            ego = sim.world.vehicle(vid)
+            a_max, t_max = o["agent_history"].shape[:2]
+            others = [v for v in sim.world.road.vehicles if v is not ego]
+            d = np.array([np.linalg.norm(v.position - ego.position) for v in others])
+            agents = [ego] + [others[i] for i in np.argsort(d, kind="stable")
+                              if d[i] <= sim.config.observation.neighbour_radius][: a_max - 1]
+            expected = np.zeros((a_max, t_max, 8), np.float32)
+            for r, v in enumerate(agents):
+                frames = np.array(sim.world.history[v.vehicle_id], dtype=np.float64).reshape(-1, 7)
+                cols = t_max - 1 - (sim.world.step_count - frames[:, 0]).astype(int)
+                keep = (cols >= 0) & (cols < t_max)
+                frames, cols = frames[keep], cols[keep]
+                rel = frames[:, 3] - ego.heading
+                expected[r, cols, 0:2] = to_frame(frames[:, 1:3], ego.position, ego.heading)
+                expected[r, cols, 2], expected[r, cols, 3] = np.cos(rel), np.sin(rel)
+                expected[r, cols, 4], expected[r, cols, 5] = frames[:, 4] * np.cos(rel), frames[:, 4] * np.sin(rel)
+                expected[r, cols, 6], expected[r, cols, 7] = v.LENGTH, v.WIDTH
+            np.testing.assert_array_equal(o["agent_history"], expected)
+            checked += 1
+        if not env.agents:
+            break
+        obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+    assert checked >= 10

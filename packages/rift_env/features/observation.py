@@ -45,7 +45,7 @@ from rift_env.road.geometry import lane_headings, lane_positions
 from rift_env.road.lane_graph import LaneGraph
 from rift_env.road.reference_lines import ReferenceLines
 from rift_env.sim.geometry import to_frame
-from rift_env.sim.kernels import segment_distances
+from rift_env.sim.kernels import agent_history_rows, segment_distances
 
 AGENT_CHANNELS = 8
 MAP_CHANNELS = 7
@@ -237,18 +237,9 @@ def observe(world, vehicle_id: int, lines: ReferenceLines, polylines: MapPolylin
     tracks = [world.history_array(v.vehicle_id) for v in agents]
     frames = np.concatenate(tracks)
     rows = np.repeat(np.arange(len(agents)), [len(track) for track in tracks])
-    cols = t_max - 1 - (now - frames[:, 0]).astype(int)
-    keep = (cols >= 0) & (cols < t_max)
-    frames, rows, cols = frames[keep], rows[keep], cols[keep]
-    rel_h = frames[:, 3] - h0
-    history[rows, cols, 0:2] = to_frame(frames[:, 1:3], origin, h0)
-    history[rows, cols, 2] = np.cos(rel_h)
-    history[rows, cols, 3] = np.sin(rel_h)
-    history[rows, cols, 4] = frames[:, 4] * np.cos(rel_h)
-    history[rows, cols, 5] = frames[:, 4] * np.sin(rel_h)
-    history[rows, cols, 6] = np.array([v.LENGTH for v in agents])[rows]
-    history[rows, cols, 7] = np.array([v.WIDTH for v in agents])[rows]
-    history_mask[rows, cols] = 1.0
+    agent_history_rows(frames, rows, now, t_max, float(origin[0]), float(origin[1]), h0, float(np.cos(h0)),
+                       float(np.sin(h0)), np.array([v.LENGTH for v in agents], dtype=np.float64),
+                       np.array([v.WIDTH for v in agents], dtype=np.float64), history, history_mask)
     agent_mask[:len(agents)] = 1.0
     category[:len(agents)] = [CATEGORY[v.role] for v in agents]
 

@@ -709,3 +709,30 @@ def outline_separation(ca, cb, eps):
                         best, bx, by, first = d, x, y, False
         dist[m], sep[m, 0], sep[m, 1] = best, bx, by
     return dist, sep
+
+
+@numba.njit(cache=True)
+def agent_history_rows(frames, rows, now, t_max, ox, oy, h0, c, s, lengths, widths, history, history_mask):
+    """Write the history frames ``(F, 7)`` (step, x, y, heading, speed, acceleration, steering) of the
+    agents ``rows`` ``(F,)`` into ``history`` ``(A, T, 8)`` (float32: x, y in the frame at ``(ox, oy)``
+    with heading ``h0``, whose cosine and sine are ``c`` and ``s``; cos and sin of the relative heading;
+    the velocity in that frame; length and width) and ``history_mask`` ``(A, T)``, frame ``step`` at
+    column ``t_max - 1 - (now - step)``; frames outside the window are skipped. The observation's array
+    arithmetic, float for float."""
+    for n in range(frames.shape[0]):
+        col = t_max - 1 - int(now - frames[n, 0])
+        if col < 0 or col >= t_max:
+            continue
+        r = rows[n]
+        dx, dy = frames[n, 1] - ox, frames[n, 2] - oy
+        rel = frames[n, 3] - h0
+        cr, sr = math.cos(rel), math.sin(rel)
+        history[r, col, 0] = c * dx + s * dy
+        history[r, col, 1] = (-s) * dx + c * dy
+        history[r, col, 2] = cr
+        history[r, col, 3] = sr
+        history[r, col, 4] = frames[n, 4] * cr
+        history[r, col, 5] = frames[n, 4] * sr
+        history[r, col, 6] = lengths[r]
+        history[r, col, 7] = widths[r]
+        history_mask[r, col] = 1.0
