@@ -12,11 +12,12 @@ import shlex
 import pytest
 from example_loader import load_example
 
-BENCHMARKS = ("bench_env", "bench_evaluation", "bench_finetune", "bench_forward_sim", "bench_gym", "bench_planner",
+BENCHMARKS = ("bench_collection", "bench_env", "bench_evaluation", "bench_finetune", "bench_forward_sim", "bench_gym", "bench_planner",
               "bench_traffic", "bench_worker_start", "core_equivalence", "episode_fingerprint", "scenario_table", "soak")
 EXAMPLES = ("compare_reports", "dual_clip_probe")
 SCRIPTS = [(name, "benchmarks") for name in BENCHMARKS] + [(name, "examples") for name in EXAMPLES]
-REQUIRED = {"compare_reports": ["a.json", "b.json"], "episode_fingerprint": ["record", "out.json"]}
+REQUIRED = {"bench_collection": ["--baseline-tree", "/tmp/before"], "compare_reports": ["a.json", "b.json"],
+            "episode_fingerprint": ["record", "out.json"]}
 """The scripts with a required argument (positional or subcommand): a minimal valid command line."""
 
 
