@@ -1,7 +1,7 @@
 """Whether numpy's math functions give libm's floats on this machine.
 
 The compiled kernels (numba) call libm's ``pow``, ``atan2``, ``asin``, ...; the python backend calls
-numpy's, through highway-env. Where the two agree (every x86-64 CPU without AVX-512, with numpy 2.4),
+numpy's, through highway-env. Where the two agree (the x86-64 CPUs without AVX-512 the tests ran on),
 the compiled traffic core reproduces the python backend float for float. On CPUs with AVX-512, numpy
 dispatches some of them to its own X86_V4 loops, which differ from libm in the last bit: each backend
 stays deterministic, but their trajectories drift apart (about 1e-9 m in 100 steps), and an episode
