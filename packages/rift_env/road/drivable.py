@@ -37,7 +37,6 @@ from rift_env.sim.kernels import (
     KIND_SINE,
     KIND_STRAIGHT,
     LANE_PARAMS,
-    lane_margins,
     on_any_lane,
     poly_margin_bounds,
 )
@@ -246,12 +245,10 @@ class DrivableArea:
 
     def exact(self, xy: np.ndarray) -> np.ndarray:
         """Exact test of points ``(N, 2)`` against every lane."""
-        if self.lane_kind is not None and self.lane_boxes is not None:
+        if self.lane_kind is not None:
+            assert self.lane_boxes is not None  # build() makes them with the lane table
             return on_any_lane(np.ascontiguousarray(xy, dtype=np.float64), self.lane_kind, self.lane_params,
                                self.lane_poses, self.lane_widths, self.lane_boxes)
-        if self.lane_kind is not None:
-            return lane_margins(np.ascontiguousarray(xy, dtype=np.float64), self.lane_kind, self.lane_params,
-                                self.lane_poses, self.lane_widths) >= 0.0
         out = np.zeros(len(xy), dtype=bool)
         for lane in self.lanes:
             out |= lane_margin(lane, xy) >= 0.0
