@@ -22,6 +22,11 @@ Usage::
     python examples/train_av_sb3.py --curve docs/data/av_training_curve.json \\
         --plot docs/images/av_training_curve.png                     # about 10 minutes on 1 core
     python examples/train_av_sb3.py --scenario roundabout --action-type continuous
+    python examples/train_av_sb3.py --pool run_a.json run_b.json     # runs' --curve files, pooled
+
+``--vec-env subproc`` steps the training envs in worker processes (the same episodes). The recipe that
+beats the random policy on the Intersection in under seven minutes on 2 cores, and its measured
+results, are in docs/av_training.md.
 
 Needs the ``agents`` extra (torch, stable-baselines3, matplotlib for ``--plot``).
 """
@@ -39,7 +44,7 @@ import tyro
 from gymnasium.wrappers import FilterObservation
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 import rift_env  # noqa: F401  (registers the RIFT-<Scenario>-AV-v0 ids)
 from rift_env.envs.registration import av_env_ids
@@ -104,7 +109,10 @@ class Args:
     traffic_backend: str = "python"
     """the env's traffic backend: python or compiled (the numba core, the same traffic)"""
     n_envs: int = 1
-    """training envs stepped together (Stable-Baselines3's DummyVecEnv); a rollout is n_envs * n_steps steps"""
+    """training envs stepped together; a rollout is n_envs * n_steps steps"""
+    vec_env: str = "dummy"
+    """how the training envs are stepped: dummy (one process, Stable-Baselines3's DummyVecEnv) or subproc
+    (one worker process per env, SubprocVecEnv: the same episodes, spread over the CPU's cores)"""
     reward_weights: dict[str, float] | None = None
     """overrides of rift_env.AVRewardWeights fields, e.g. --reward-weights collision 30"""
     eval_episodes: int = 20
@@ -115,6 +123,9 @@ class Args:
     """torch CPU threads"""
     output_dir: str = "runs/train_av_sb3"
     """folder of the saved model"""
+    pool: tuple[str, ...] | None = None
+    """no training: the result files (--curve) of runs that differ only in their --seed, evaluated on the
+    same seeds; prints each policy's difference to the random policy pooled over the runs (pool_runs)"""
     evaluate_bundle: str | None = None
     """no training: evaluate this PPO AV bundle (an earlier --export, deterministic and stochastic, through
     the same wrappers) and a uniform random policy on the evaluation seeds, paired; --curve writes the result"""
@@ -159,6 +170,19 @@ def make_env(args: Args) -> gym.Env:
     if args.target_speed_actions:
         env = TargetSpeedActions(env)
     return ActionRepeat(env, args.action_repeat) if args.action_repeat > 1 else env
+
+
+VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
+"""The --vec-env choices."""
+
+
+def make_vec_env(args: Args) -> DummyVecEnv | SubprocVecEnv:
+    """``args.n_envs`` training envs (:func:`make_env`) in the vector env ``args.vec_env`` names."""
+    if args.vec_env not in VEC_ENVS:
+        raise ValueError(f"--vec-env must be one of {sorted(VEC_ENVS)}, got {args.vec_env!r}")
+    if args.n_envs < 1:
+        raise ValueError(f"--n-envs must be at least 1, got {args.n_envs}")
+    return VEC_ENVS[args.vec_env]([lambda: make_env(args)] * args.n_envs)
 
 
 class EpisodeLog(BaseCallback):
@@ -352,6 +376,46 @@ def report_against_random(rows: dict[str, dict], random: dict) -> dict[str, dict
     return differences
 
 
+def pool_runs(results: list[dict], key: str = "success", resamples: int = 10_000, seed: int = 0) -> dict[str, dict]:
+    """Each policy's paired difference to the random policy, pooled over training runs that differ only
+    in their seed and were evaluated on the same seeds (``results``: :func:`main`'s results or their
+    ``--curve`` files). The mean of ``key``'s difference over runs and evaluation seeds, each run's
+    mean, and a 95 % percentile-bootstrap interval that resamples the evaluation seeds (the same draw
+    for every run, so that a hard seed stays hard in all of them); the few training runs are not
+    resampled, so the interval does not cover a new training seed's spread, which ``runs`` shows."""
+    if not results:
+        raise ValueError("pool_runs needs at least one result")
+    seeds = {(r["random"]["first_seed"], r["random"]["episodes"]) for r in results}
+    if len(seeds) != 1:
+        raise ValueError(f"the runs were evaluated on different seeds: {sorted(seeds)}")
+    policies = [k for k in ("trained", "trained_stochastic", "gap_acceptance") if all(k in r for r in results)]
+    pooled = {}
+    for name in policies:
+        diff = np.array([[float(a[key]) - float(b[key]) for a, b in
+                          zip(r[name]["per_episode"], r["random"]["per_episode"], strict=True)] for r in results])
+        draws = np.random.default_rng(seed).integers(0, diff.shape[1], size=(resamples, diff.shape[1]))
+        means = diff[:, draws].mean(axis=(0, 2))
+        low, high = np.percentile(means, [2.5, 97.5])
+        pooled[name] = {"mean": float(diff.mean()), "ci95": [float(low), float(high)],
+                        "runs": [float(d.mean()) for d in diff], "episodes": int(diff.shape[1])}
+    return pooled
+
+
+def print_pooled(paths: tuple[str, ...]) -> dict[str, dict]:
+    """``--pool``: read the result files, print and return :func:`pool_runs` of the goal rate."""
+    import json
+
+    results = [json.loads(Path(p).read_text()) for p in paths]
+    pooled = pool_runs(results)
+    print(f"{len(results)} runs (seeds {[r['args']['seed'] for r in results]}), "
+          f"{results[0]['random']['episodes']} evaluation seeds each")
+    for name, d in pooled.items():
+        runs = ", ".join(f"{100 * m:+.1f}" for m in d["runs"])
+        print(f"{name} - random, reaching the goal: {100 * d['mean']:+.1f} points, 95 % CI "
+              f"[{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}] (runs: {runs})")
+    return pooled
+
+
 def evaluate_bundle(args: Args) -> dict:
     """``--evaluate-bundle``: the bundle's deterministic and stochastic policies beside the references
     (:func:`compare_to_references`) on the same seeds; the stochastic one draws its actions from a
@@ -374,6 +438,8 @@ def evaluate_bundle(args: Args) -> dict:
 
 
 def main(args: Args) -> dict:
+    if args.pool:
+        return print_pooled(args.pool)
     if args.evaluate_bundle:
         return evaluate_bundle(args)
     if args.export and not (args.target_speed_actions and args.action_type == "candidates"):
@@ -382,7 +448,7 @@ def main(args: Args) -> dict:
     output_dir = Path(args.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
 
-    env = DummyVecEnv([lambda: make_env(args)] * args.n_envs)
+    env = make_vec_env(args)
     if args.normalize:
         env = VecNormalize(env, norm_obs=True, norm_reward=True, gamma=args.gamma)
     from rift_agents.av_encoders import policy_kwargs

@@ -128,3 +128,59 @@ def nested_candidates(sim):
 
     trajectories, _ = sim.candidate_generator(sim.observe(AV_ID))
     return trajectories
+
+
+def test_subprocess_envs_train_the_same_policy_as_one_process(tmp_path):
+    """--vec-env subproc steps the training envs in worker processes: the same episodes, so the same
+    curve and the same trained parameters as --vec-env dummy."""
+    pytest.importorskip("stable_baselines3")
+    import cloudpickle
+
+    train_av = load_example("train_av_sb3")
+    # run as a script, the example is __main__, whose env factory cloudpickle sends to the workers by
+    # value; loaded here under another name, it must be told to do the same
+    cloudpickle.register_pickle_by_value(train_av)
+    runs = {}
+    for vec_env in ("dummy", "subproc"):
+        args = train_av.parse_args(["--total-timesteps", "48", "--n-steps", "12", "--n-envs", "2", "--batch-size", "8",
+                                    "--n-epochs", "1", "--eval-episodes", "1", "--max-episode-steps", "10",
+                                    "--traffic-backend", "compiled", "--vec-env", vec_env,
+                                    "--output-dir", str(tmp_path / vec_env)])
+        runs[vec_env] = train_av.main(args)
+    assert runs["subproc"]["curve"] and len(runs["subproc"]["curve"]) == len(runs["dummy"]["curve"])
+    for a, b in zip(runs["dummy"]["curve"], runs["subproc"]["curve"], strict=True):
+        assert {k: v for k, v in a.items() if k != "wall_s"} == {k: v for k, v in b.items() if k != "wall_s"}
+    for key in ("trained", "trained_stochastic"):  # the same trained policy drives the same evaluation
+        assert runs["subproc"][key]["per_episode"] == runs["dummy"][key]["per_episode"]
+
+
+def test_train_av_sb3_rejects_an_unknown_vector_env(tmp_path):
+    train_av = load_example("train_av_sb3")
+    with pytest.raises(ValueError, match="--vec-env must be one of"):
+        train_av.make_vec_env(train_av.Args(vec_env="threads", output_dir=str(tmp_path)))
+
+
+def _result(seed: int, trained: list[bool], random: list[bool], first_seed: int = 10_000) -> dict:
+    rows = lambda goals: [{"success": g} for g in goals]  # noqa: E731
+    return {"args": {"seed": seed}, "trained": {"per_episode": rows(trained)},
+            "trained_stochastic": {"per_episode": rows(trained)},
+            "random": {"first_seed": first_seed, "episodes": len(random), "per_episode": rows(random)}}
+
+
+def test_pooled_differences_average_over_runs_and_evaluation_seeds():
+    train_av = load_example("train_av_sb3")
+    # run 1: 3 of 4 goals against 1 of 4 (+0.5); run 2: 2 of 4 against 2 of 4 (0): pooled +0.25
+    results = [_result(1, [True, True, True, False], [True, False, False, False]),
+               _result(2, [True, False, True, False], [False, True, False, True])]
+    pooled = train_av.pool_runs(results)
+    assert set(pooled) == {"trained", "trained_stochastic"}  # no gap-acceptance rows in these results
+    assert pooled["trained"]["runs"] == [0.5, 0.0] and pooled["trained"]["mean"] == pytest.approx(0.25)
+    low, high = pooled["trained"]["ci95"]
+    assert low <= 0.25 <= high and -1 <= low and high <= 1
+    # one run: the pooled difference is the run's paired difference, with the same interval
+    single = train_av.pool_runs(results[:1])["trained"]
+    paired = train_av.paired_difference({"first_seed": 10_000, "episodes": 4, **results[0]["trained"]},
+                                        results[0]["random"], "success")
+    assert single["mean"] == paired["mean"] and single["ci95"] == paired["ci95"]
+    with pytest.raises(ValueError, match="different seeds"):
+        train_av.pool_runs([results[0], _result(3, [True] * 4, [False] * 4, first_seed=0)])
