@@ -4,6 +4,7 @@ Usage::
 
     git worktree add /tmp/before <commit>
     python benchmarks/bench_collection.py --baseline-tree /tmp/before            # 2 repeats of 2048 CBV steps
+    python benchmarks/bench_collection.py --baseline-tree /tmp/before --pipeline-groups 2
 
 Each repeat runs, for the baseline tree and then this one, a subprocess with that tree's packages on
 ``PYTHONPATH`` that measures :func:`bench_finetune.collection_rate` of the bundled planner (five-scenario
@@ -41,6 +42,9 @@ class Args:
     """scenarios at once"""
     threads: int = 2
     """torch threads of the planner"""
+    pipeline_groups: int = 1
+    """this tree's CollectConfig.pipeline_groups (2: one half of the scenarios steps in the workers while
+    the other half is planned); the baseline tree always runs its default"""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -54,19 +58,21 @@ sys.path.insert(0, sys.argv[1] + "/benchmarks")
 from bench_finetune import collection_rate
 from rift_agents import PlutoPolicy
 from rift_agents.collection import CollectConfig
-steps, workers, concurrency, threads = map(int, sys.argv[2:6])
+steps, workers, concurrency, threads, groups = map(int, sys.argv[2:7])
 torch.set_num_threads(threads)
-config = CollectConfig(concurrent_scenarios=concurrency, env_overrides={"traffic_backend": "compiled"})
+extra = {"pipeline_groups": groups} if groups > 1 else {}
+config = CollectConfig(concurrent_scenarios=concurrency, env_overrides={"traffic_backend": "compiled"}, **extra)
 rate, _, _ = collection_rate(PlutoPolicy.from_pretrained("scenarios"), steps, workers, config=config)
 print(json.dumps({"rate": rate}))
 """
 
 
-def measure(tree: Path, args: Args) -> float:
-    """CBV steps/s of one collection with the packages of ``tree``."""
+def measure(tree: Path, args: Args, groups: int = 1) -> float:
+    """CBV steps/s of one collection with the packages of ``tree`` (``groups``: its pipeline groups)."""
     env = {**os.environ, "PYTHONPATH": str(tree / "packages")}
     out = subprocess.run([sys.executable, "-c", _MEASURE, str(tree), str(args.steps), str(args.workers),
-                          str(args.concurrency), str(args.threads)], env=env, capture_output=True, text=True, check=True)
+                          str(args.concurrency), str(args.threads), str(groups)], env=env, capture_output=True,
+                         text=True, check=True)
     return float(json.loads(out.stdout.strip().splitlines()[-1])["rate"])
 
 
@@ -74,10 +80,11 @@ def main(args: Args) -> None:
     trees = {"baseline": Path(args.baseline_tree).resolve(), "this": Path(__file__).resolve().parent.parent}
     rates: dict[str, list[float]] = {name: [] for name in trees}
     print(f"{args.steps} CBV steps, {args.workers} workers, {args.concurrency} scenarios at once, "
-          f"{args.threads} torch threads; load average at the start {os.getloadavg()[0]:.2f}")
+          f"{args.threads} torch threads, this tree in {args.pipeline_groups} pipeline group(s); "
+          f"load average at the start {os.getloadavg()[0]:.2f}")
     for _ in range(args.repeats):
         for name, tree in trees.items():
-            rates[name].append(measure(tree, args))
+            rates[name].append(measure(tree, args, args.pipeline_groups if name == "this" else 1))
             print(f"  {name}: {rates[name][-1]:.1f} CBV steps/s", flush=True)
     for name, values in rates.items():
         print(f"{name}: {', '.join(f'{v:.1f}' for v in values)} (median {np.median(values):.1f}) CBV steps/s")

@@ -5,6 +5,7 @@ Usage::
     python benchmarks/bench_evaluation.py                      # 40 episodes over every scenario, 2 workers
     python benchmarks/bench_evaluation.py --episodes 200       # the protocol's 200 episodes (about 15 min)
     python benchmarks/bench_evaluation.py --concurrency 8 16 32
+    python benchmarks/bench_evaluation.py --episodes 200 --no-per-scenario-row   # 16 at once, 1 and 2 groups
     python benchmarks/bench_evaluation.py --horizon 40 --baseline-tree /tmp/before   # against an earlier checkout
 
 Each row is one :func:`rift_agents.evaluation.evaluator.evaluate` of the bundled planner over the same episodes
@@ -62,6 +63,12 @@ class Args:
     """torch threads of the planner (main process)"""
     concurrency: tuple[int, ...] = (16,)
     """concurrent_scenarios of the rows after the baseline"""
+    pipeline_groups: tuple[int, ...] = (1, 2)
+    """pipeline_groups of the rows after the baseline, each with every concurrency (2: one half of the
+    scenarios steps in the workers while the other half is planned)"""
+    per_scenario_row: bool = True
+    """start with the per-scenario row (the previous implementation) as the baseline; without it
+    (--no-per-scenario-row) the first of the other rows is the baseline"""
     traffic_backend: Literal["python", "compiled"] = "compiled"
     """how the envs step the rule-based traffic"""
     resamples: int = 2000
@@ -84,12 +91,13 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 
 def run(policy: PlutoPolicy, scenarios: list[str], episodes: int, concurrency: int | None,
-        args: Args) -> tuple[float, object]:
+        args: Args, groups: int = 1) -> tuple[float, object]:
     seeds = range(1_000_000, 1_000_000 + episodes)
     start = time.perf_counter()
     report = evaluate(policy, scenarios, seeds, pairing="cycle", workers=args.workers,
                       env_overrides={"traffic_backend": args.traffic_backend}, concurrent_scenarios=concurrency,
-                      bootstrap=BootstrapConfig(resamples=args.resamples), horizon=args.horizon)
+                      bootstrap=BootstrapConfig(resamples=args.resamples), horizon=args.horizon,
+                      pipeline_groups=groups)
     return time.perf_counter() - start, report
 
 
@@ -152,10 +160,12 @@ def main(args: Args, argv: list[str] | None = None) -> None:
     scenarios = list(args.scenarios)
     evaluate(policy, scenarios[:1], [5], env_overrides={"traffic_backend": args.traffic_backend},
              bootstrap=BootstrapConfig(resamples=0))  # warm-up, untimed
-    rows = [("per scenario (previous)", None)] + [(f"{c} at once", c) for c in args.concurrency]
+    rows = [("per scenario (previous)", None, 1)] if args.per_scenario_row else []
+    rows += [(f"{c} at once" + (f", {g} groups in turn" if g > 1 else ""), c, g)
+             for c in args.concurrency for g in args.pipeline_groups]
     results = []
-    for label, concurrency in rows:
-        seconds, report = run(policy, scenarios, args.episodes, concurrency, args)
+    for label, concurrency, groups in rows:
+        seconds, report = run(policy, scenarios, args.episodes, concurrency, args, groups)
         results.append((label, seconds, report))
         print(f"  {label}: {seconds:.1f} s, {report.cbv_steps} CBV steps", flush=True)
     base = results[0][1]

@@ -92,6 +92,9 @@ class Args:
     concurrent_scenarios: int | None = 16
     """planner policies: scenarios run at once, their CBVs planned in one call (None: one planner call per
     scenario, the evaluations recorded before this option, bit for bit; docs/metrics.md "Determinism")"""
+    pipeline_groups: int = 1
+    """planner policies: groups of the concurrent scenarios that take turns, one group's envs stepping while
+    the next is planned (2: faster on 2 cores; the metrics then differ to rounding; docs/performance.md)"""
     output: str | None = None
     """optional JSON path for the metrics (mean, 95 % interval, count) and the per-episode results (with
     several scenarios: one such entry per scenario under "scenarios", and the report of all under "report")"""
@@ -196,7 +199,7 @@ def run_scenario(args: Args, scenario: str, policy: Callable[[dict], Any] | None
     report = evaluate(policy, scenario, seeds, backend=_backend(args), max_cbvs=args.max_cbvs,
                       reward_style=args.style, options=options, bootstrap=bootstrap, name=args.policy,
                       env_overrides={"traffic_backend": args.traffic_backend},
-                      concurrent_scenarios=args.concurrent_scenarios)
+                      concurrent_scenarios=args.concurrent_scenarios, pipeline_groups=args.pipeline_groups)
     if report.skipped:
         raise RuntimeError(f"{scenario}: seeds {[e.seed for e in report.skipped]} selected no CBV")
     return report, time.time() - start

@@ -230,7 +230,7 @@ def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers:
              env_overrides: dict | None = None, horizon: int = FORWARD.horizon, pool: Pool | None = None,
              scenarios: tuple[str, ...] = ("intersection",), bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
              options: MetricOptions = PAPER, backend: BackendConfig | None = None,
-             concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS) -> Evaluation:
+             concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS, pipeline_groups: int = 1) -> Evaluation:
     """The planner drives the CBVs of the evaluation seeds (greedy, whole scenarios), through
     :func:`rift_agents.evaluation.evaluator.evaluate` (inference mode, fixed parameter state, bootstrap intervals).
 
@@ -251,11 +251,13 @@ def evaluate(policy: PlutoPolicy, episodes: int, style: str = "normal", workers:
         backend: where the env workers run (None: the local pool of ``workers``); the same results.
         concurrent_scenarios: scenarios run at once (:func:`rift_agents.evaluation.evaluator.evaluate`; None: the
             evaluations recorded before it existed, bit for bit).
+        pipeline_groups: groups of the concurrent scenarios that take turns (the same function's argument).
     """
     report = evaluate_policy(policy, tuple(scenarios), evaluation_seeds(episodes), workers=workers,
                              max_cbvs=max_cbvs, reward_style=style, env_overrides=env_overrides, pairing="cycle",
                              horizon=horizon, pool=pool, keep_transitions=True, bootstrap=bootstrap, options=options,
-                             backend=backend, concurrent_scenarios=concurrent_scenarios)
+                             backend=backend, concurrent_scenarios=concurrent_scenarios,
+                             pipeline_groups=pipeline_groups)
     data = report.transitions
     return Evaluation(report=dataclasses.replace(report, transitions=None), data=data)
 
@@ -505,7 +507,8 @@ class FinetuneRun:
         cfg = self.cfg
         return evaluate(self.policy, cfg.eval_episodes, self.method.reward_style, cfg.workers, pool=self.pool,
                         scenarios=cfg.collect.scenarios, env_overrides=cfg.env_overrides,
-                        concurrent_scenarios=cfg.collect.concurrent_scenarios)
+                        concurrent_scenarios=cfg.collect.concurrent_scenarios,
+                        pipeline_groups=cfg.collect.pipeline_groups)
 
     def collect(self, round_index: int) -> tuple[Transitions, dict[str, Any]]:
         """Algorithm 1, lines 3 to 8: the current (old) policy drives the CBVs of the round's training

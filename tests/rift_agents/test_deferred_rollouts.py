@@ -71,3 +71,35 @@ def test_a_pool_reads_the_replies_of_commands_sent_without_waiting_in_order():
             assert [s.reward for s in stepped.result()[r][0]] == [s.reward for s in stepped_here[r][0]]
             for agent, returns in rollouts_here[r].items():
                 np.testing.assert_array_equal(rollouts.result()[r][agent], returns)
+
+
+def test_a_pool_never_blocks_on_a_full_pipe():
+    """A worker busy with one command writes its large reply before it reads the next command; the pool
+    writes its commands from a thread of its own, so that sending a large command meanwhile cannot leave
+    both sides waiting for the other to read (a deadlock with a plain blocking write)."""
+    import multiprocessing as mp
+    import pickle
+    import threading
+
+    from rift_agents.collection.runners import _Sender
+
+    ours, theirs = mp.Pipe()
+    big = np.arange(1 << 20, dtype=np.float64)  # 8 MB, far more than a pipe's buffer
+    received = []
+
+    def worker():
+        theirs.send(big)  # a large reply first, as a worker finishing a step
+        received.append(theirs.recv())
+
+    thread = threading.Thread(target=worker, daemon=True)
+    thread.start()
+    sender = _Sender(ours)
+    sender.send(("step", big))  # returns at once: the thread writes while we read
+    assert ours.poll(30), "no reply: the two sides block each other"
+    np.testing.assert_array_equal(ours.recv(), big)
+    thread.join(30)
+    assert not thread.is_alive() and received[0][0] == "step"
+    np.testing.assert_array_equal(received[0][1], big)
+    sender.stop()
+    with pytest.raises((pickle.PicklingError, AttributeError)):  # fails in the caller, not in the thread
+        sender.send(lambda: None)

@@ -20,6 +20,7 @@ filled up), the mean decoder state of the state after it (the value bootstrap ``
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -89,6 +90,13 @@ class CollectConfig:
     over the workers. The transitions depend on ``R`` (the planner's floats depend on its batch), not
     on the number of workers or the backend. None: one runner per worker (the behaviour before this
     field existed; the results then depend on ``workers``)."""
+    pipeline_groups: int = 1
+    """Groups of runners that take turns (:func:`runner_group`): with 2, the workers run the step of one
+    half of the runners while this process plans the other half's, so that planner and envs overlap
+    (on 2 cores an evaluation runs about 1.2 to 1.3 times as fast, docs/performance.md). Each planner
+    call then plans one group's CBVs, so the transitions differ from those of 1 group by the planner's
+    rounding; they still do not depend on the number of workers or the backend. 1: every runner's step
+    is planned and run at once (the behaviour before this field existed)."""
 
     def __post_init__(self) -> None:
         store_field(self, "env_overrides", frozen_mapping("env_overrides", self.env_overrides))
@@ -104,6 +112,12 @@ class CollectConfig:
         if self.exploration not in ("greedy", "sample"):
             raise ValueError(f"exploration must be 'greedy' or 'sample', got {self.exploration!r}")
         check_concurrency(self.concurrent_scenarios)
+        check_int("pipeline_groups", self.pipeline_groups, 1)
+        if self.pipeline_groups > 1 and self.concurrent_scenarios is None:
+            raise ValueError("pipeline_groups > 1 needs concurrent_scenarios (the runners it splits into groups)")
+        if self.concurrent_scenarios is not None and self.pipeline_groups > self.concurrent_scenarios:
+            raise ValueError(f"pipeline_groups={self.pipeline_groups} is more than the "
+                             f"{self.concurrent_scenarios} concurrent scenarios it splits into groups")
 
     def runner_config(self, record_metrics: bool) -> RunnerConfig:
         """The settings of the scenario runners of this collection (``record_metrics``: record the
@@ -125,6 +139,30 @@ def runner_count(concurrent_scenarios: int | None, workers: int) -> int:
     """The runners of a collection: ``concurrent_scenarios``, or one per worker where it is None."""
     check_concurrency(concurrent_scenarios)
     return workers if concurrent_scenarios is None else concurrent_scenarios
+
+
+def runner_group(runner: int, runners: int, groups: int) -> int:
+    """The group of ``runner`` of ``runners`` split into ``groups`` contiguous blocks of (nearly) equal size
+    (:attr:`CollectConfig.pipeline_groups`): runners ``0 .. runners // groups - 1`` are group 0, and so
+    on. It depends on the runners, not on the workers, and a block of consecutive runners spreads over
+    all workers (runner ``r`` runs on worker ``r % workers``)."""
+    if not 0 <= runner < runners or not 1 <= groups <= runners:
+        raise ValueError(f"runner {runner} of {runners} in {groups} groups")
+    return runner * groups // runners
+
+
+@dataclass(frozen=True)
+class _Planned:
+    """A planned step of some runners: the (runner, CBV) keys in row order, the planner's output, the
+    plans sent to the runners, the candidate actions, the log-probabilities and the planner inputs
+    (when stored)."""
+
+    keys: list[tuple[int, str]]
+    out: Any
+    plans: dict[int, dict[str, Plan]]
+    candidates: np.ndarray
+    logp: torch.Tensor
+    batch: Any
 
 
 def _store_av_context(store: dict[str, list], contexts: list) -> None:
@@ -270,9 +308,7 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
     scenario_rows: list[str] = []
     pooled: list[torch.Tensor] = []
     after: dict[int, torch.Tensor] = {}  # row -> mean decoder state of the state after it (truncated lives)
-    last_keys: dict[tuple[int, str], int] = {}
     defer = config.horizon > 0  # the workers forward-simulate a step while the planner plans the next
-    deferred: tuple[Any, list[tuple[int, str]], int] | None = None  # the last step's rollouts, keys, block
 
     def fill(reply, keys: list[tuple[int, str]], block: int) -> None:
         """The returns of a step whose rollouts were deferred, and their advantages, into its block."""
@@ -282,91 +318,126 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
         store["advantages"][block] = group_advantages(returns, store["candidate_mask"][block])
 
     n = 0
+    group_of = [runner_group(r, runners, config.pipeline_groups) for r in range(runners)]
+    groups = range(config.pipeline_groups)
+    live_in: list[dict[int, dict]] = [{} for _ in groups]  # group -> runner -> its CBVs' observations
+    last_in: list[dict[tuple[int, str], int]] = [{} for _ in groups]  # group -> (runner, CBV) -> last row
+    deferred_of: dict[int, tuple[Any, list[tuple[int, str]], int]] = {}  # group -> its last step's rollouts
+    in_flight: deque[tuple[int, _Planned, Any]] = deque()  # steps sent to the runners, in order
+
+    def plan(live: dict[int, dict]) -> _Planned:
+        """One planner call for the CBVs of ``live`` (runner -> CBV -> observation): the plans of every CBV."""
+        keys = [(r, a) for r in sorted(live) for a in live[r]]
+        if batch_per_runner:
+            batches = [collate([live[r][a] for a in live[r]], policy.config) for r in sorted(live)]
+            with torch.no_grad():
+                outs = [policy(b) for b in batches]
+            out = type(outs[0])(**{f.name: torch.cat([getattr(o, f.name) for o in outs]) for f in fields(outs[0])})
+            batch = concat_batches(batches) if store_observations else None
+        else:
+            batch = collate([live[r][a] for r, a in keys], policy.config)
+            with torch.no_grad():
+                out = policy(batch)
+        b, lines, modes = out.trajectories.shape[:3]
+        candidates = to_actions(out.trajectories.reshape(b, lines * modes, *out.trajectories.shape[-2:]))
+        greedy = out.logits.argmax(dim=1)
+        logp = torch.log_softmax(out.logits, dim=1)
+        probabilities = logp.exp().double().numpy() if sample else None
+        plans: dict[int, dict[str, Plan]] = {r: {} for r in live}
+        for i, (r, a) in enumerate(keys):
+            plans[r][a] = Plan(candidates=candidates[i], executed=int(greedy[i]),
+                               line_of=_line_of(live[r][a]["reference_lines_mask"], lines, modes),
+                               probabilities=None if probabilities is None else probabilities[i])
+        return _Planned(keys, out, plans, candidates, logp, batch)
+
+    def store_step(group: int, planned: _Planned, results: dict[int, tuple]) -> None:
+        """The transitions of a planned step from the runners' ``results``; the group's next observations,
+        new scenarios for its finished runners while steps are missing, and its deferred rollouts."""
+        nonlocal n
+        keys, out = planned.keys, planned.out
+        b = len(keys)
+        by_key = {(r, s.agent): s for r, (agent_steps, _) in results.items() for s in agent_steps}
+        rows = [by_key[k] for k in keys]
+        executed = torch.tensor([s.executed for s in rows], dtype=torch.long)
+        scenario_rows.extend(s.scenario for s in rows)
+        store["hidden"].append(out.hidden)
+        store["candidate_mask"].append(out.candidate_mask)
+        store["old_logits"].append(out.logits)
+        if defer:  # filled in by fill() when the rollouts arrive
+            store["returns"].append(None)
+            store["advantages"].append(None)
+        else:
+            returns = torch.as_tensor(np.stack([s.returns for s in rows]), dtype=torch.float32)
+            store["returns"].append(returns)
+            store["advantages"].append(group_advantages(returns, out.candidate_mask))
+        store["executed"].append(executed)
+        store["behaviour_logp"].append(planned.logp.gather(1, executed[:, None]).squeeze(1) if sample
+                                       else torch.zeros(b))
+        store["env_reward"].append(torch.tensor([s.reward for s in rows], dtype=torch.float32))
+        store["done"].append(torch.tensor([s.terminated or s.truncated for s in rows]))
+        store["terminated"].append(torch.tensor([s.terminated for s in rows]))
+        store["collision"].append(torch.tensor([s.collision for s in rows]))
+        store["offroad"].append(torch.tensor([s.offroad for s in rows]))
+        store["teacher_speed"].append(torch.tensor([s.teacher_speed for s in rows], dtype=torch.float32))
+        store["candidate_speed"].append(torch.as_tensor(path_speed(planned.candidates, max(config.horizon, 1)),
+                                                        dtype=torch.float32))
+        store["track"].append(torch.tensor([tracks.setdefault((r, episode_of[r], a), len(tracks))
+                                            for r, a in keys], dtype=torch.long))
+        _store_av_context(store, [s.av for s in rows])
+        pooled.append(mean_candidate_state(out.hidden, out.candidate_mask))
+        truncated = [i for i, s in enumerate(rows) if s.final_observation is not None]
+        if truncated:  # the scenario ended: the state after the step bootstraps these lives
+            states = _mean_states(policy, [rows[i].final_observation for i in truncated])
+            for i, state in zip(truncated, states, strict=True):
+                after[n + i] = state
+        last_in[group] = {k: n + i for i, k in enumerate(keys)}
+        if store_observations:
+            store["observations"].append(planned.batch)
+        n += b
+        if progress is not None:
+            progress.update(min(b, max(steps - (n - b), 0)))
+        live = {r: o for r, (_, o) in results.items() if o is not None}
+        finished = [r for r, (_, o) in results.items() if o is None]
+        if finished and n < steps:  # new scenarios only while steps are missing
+            restarted = pool.call("next_scenario", {r: () for r in finished})
+            for r, o in restarted.items():
+                if o is not None:
+                    live[r] = o
+                    episode_of[r] += 1
+        live_in[group] = live
+        if defer:  # the workers run them now, while this process plans the next step
+            deferred_of[group] = (pool.submit("rollouts", {r: () for r in planned.plans}), keys,
+                                  len(store["returns"]) - 1)
+
     try:
-        live = {r: o for r, o in pool.call("next_scenario", {r: () for r in range(runners)}).items() if o is not None}
-        for r in live:
-            episode_of[r] += 1
-        while live and (whole_episodes or n < steps):
-            keys = [(r, a) for r in sorted(live) for a in live[r]]
-            if batch_per_runner:
-                groups = [[live[r][a] for a in live[r]] for r in sorted(live)]
-                batches = [collate(g, policy.config) for g in groups]
-                with torch.no_grad():
-                    outs = [policy(b) for b in batches]
-                out = type(outs[0])(**{f.name: torch.cat([getattr(o, f.name) for o in outs])
-                                       for f in fields(outs[0])})
-                batch = concat_batches(batches) if store_observations else None
-            else:
-                batch = collate([live[r][a] for r, a in keys], policy.config)
-                with torch.no_grad():
-                    out = policy(batch)
-            b, lines, modes = out.trajectories.shape[:3]
-            candidates = to_actions(out.trajectories.reshape(b, lines * modes, *out.trajectories.shape[-2:]))
-            greedy = out.logits.argmax(dim=1)
-            logp = torch.log_softmax(out.logits, dim=1)
-            probabilities = logp.exp().double().numpy() if sample else None
-            plans: dict[int, dict[str, Plan]] = {r: {} for r in live}
-            for i, (r, a) in enumerate(keys):
-                plans[r][a] = Plan(candidates=candidates[i], executed=int(greedy[i]),
-                                   line_of=_line_of(live[r][a]["reference_lines_mask"], lines, modes),
-                                   probabilities=None if probabilities is None else probabilities[i])
-            if deferred is not None:  # computed by the workers while this process planned
-                fill(*deferred)
-                deferred = None
-            results = pool.call("step", {r: (p, defer) for r, p in plans.items()})
-            by_key = {(r, s.agent): s for r, (agent_steps, _) in results.items() for s in agent_steps}
-            rows = [by_key[k] for k in keys]
-            executed = torch.tensor([s.executed for s in rows], dtype=torch.long)
-            scenario_rows.extend(s.scenario for s in rows)
-            store["hidden"].append(out.hidden)
-            store["candidate_mask"].append(out.candidate_mask)
-            store["old_logits"].append(out.logits)
-            if defer:  # filled in by fill() when the rollouts arrive
-                store["returns"].append(None)
-                store["advantages"].append(None)
-            else:
-                returns = torch.as_tensor(np.stack([s.returns for s in rows]), dtype=torch.float32)
-                store["returns"].append(returns)
-                store["advantages"].append(group_advantages(returns, out.candidate_mask))
-            store["executed"].append(executed)
-            store["behaviour_logp"].append(logp.gather(1, executed[:, None]).squeeze(1) if sample
-                                           else torch.zeros(b))
-            store["env_reward"].append(torch.tensor([s.reward for s in rows], dtype=torch.float32))
-            store["done"].append(torch.tensor([s.terminated or s.truncated for s in rows]))
-            store["terminated"].append(torch.tensor([s.terminated for s in rows]))
-            store["collision"].append(torch.tensor([s.collision for s in rows]))
-            store["offroad"].append(torch.tensor([s.offroad for s in rows]))
-            store["teacher_speed"].append(torch.tensor([s.teacher_speed for s in rows], dtype=torch.float32))
-            store["candidate_speed"].append(torch.as_tensor(path_speed(candidates, max(config.horizon, 1)),
-                                                            dtype=torch.float32))
-            store["track"].append(torch.tensor([tracks.setdefault((r, episode_of[r], a), len(tracks))
-                                                for r, a in keys], dtype=torch.long))
-            _store_av_context(store, [s.av for s in rows])
-            pooled.append(mean_candidate_state(out.hidden, out.candidate_mask))
-            truncated = [i for i, s in enumerate(rows) if s.final_observation is not None]
-            if truncated:  # the scenario ended: the state after the step bootstraps these lives
-                states = _mean_states(policy, [rows[i].final_observation for i in truncated])
-                for i, state in zip(truncated, states, strict=True):
-                    after[n + i] = state
-            last_keys = {k: n + i for i, k in enumerate(keys)}
-            if store_observations:
-                store["observations"].append(batch)
-            n += b
-            if progress is not None:
-                progress.update(min(b, max(steps - (n - b), 0)))
-            live = {r: o for r, (_, o) in results.items() if o is not None}
-            finished = [r for r, (_, o) in results.items() if o is None]
-            if finished and n < steps:  # new scenarios only while steps are missing
-                restarted = pool.call("next_scenario", {r: () for r in finished})
-                for r, o in restarted.items():
-                    if o is not None:
-                        live[r] = o
-                        episode_of[r] += 1
-            if defer:  # the workers run them now, while this process plans the next step
-                deferred = (pool.submit("rollouts", {r: () for r in plans}), keys, len(store["returns"]) - 1)
-        if deferred is not None:
-            fill(*deferred)
-            deferred = None
+        started = pool.call("next_scenario", {r: () for r in range(runners)})
+        for r, o in started.items():
+            if o is not None:
+                live_in[group_of[r]][r] = o
+                episode_of[r] += 1
+        # The groups take turns: a group's step is sent to the runners, and while they run it this process
+        # plans the next group's (with one group, every step is planned, run and stored in turn).
+        turn = 0
+        while in_flight or (any(live_in) and (whole_episodes or n < steps)):
+            group = turn % config.pipeline_groups
+            turn += 1
+            sent = False
+            if live_in[group] and (whole_episodes or n < steps):
+                planned = plan(live_in[group])
+                live_in[group] = {}
+                in_flight.append((group, planned, pool.submit("step", {r: (p, defer) for r, p in planned.plans.items()})))
+                sent = True
+            if in_flight and (len(in_flight) >= config.pipeline_groups or not sent):
+                done_group, planned, reply = in_flight.popleft()
+                results = reply.result()
+                if done_group in deferred_of:  # computed by the workers while this process planned
+                    fill(*deferred_of.pop(done_group))
+                store_step(done_group, planned, results)
+        for pending in list(deferred_of.values()):
+            fill(*pending)
+        deferred_of.clear()
+        live = {r: o for group_live in live_in for r, o in group_live.items()}
+        last_keys = {k: row for group_last in last_in for k, row in group_last.items()}
         if n < steps and not whole_episodes:
             raise ValueError(f"{len(seeds)} seeds gave only {n} of {steps} CBV steps; pass more seeds")
         records = [rec for recs in pool.call("episode_records", {r: () for r in range(runners)}).values()

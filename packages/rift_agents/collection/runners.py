@@ -24,6 +24,8 @@ Nothing on the env side needs torch.
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue
+import threading
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -394,6 +396,40 @@ def _serve(conn, config: bytes, seeds: dict[int, list[int | EpisodeJob]]) -> Non
         conn.close()
 
 
+class _Sender:
+    """Writes a pipe from a thread of its own, so that this process never blocks on a full pipe: a worker
+    busy with one command does not read the next, and one that is writing a large reply waits for this
+    process to read it; were this process blocked writing meanwhile, both would wait forever.
+    :meth:`RunnerPool.submit` writes through it to a worker that has replies unread (and directly to an
+    idle one). Messages are pickled by the caller (pickling errors are raised there) and written in the
+    order given."""
+
+    def __init__(self, pipe) -> None:
+        self.pipe = pipe
+        self._queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True, name="runner-pool-sender")
+        self._thread.start()
+
+    def send(self, message: Any) -> None:
+        if self.error is not None:
+            raise RuntimeError("a runner worker's pipe failed") from self.error
+        self._queue.put(bytes(ForkingPickler.dumps(message)))
+
+    def _run(self) -> None:
+        while (data := self._queue.get()) is not None:
+            try:
+                self.pipe.send_bytes(data)
+            except (BrokenPipeError, OSError) as exc:  # the worker is gone; reading its reply raises
+                self.error = exc
+                return
+
+    def stop(self) -> None:
+        """Write what is queued, then end the thread."""
+        self._queue.put(None)
+        self._thread.join(timeout=10)
+
+
 class Reply:
     """The results of a command sent to a pool's runners (:meth:`RunnerPool.submit`): ``result()`` waits
     for them."""
@@ -445,6 +481,7 @@ class RunnerPool:
                 child.close()
                 self._pipes.append(parent)
                 self._procs.append(proc)
+            self._senders = [_Sender(pipe) for pipe in self._pipes]
         else:
             self._host = RunnerHost(config, {r: list(s) for r, s in enumerate(seeds)})
 
@@ -480,8 +517,12 @@ class RunnerPool:
         parts = {w: {r: payloads[r] for r in members if r in payloads}
                  for w, members in enumerate(hosted_by(self.size, self.workers))}
         parts = {w: part for w, part in parts.items() if part}
+        busy = {w for reply in self._unread for w in reply.workers}
         for w, part in parts.items():
-            self._pipes[w].send((command, part))
+            if w in busy:  # it may be writing a reply that is not read yet: write from the sender's thread
+                self._senders[w].send((command, part))
+            else:  # idle, reading its pipe (and the sender's queue is empty: all it sent has been answered)
+                self._pipes[w].send((command, part))
         reply = Reply(pool=self, workers=tuple(parts))
         self._unread.append(reply)
         return reply
@@ -499,11 +540,12 @@ class RunnerPool:
     def close(self) -> None:
         """Stop the worker processes, if any (one that has not exited within 10 s is terminated)."""
         if self.workers > 1:
-            for pipe in self._pipes:
+            for sender in self._senders:
                 try:
-                    pipe.send(("close", ()))
-                except (BrokenPipeError, OSError):
+                    sender.send(("close", ()))
+                except RuntimeError:  # the pipe already failed
                     pass
+                sender.stop()
             for proc in self._procs:
                 proc.join(timeout=10)
                 if proc.is_alive():

@@ -113,7 +113,8 @@ def _overrides_key(overrides: Mapping[str, Any] | None) -> tuple:
 def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[str, Any], horizon: int,
                  workers: int, pool, keep_transitions: bool,
                  episode_overrides: Mapping[Episode, Mapping[str, Any]] | None = None,
-                 backend: BackendConfig | None = None, concurrent_scenarios: int | None = None):
+                 backend: BackendConfig | None = None, concurrent_scenarios: int | None = None,
+                 pipeline_groups: int = 1):
     from rift_agents.collection.collector import CollectConfig, collect
     from rift_agents.collection.runners import EpisodeJob
     from rift_agents.scenarios import scenario_of
@@ -138,7 +139,8 @@ def _run_planner(planner: PlutoPolicy, episodes: Sequence[Episode], env: dict[st
     try:
         with fixed_parameter_state(planner):
             config = CollectConfig(horizon=horizon, max_cbvs=max_cbvs, reward_style=style, env_overrides=env,
-                                   scenarios=names, record_teacher=False, concurrent_scenarios=concurrent_scenarios)
+                                   scenarios=names, record_teacher=False, concurrent_scenarios=concurrent_scenarios,
+                                   pipeline_groups=pipeline_groups)
             data, stats = collect(planner, 0, jobs, config, whole_episodes=True, workers=workers,
                                   record_metrics=True, pool=pool, batch_per_runner=concurrent_scenarios is None)
             for seed, scenario, record in zip(stats["episode_seeds"], stats["episode_scenarios"],
@@ -245,7 +247,8 @@ def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: I
              horizon: int = 0, options: MetricOptions = PAPER, bootstrap: BootstrapConfig = DEFAULT_BOOTSTRAP,
              pool=None, keep_transitions: bool = False, name: str | None = None,
              meta: Mapping[str, Any] | None = None, backend: BackendConfig | None = None,
-             concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS) -> EvaluationReport:
+             concurrent_scenarios: int | None = DEFAULT_CONCURRENT_SCENARIOS,
+             pipeline_groups: int = 1) -> EvaluationReport:
     """Evaluate a CBV policy on seeded episodes; metrics with bootstrap intervals (module docstring).
 
     Args:
@@ -282,6 +285,10 @@ def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: I
             (:attr:`rift_agents.collection.collector.CollectConfig.concurrent_scenarios`); the report depends on it
             to rounding, not on ``workers``. None: one planner call per scenario (the earlier
             evaluations, bit for bit).
+        pipeline_groups: planner path: groups of the concurrent scenarios that take turns, one group's
+            envs stepping while the next group is planned
+            (:attr:`rift_agents.collection.collector.CollectConfig.pipeline_groups`; 2 is faster on 2 cores);
+            the report depends on it to rounding, not on ``workers``. 1: all planned at once.
 
     Raises:
         ValueError: bad arguments, or no episode ran a CBV step.
@@ -326,7 +333,8 @@ def evaluate(policy: Any, scenarios: str | Sequence[str] | None = None, seeds: I
         ran, releases, executed, steps, transitions = _run_planner(planner, episodes, env, horizon, workers, pool,
                                                                    keep_transitions, episode_overrides,
                                                                    backend=backend,
-                                                                   concurrent_scenarios=concurrent_scenarios)
+                                                                   concurrent_scenarios=concurrent_scenarios,
+                                                                   pipeline_groups=pipeline_groups)
     elif callable(policy):
         if horizon:
             raise ValueError("horizon > 0 needs a planner policy (a callable has no candidates to forward-simulate)")
