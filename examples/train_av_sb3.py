@@ -248,11 +248,21 @@ def paired_difference(a: dict, b: dict, key: str, resamples: int = 10_000, seed:
     percentile-bootstrap interval (episodes resampled with replacement)."""
     if (a["first_seed"], a["episodes"]) != (b["first_seed"], b["episodes"]):
         raise ValueError("a paired difference needs the same evaluation seeds")
-    diff = np.array([float(x[key]) - float(y[key]) for x, y in zip(a["per_episode"], b["per_episode"], strict=True)])
-    draws = np.random.default_rng(seed).integers(0, len(diff), size=(resamples, len(diff)))
-    means = diff[draws].mean(axis=1)
-    low, high = np.percentile(means, [2.5, 97.5])
-    return {"mean": float(diff.mean()), "ci95": [float(low), float(high)], "episodes": len(diff)}
+    diff = episode_differences(a, b, key)
+    return {"mean": float(diff.mean()), "ci95": seed_bootstrap_ci(diff[None], resamples, seed), "episodes": len(diff)}
+
+
+def episode_differences(a: dict, b: dict, key: str) -> np.ndarray:
+    """``key`` of each episode of evaluation ``a`` minus that of ``b`` (the same seeds, in order)."""
+    return np.array([float(x[key]) - float(y[key]) for x, y in zip(a["per_episode"], b["per_episode"], strict=True)])
+
+
+def seed_bootstrap_ci(diff: np.ndarray, resamples: int, seed: int) -> list[float]:
+    """95 % percentile-bootstrap interval of the mean of ``diff (runs, episodes)``: the episodes (evaluation
+    seeds) resampled with replacement, the same draw for every run."""
+    draws = np.random.default_rng(seed).integers(0, diff.shape[1], size=(resamples, diff.shape[1]))
+    low, high = np.percentile(diff[:, draws].mean(axis=(0, 2)), [2.5, 97.5])
+    return [float(low), float(high)]
 
 
 def gap_acceptance_policy(env: gym.Env):
@@ -391,12 +401,8 @@ def pool_runs(results: list[dict], key: str = "success", resamples: int = 10_000
     policies = [k for k in ("trained", "trained_stochastic", "gap_acceptance") if all(k in r for r in results)]
     pooled = {}
     for name in policies:
-        diff = np.array([[float(a[key]) - float(b[key]) for a, b in
-                          zip(r[name]["per_episode"], r["random"]["per_episode"], strict=True)] for r in results])
-        draws = np.random.default_rng(seed).integers(0, diff.shape[1], size=(resamples, diff.shape[1]))
-        means = diff[:, draws].mean(axis=(0, 2))
-        low, high = np.percentile(means, [2.5, 97.5])
-        pooled[name] = {"mean": float(diff.mean()), "ci95": [float(low), float(high)],
+        diff = np.array([episode_differences(r[name], r["random"], key) for r in results])
+        pooled[name] = {"mean": float(diff.mean()), "ci95": seed_bootstrap_ci(diff, resamples, seed),
                         "runs": [float(d.mean()) for d in diff], "episodes": int(diff.shape[1])}
     return pooled
 

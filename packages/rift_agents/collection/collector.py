@@ -433,9 +433,8 @@ def collect(policy: PlutoPolicy, steps: int, seeds: Sequence[int | EpisodeJob] |
                 if done_group in deferred_of:  # computed by the workers while this process planned
                     fill(*deferred_of.pop(done_group))
                 store_step(done_group, planned, results)
-        for pending in list(deferred_of.values()):
+        for pending in deferred_of.values():  # the last rollouts of each group
             fill(*pending)
-        deferred_of.clear()
         live = {r: o for group_live in live_in for r, o in group_live.items()}
         last_keys = {k: row for group_last in last_in for k, row in group_last.items()}
         if n < steps and not whole_episodes:
